@@ -1,0 +1,134 @@
+"""The command line: it parses, delegates to the library, and prints. No logic lives here.
+
+Every bad input (FewShotGaitError or a click usage error) becomes one line on stderr and exit
+status 2, without a traceback; --debug shows the traceback of a FewShotGaitError too.
+"""
+from __future__ import annotations
+
+import json
+import sys
+import traceback
+
+import click
+from rich.console import Console
+
+from .errors import FewShotGaitError
+
+stdout = Console()
+stderr = Console(stderr=True)
+
+
+def fail(message: str) -> None:
+    # Plain print: rich would wrap long lines and read markup in paths.
+    print(f"fewshotgait: error: {message}", file=sys.stderr)
+
+
+class Group(click.Group):
+    """A click group whose errors are one line and exit 2."""
+
+    def main(self, args=None, prog_name=None, **extra):
+        debug = "--debug" in (sys.argv[1:] if args is None else args)
+        try:
+            return super().main(args=args, prog_name=prog_name, standalone_mode=False, **extra)
+        except click.exceptions.Exit as exc:
+            sys.exit(exc.exit_code)
+        except click.Abort:
+            fail("interrupted")
+            sys.exit(130)
+        except click.ClickException as exc:
+            fail(exc.format_message().replace("\n", " "))
+            sys.exit(2)
+        except FewShotGaitError as exc:
+            if debug:
+                traceback.print_exc()
+            fail(str(exc))
+            sys.exit(2)
+
+
+@click.group(cls=Group, context_settings={"help_option_names": ["-h", "--help"]})
+@click.option("--debug", is_flag=True, help="Show tracebacks for input errors too.")
+@click.version_option(package_name="fewshotgait")
+def main(debug: bool) -> None:
+    """Benchmark few-shot adaptation methods for gait-phase and terrain estimation from soft sensors."""
+
+
+# --------------------------------------------------------------------------------------------- data
+@main.group(cls=Group)
+def data() -> None:
+    """Inspect, validate, simulate and plot recordings."""
+
+
+data_option = click.option("--data", "data_dir", type=click.Path(file_okay=False), default=None,
+                           help="A recordings directory (default: the embedded simulator).")
+window_option = click.option("--window", type=click.IntRange(min=1), default=100, show_default=True,
+                             help="Window length in frames (a trial must hold at least one window).")
+
+
+@data.command()
+@click.argument("directory", type=click.Path())
+@window_option
+@click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
+def validate(directory: str, window: int, as_json: bool) -> None:
+    """Check a recordings directory against the data contract and summarise it."""
+    from .datasets import load_data, summarize
+    from .reporting import print_data_summary
+
+    summary = summarize(load_data(directory, window=window))
+    if as_json:
+        click.echo(json.dumps(summary, indent=2))
+    else:
+        print_data_summary(stdout, summary)
+        stdout.print(f"[green]OK[/green]: {directory} follows the recordings contract.")
+
+
+@data.command()
+@data_option
+@window_option
+@click.option("--seed", type=int, default=0, show_default=True, help="Simulator seed.")
+@click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
+def summary(data_dir: str | None, window: int, seed: int, as_json: bool) -> None:
+    """Subjects x modes: trials, seconds and phase shares."""
+    from .datasets import load_data, summarize
+    from .reporting import print_data_summary
+
+    result = summarize(load_data(data_dir, window=window, seed=seed))
+    if as_json:
+        click.echo(json.dumps(result, indent=2))
+    else:
+        print_data_summary(stdout, result)
+
+
+@data.command()
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), required=True, help="Directory to write.")
+@click.option("--subjects", type=click.IntRange(min=2), default=9, show_default=True)
+@click.option("--treadmill-seconds", type=click.FloatRange(min=2.0), default=120.0, show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--format", "fmt", type=click.Choice(["csv", "parquet"]), default="csv", show_default=True)
+def synth(out_dir: str, subjects: int, treadmill_seconds: float, seed: int, fmt: str) -> None:
+    """Export the simulator's dataset in the recordings contract (CSV or Parquet + dataset.json)."""
+    from .datasets import load_data
+    from .recordings import write_recordings
+
+    dataset = load_data(None, simulator_overrides={"subjects": subjects, "treadmill_seconds": treadmill_seconds},
+                        seed=seed)
+    written = write_recordings(dataset, out_dir, fmt=fmt)
+    stdout.print(f"wrote {len(written)} files ({dataset.frames} frames, {len(dataset.trials)} trials) to {out_dir}")
+
+
+@data.command()
+@data_option
+@click.option("--subject", required=True)
+@click.option("--trial", required=True)
+@click.option("--out", "out_png", type=click.Path(dir_okay=False), required=True, help="PNG file to write.")
+@click.option("--seed", type=int, default=0, show_default=True, help="Simulator seed.")
+def show(data_dir: str | None, subject: str, trial: str, out_png: str, seed: int) -> None:
+    """Plot one trial's channels with the gait phases shaded."""
+    from .datasets import load_data
+    from .plots import plot_trial
+
+    plot_trial(load_data(data_dir, seed=seed), subject, trial, out_png)
+    stdout.print(f"wrote {out_png}")
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

@@ -1,0 +1,42 @@
+"""Shared fixtures: a tiny hand-made dataset whose every value is known."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from fewshotgait.schema import Dataset, Trial
+
+CHANNELS = ("hip_l", "hip_r", "knee_l", "knee_r")
+
+
+def make_trial(subject: str, trial: str, frames: int, mode: int, seed: int) -> Trial:
+    rng = np.random.default_rng(seed)
+    return Trial(
+        subject=subject, trial=trial,
+        signals=rng.normal(size=(frames, len(CHANNELS))).astype(np.float32),
+        mode=np.full(frames, mode, dtype=np.int8),
+        phase=(np.arange(frames) // 25 % 4).astype(np.int8),
+        incline_deg=np.full(frames, [0.0, 5.0, -5.0, 32.7, -32.7][mode], dtype=np.float32),
+        speed_mps=np.full(frames, 1.1, dtype=np.float32),
+        time_s=np.arange(frames) / 100.0,
+    )
+
+
+@pytest.fixture
+def tiny_dataset() -> Dataset:
+    trials = [make_trial(f"S0{s}", f"T{t}", 300 + 37 * t, mode=(s + t) % 5, seed=10 * s + t)
+              for s in range(1, 4) for t in range(3)]
+    return Dataset(name="tiny", fs_hz=100.0, channels=CHANNELS, trials=trials, metadata={"note": "test"})
+
+
+@pytest.fixture
+def cli():
+    from fewshotgait.cli import main
+
+    runner = CliRunner()
+
+    def invoke(*args):
+        return runner.invoke(main, [str(a) for a in args], catch_exceptions=False)
+
+    return invoke
