@@ -130,5 +130,26 @@ def show(data_dir: str | None, subject: str, trial: str, out_png: str, seed: int
     stdout.print(f"wrote {out_png}")
 
 
+# ------------------------------------------------------------------------------------------ methods
+@main.command("methods")
+@click.option("--json", "as_json", is_flag=True, help="Print the list as JSON.")
+def list_methods(as_json: bool) -> None:
+    """List every discovered method (built-in and plugins); broken plugins are warnings."""
+    from .registry import discover
+    from .reporting import print_methods
+
+    entries = discover()
+    if as_json:
+        click.echo(json.dumps([{"name": e.name, "package": e.package, "version": e.version,
+                                "description": e.description, "target": e.target, "error": e.error}
+                               for e in entries.values()], indent=2))
+        return
+    print_methods(stdout, entries)
+    for entry in entries.values():
+        if entry.error:
+            print(f"fewshotgait: warning: method {entry.name!r} from {entry.package} {entry.version} is broken:"
+                  f" {entry.error}", file=sys.stderr)
+
+
 if __name__ == "__main__":  # pragma: no cover
     main()

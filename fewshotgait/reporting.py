@@ -29,3 +29,17 @@ def print_data_summary(console: Console, summary: dict) -> None:
     for mode, share in summary["phase_share_by_mode"].items():
         shares.add_row(mode, *(f"{share[p]:.1%}" for p in PHASES))
     console.print(shares)
+
+
+def print_methods(console: Console, entries: dict) -> None:
+    table = Table(title="Adaptation methods")
+    for column in ("name", "package", "version", "fine-tuning lr", "description"):
+        table.add_column(column)
+    for entry in entries.values():
+        if entry.method is None:
+            table.add_row(entry.name, entry.package, entry.version, "", f"[red]broken[/red]: {entry.error}")
+        else:
+            lr = entry.method.default_lr
+            table.add_row(entry.name, entry.package, entry.version, "none" if lr is None else f"{lr:g}",
+                          entry.description)
+    console.print(table)

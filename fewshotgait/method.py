@@ -1,0 +1,131 @@
+"""The Method interface: what every adaptation method, built-in or plugin, provides.
+
+A method has two stages, as in the paper:
+
+    pretrained = method.pretrain(context)                       # once per fold, on training subjects
+    predictors = method.adapt(pretrained, calibration, steps, lr, seed)   # per calibration set
+
+`adapt` returns one Predictor per step count 0..steps, all from ONE adaptation run, so a 0-4
+step sweep costs one 4-step run. It must not change `pretrained` (work on copies: the engine's
+functions never write to their inputs).
+
+Methods whose `pretraining` key and settings agree share one pre-training artifact per fold
+(DE, TL and SFT share the supervised model); the harness computes it once and caches it by a
+hash of its inputs. Settings live in the suite's block named by `settings_section`.
+"""
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from . import model
+from .model import Buffers, BNStats, Labels, ModelConfig, Outputs, Params
+from .windows import Task, WindowedData
+
+
+@dataclass
+class PretrainContext:
+    """Everything pre-training may look at: the training subjects of one fold, nothing else."""
+
+    data: WindowedData
+    tasks: list[Task]  # the training subjects' trials
+    model: ModelConfig
+    buffers: Buffers  # input normalisation from the training subjects; BN statistics unset
+    settings: dict  # the method's resolved settings block
+    seed: int
+    progress: Callable[[str, int, int], None] = lambda label, done, total: None
+
+    def generator(self) -> torch.Generator:
+        return torch.Generator().manual_seed(self.seed)
+
+    def rng(self) -> np.random.Generator:
+        return np.random.default_rng(self.seed)
+
+
+@dataclass
+class Pretrained:
+    """A pre-training artifact: parameters, buffers and a free-form log (losses, epochs run)."""
+
+    params: Params
+    buffers: Buffers
+    info: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """The new subject's calibration windows and their labels."""
+
+    x: Tensor  # (N, C, k)
+    y: Labels
+
+
+@dataclass
+class Predictor:
+    """A fixed set of parameters plus the BatchNorm statistics used at deployment."""
+
+    params: Params
+    buffers: Buffers
+    bn_stats: BNStats = "running"
+
+    @torch.no_grad()
+    def __call__(self, x: Tensor, chunk: int = 8192) -> Outputs:
+        parts = [model.forward(self.params, self.buffers, x[i:i + chunk], self.bn_stats)
+                 for i in range(0, len(x), chunk)]
+        return Outputs(*(torch.cat(p) for p in zip(*parts)))
+
+
+class Method:
+    """Base class with the interface's defaults; subclass it (or provide the same attributes)."""
+
+    name: str = ""
+    description: str = ""
+    #: Default SGD fine-tuning learning rate; None for a method that never fine-tunes.
+    default_lr: float | None = None
+    #: Range that `fewshotgait tune-lr` searches (log-uniform).
+    tunable: tuple[float, float] = (1e-7, 1e-1)
+    #: Key of the shared pre-training artifact (methods with equal keys and settings share it).
+    pretraining: str = ""
+    #: The settings block this method reads, and its defaults.
+    settings_section: str = ""
+    settings_defaults: dict = {}
+
+    @property
+    def fine_tunes(self) -> bool:
+        return self.default_lr is not None
+
+    def pretrain(self, context: PretrainContext) -> Pretrained:
+        raise NotImplementedError
+
+    def adapt(self, pretrained: Pretrained, calibration: Calibration, steps: int, lr: float,
+              seed: int) -> list[Predictor]:
+        raise NotImplementedError
+
+    def adapt_many(self, pretrained: Pretrained, calibrations: list[Calibration], steps: int, lr: float,
+                   seed: int) -> list[list[Predictor]]:
+        """Adapt to many calibration sets; override to batch them."""
+        return [self.adapt(pretrained, c, steps, lr, seed + i) for i, c in enumerate(calibrations)]
+
+
+REQUIRED_ATTRIBUTES = ("name", "description", "pretraining", "settings_section", "settings_defaults",
+                       "default_lr", "tunable")
+REQUIRED_METHODS = ("pretrain", "adapt", "adapt_many")
+
+
+def interface_problem(obj) -> str | None:
+    """Why `obj` is not a usable method, or None if it is."""
+    for attribute in REQUIRED_ATTRIBUTES:
+        if not hasattr(obj, attribute):
+            return f"missing attribute {attribute!r}"
+    for name in REQUIRED_METHODS:
+        if not callable(getattr(obj, name, None)):
+            return f"missing method {name}()"
+    lo, hi = obj.tunable
+    if not (0 < lo < hi):
+        return f"tunable range {obj.tunable!r} is not 0 < low < high"
+    if not isinstance(obj.settings_defaults, dict):
+        return "settings_defaults is not a dict"
+    return None

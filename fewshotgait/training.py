@@ -1,0 +1,162 @@
+"""The training procedures the built-in methods are made of: supervised pre-training, MAML
+meta-training, random initialisation, and SGD fine-tuning into Predictors.
+
+Methods stay a few lines each by composing these; a plugin may use them too.
+"""
+from __future__ import annotations
+
+from collections.abc import Collection
+
+import numpy as np
+import torch
+
+from . import engine, model
+from .method import Calibration, Predictor, Pretrained, PretrainContext
+from .model import Labels, LossWeights
+from .windows import Task, WindowedData, sample_support_query
+
+SUPERVISED_DEFAULTS = {
+    "lr": 1e-3,  # Adam
+    "batch_size": 200,  # the paper's
+    "max_epochs": 30,
+    # An epoch is this many random training windows: neighbouring windows share 99% of their
+    # frames, so a full pass over ~3 M windows mostly repeats itself.
+    "samples_per_epoch": 100_000,
+    # Convergence rule: stop when the validation loss has not improved by min_delta for
+    # `patience` epochs; keep the best epoch's parameters.
+    "patience": 3,
+    "min_delta": 1e-3,
+    # Validation windows: the last share of every training trial (its own frames), training
+    # subjects only.
+    "validation_share": 0.15,
+    "validation_windows": 5000,
+    "bn_stat_windows": 20_000,  # windows for the deployment BatchNorm statistics
+}
+
+MAML_DEFAULTS = {
+    "meta_epochs": 200,  # each iterates over all training tasks
+    "meta_batch": 32,  # tasks per meta-update
+    "n_support": 80,
+    "n_query": 120,
+    "inner_lr": 0.01,  # alpha
+    "inner_steps": 1,
+    "meta_lr": 1e-3,  # beta (Adam)
+    "batched": False,  # vmap over the meta-batch; no faster on CPU (ENGINE_NOTES.md)
+    "bn_stat_windows": 20_000,
+}
+
+
+def windows_and_labels(data: WindowedData, ends) -> tuple[torch.Tensor, Labels]:
+    return data.inputs(ends), Labels(*data.labels(ends))
+
+
+def population_stats(params, buffers, data: WindowedData, tasks: list[Task], count: int,
+                     rng: np.random.Generator) -> dict:
+    """Buffers with BatchNorm statistics over `count` random training windows (the deployment
+    statistics of a pre-trained model: they exist before any new subject is seen)."""
+    ends = np.concatenate([t.window_ends(data.window) for t in tasks])
+    ends = rng.choice(ends, size=min(count, len(ends)), replace=False)
+    chunks = (data.inputs(ends[i:i + 4096]) for i in range(0, len(ends), 4096))
+    mean, var = model.population_bn_stats(params, buffers, chunks)
+    return {**buffers, "bn_mean": mean, "bn_var": var}
+
+
+def supervised_pretrain(ctx: PretrainContext, weights: LossWeights = LossWeights()) -> Pretrained:
+    """Adam on all training windows (batch 200) until the validation loss plateaus."""
+    s, data, rng = ctx.settings, ctx.data, ctx.rng()
+    train_ends, val_ends = [], []
+    for task in ctx.tasks:
+        ends = task.window_ends(data.window)
+        cut = int(len(ends) * (1 - s["validation_share"]))
+        train_ends.append(ends[:max(cut - data.window, 1)])  # a k-frame gap keeps the sets frame-disjoint
+        val_ends.append(ends[cut:])
+    train_ends = np.concatenate(train_ends)
+    val_ends = np.concatenate(val_ends)
+    val_ends = rng.choice(val_ends, size=min(s["validation_windows"], len(val_ends)), replace=False)
+    x_val, y_val = windows_and_labels(data, val_ends)
+
+    params = {k: v.requires_grad_(True) for k, v in model.init_params(ctx.model, ctx.generator()).items()}
+    optimizer = torch.optim.Adam(params.values(), lr=s["lr"])
+    best, best_loss, stale, history = None, float("inf"), 0, []
+    batches = max(1, s["samples_per_epoch"] // s["batch_size"])
+    for epoch in range(s["max_epochs"]):
+        for b in range(batches):
+            x, y = windows_and_labels(data, rng.choice(train_ends, size=s["batch_size"]))
+            optimizer.zero_grad(set_to_none=True)
+            model.loss(params, ctx.buffers, x, y, weights, "batch").backward()
+            optimizer.step()
+            ctx.progress("supervised", epoch * batches + b + 1, s["max_epochs"] * batches)
+        with torch.no_grad():
+            # Validation normalises with the training windows' statistics, as deployment will.
+            buffers = population_stats(params, ctx.buffers, data, ctx.tasks, s["bn_stat_windows"], rng)
+            val_loss = float(model.loss(params, buffers, x_val, y_val, weights, "running"))
+        history.append(val_loss)
+        if val_loss < best_loss - s["min_delta"]:
+            best, best_loss, stale = {k: v.detach().clone() for k, v in params.items()}, val_loss, 0
+        else:
+            stale += 1
+            if stale >= s["patience"]:
+                break
+    buffers = population_stats(best, ctx.buffers, data, ctx.tasks, s["bn_stat_windows"], rng)
+    return Pretrained(best, buffers, {"epochs": len(history), "validation_loss": history,
+                                      "best_validation_loss": best_loss})
+
+
+def meta_pretrain(ctx: PretrainContext, first_order: bool, weights: LossWeights = LossWeights()) -> Pretrained:
+    """MAML (or first-order MAML) meta-training: every meta-epoch visits every training task once."""
+    s, data, rng = ctx.settings, ctx.data, ctx.rng()
+    cfg = engine.MetaConfig(inner_lr=s["inner_lr"], inner_steps=s["inner_steps"], first_order=first_order,
+                            batched=s["batched"])
+    learner = engine.MetaLearner(model.init_params(ctx.model, ctx.generator()), ctx.buffers, cfg,
+                                 meta_lr=s["meta_lr"], weights=weights)
+    history = []
+    batches_per_epoch = -(-len(ctx.tasks) // s["meta_batch"])
+    for epoch in range(s["meta_epochs"]):
+        order = rng.permutation(len(ctx.tasks))
+        losses = []
+        for b in range(batches_per_epoch):
+            chosen = [ctx.tasks[i] for i in order[b * s["meta_batch"]:(b + 1) * s["meta_batch"]]]
+            losses.append(learner.step(task_batch(data, chosen, s["n_support"], s["n_query"], rng)) / len(chosen))
+            ctx.progress("meta-epoch", epoch * batches_per_epoch + b + 1, s["meta_epochs"] * batches_per_epoch)
+        history.append(float(np.mean(losses)))
+    params = learner.state()
+    buffers = population_stats(params, ctx.buffers, data, ctx.tasks, s["bn_stat_windows"], rng)
+    return Pretrained(params, buffers, {"meta_epochs": s["meta_epochs"], "query_loss": history})
+
+
+def task_batch(data: WindowedData, tasks: list[Task], n_support: int, n_query: int,
+               rng: np.random.Generator) -> engine.TaskBatch:
+    support, query = zip(*(sample_support_query(t, data.window, n_support, n_query, rng) for t in tasks))
+    support, query = np.stack(support), np.stack(query)
+    xs, ys = windows_and_labels(data, support.reshape(-1))
+    xq, yq = windows_and_labels(data, query.reshape(-1))
+    b = len(tasks)
+    return engine.TaskBatch(xs.reshape(b, n_support, *xs.shape[1:]), Labels(*(t.reshape(b, n_support) for t in ys)),
+                            xq.reshape(b, n_query, *xq.shape[1:]), Labels(*(t.reshape(b, n_query) for t in yq)))
+
+
+def random_init(ctx: PretrainContext) -> Pretrained:
+    """No pre-training: a seeded random initialisation (input scaling still from training data)."""
+    return Pretrained(model.init_params(ctx.model, ctx.generator()), dict(ctx.buffers), {})
+
+
+def finetune(pretrained: Pretrained, calibration: Calibration, steps: int, lr: float, *,
+             bn: str = "running", trainable: Collection[str] | None = None,
+             weights: LossWeights = LossWeights()) -> list[Predictor]:
+    """Full-batch SGD on the calibration set; a Predictor after each of 0..steps steps.
+
+    bn="running": BatchNorm uses the pre-training statistics throughout (fine-tuning and
+    deployment). bn="calibration": it uses the calibration set's statistics, recomputed for the
+    parameters of each step (fine-tuning on the full calibration batch is exactly that, and the
+    predictor keeps them fixed): what a MAML inner step and a from-scratch model see. Never the
+    evaluation windows' own statistics.
+    """
+    if bn not in ("running", "calibration"):
+        raise ValueError(f"bn must be 'running' or 'calibration', got {bn!r}")
+    trajectory = engine.finetune_trajectory(
+        pretrained.params, pretrained.buffers, calibration.x, calibration.y, lr, steps, weights=weights,
+        bn_stats="running" if bn == "running" else "batch", trainable=trainable)
+    if bn == "running":
+        return [Predictor(p, pretrained.buffers, "running") for p in trajectory]
+    return [Predictor(p, pretrained.buffers, model.bn_batch_stats(p, pretrained.buffers, calibration.x))
+            for p in trajectory]

@@ -1,0 +1,14 @@
+"""First-order MAML: the meta-gradient drops the Hessian term; adaptation as MAML."""
+from fewshotgait.training import MAML_DEFAULTS
+
+from .maml import MAML
+
+
+class FOMAML(MAML):
+    name = "fomaml"
+    description = "First-order MAML (no second derivatives), then SGD fine-tuning"
+    default_lr = 3e-4
+    pretraining = "fomaml"
+    settings_section = "fomaml"
+    settings_defaults = MAML_DEFAULTS
+    first_order = True

@@ -1,0 +1,43 @@
+"""DE, TL and SFT: one supervised pre-trained model (shared), three ways to adapt it."""
+from fewshotgait.method import Method
+from fewshotgait.model import FEATURE_EXTRACTOR_FROZEN
+from fewshotgait.training import SUPERVISED_DEFAULTS, finetune, supervised_pretrain
+
+
+class Supervised(Method):
+    """Supervised pre-training on the training subjects (Adam, batch 200, to a validation plateau)."""
+
+    pretraining = "supervised"
+    settings_section = "supervised"
+    settings_defaults = SUPERVISED_DEFAULTS
+
+    def pretrain(self, context):
+        return supervised_pretrain(context)
+
+
+class DirectEvaluation(Supervised):
+    name = "de"
+    description = "Direct evaluation of the supervised model (no fine-tuning)"
+    default_lr = None  # never fine-tunes
+
+    def adapt(self, pretrained, calibration, steps, lr, seed):
+        return finetune(pretrained, calibration, 0, 0.0) * (steps + 1)
+
+
+class TransferLearning(Supervised):
+    name = "tl"
+    description = "Supervised model fine-tuned with the convolution and BatchNorm frozen"
+    default_lr = 8e-4
+
+    def adapt(self, pretrained, calibration, steps, lr, seed):
+        trainable = [k for k in pretrained.params if k not in FEATURE_EXTRACTOR_FROZEN]
+        return finetune(pretrained, calibration, steps, lr, bn="running", trainable=trainable)
+
+
+class StandardFineTuning(Supervised):
+    name = "sft"
+    description = "Supervised model fine-tuned on all layers"
+    default_lr = 1e-6
+
+    def adapt(self, pretrained, calibration, steps, lr, seed):
+        return finetune(pretrained, calibration, steps, lr, bn="running")
