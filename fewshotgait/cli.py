@@ -130,6 +130,78 @@ def show(data_dir: str | None, subject: str, trial: str, out_png: str, seed: int
     stdout.print(f"wrote {out_png}")
 
 
+# ------------------------------------------------------------------------------------ run, report
+@main.command()
+@click.option("--suite", default="quick", show_default=True, help="A suite name (see `fewshotgait suites`) or a .toml path.")
+@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",
+              help="Override a suite key, e.g. --set maml.meta_epochs=50 --set grid.steps=[0,1,2]. Repeatable.")
+@click.option("--data", "data_dir", type=click.Path(file_okay=False), default=None,
+              help="Run on a recordings directory instead of the suite's data.")
+@click.option("--seed", type=int, default=None, help="The suite seed (run.seed).")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None,
+              help="Run folder (default results/<suite>-<UTC time>); re-running on it resumes.")
+@click.option("--force", is_flag=True, help="Reuse --out even if it holds a run with another configuration.")
+def run(suite, overrides, data_dir, seed, out_dir, force) -> None:
+    """Run a suite: pre-train, adapt and score every fold x method x repeat; print the tables."""
+    from pathlib import Path
+
+    from .registry import discover
+    from .reporting import print_result_tables
+    from .run import default_out, report, resolve_run, run_suite, write_outputs
+
+    registry = discover()
+    config = resolve_run(suite, list(overrides), data_dir, seed, registry)
+    out = Path(out_dir) if out_dir else default_out(config)
+    folder = run_suite(config, registry, out, force=force)
+    built = report(folder)
+    write_outputs(folder, built)
+    print_result_tables(stdout, built, config["run"]["protocol"])
+    stdout.print(f"results in {out}")
+
+
+@main.command("report")
+@click.argument("run_dir", type=click.Path(file_okay=False))
+@click.option("--format", "fmt", type=click.Choice(["rich", "markdown", "latex", "csv", "json"]), default="rich",
+              show_default=True)
+@click.option("--no-files", is_flag=True, help="Only print; do not rewrite the run folder's tables and figures.")
+def report_command(run_dir: str, fmt: str, no_files: bool) -> None:
+    """Rebuild every table and figure of a run from its records.jsonl."""
+    from .reporting import export_table, print_result_tables
+    from .results import RunFolder
+    from .run import as_json, report, write_outputs
+
+    folder = RunFolder(run_dir)
+    built = report(folder)
+    if not no_files:
+        write_outputs(folder, built)
+    if fmt == "rich":
+        print_result_tables(stdout, built, folder.read_manifest()["config"]["run"]["protocol"])
+    elif fmt == "json":
+        click.echo(json.dumps(as_json(built), indent=2))
+    else:
+        for table in built["tables"].values():
+            click.echo(export_table(table, fmt))
+
+
+@main.command("suites")
+def list_suites_command() -> None:
+    """List the declared suites."""
+    from rich.table import Table
+
+    from .config import list_suites, tomllib
+
+    table = Table(title="Suites")
+    table.add_column("name")
+    table.add_column("description")
+    for name, path in list_suites().items():
+        try:
+            description = tomllib.loads(path.read_text()).get("suite", {}).get("description", "")
+        except tomllib.TOMLDecodeError as exc:
+            description = f"[red]broken[/red]: {exc}"
+        table.add_row(name, description)
+    stdout.print(table)
+
+
 # ------------------------------------------------------------------------------------------ methods
 @main.command("methods")
 @click.option("--json", "as_json", is_flag=True, help="Print the list as JSON.")

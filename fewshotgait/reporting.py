@@ -43,3 +43,128 @@ def print_methods(console: Console, entries: dict) -> None:
             table.add_row(entry.name, entry.package, entry.version, "none" if lr is None else f"{lr:g}",
                           entry.description)
     console.print(table)
+
+
+# ------------------------------------------------------------------------------- result tables
+def fmt_interval(cell: dict | None, metric: str) -> str:
+    if not cell or cell.get("mean") is None:
+        return "-"
+    digits = 2 if metric == "incline_rmse" else 3
+    return f"{cell['mean']:.{digits}f} ± {cell['half_width']:.{digits}f}"
+
+
+def fmt_column(value) -> str:
+    return f"{value:g}" if isinstance(value, (int, float)) else str(value)
+
+
+def table_rows(table, decorate):
+    """Rows (metric title, method, cells...) with `decorate(text, rank)` applied to best/second."""
+    from .metrics import METRIC_TITLES
+
+    rows = []
+    for metric, by_method in table.cells.items():
+        ranks = {c: table.ranks(metric, c) for c in table.columns}
+        for i, method in enumerate(table.methods):
+            cells = [decorate(fmt_interval(by_method[method].get(c), metric), ranks[c].get(method))
+                     for c in table.columns]
+            rows.append([METRIC_TITLES[metric] if i == 0 else "", method, *cells])
+    return rows
+
+
+def print_result_tables(console: Console, built: dict, protocol: str) -> None:
+    from rich import box
+
+    for table in built["tables"].values():
+        rich_table = Table(title=f"{table.title} — protocol '{protocol}' — mean ± 95% CI", box=box.SIMPLE_HEAVY,
+                           caption="bold: best, underlined: second" + (
+                               "; " + " ".join(table.notes) if table.notes else ""))
+        rich_table.add_column("metric")
+        rich_table.add_column("method")
+        for c in table.columns:
+            rich_table.add_column(fmt_column(c), justify="right")
+        deco = {1: "[bold]{}[/bold]", 2: "[underline]{}[/underline]"}
+        metric_count = len(table.cells)
+        for index, row in enumerate(table_rows(table, lambda t, r: deco[r].format(t) if r in deco else t)):
+            rich_table.add_row(*row, end_section=(index + 1) % len(table.methods) == 0 and index + 1 < metric_count * len(table.methods))
+        console.print(rich_table)
+    print_confusion(console, built)
+    print_summary(console, built)
+
+
+def print_confusion(console: Console, built: dict) -> None:
+    point = built["confusion_point"]
+    for method, matrix in built["confusion"].items():
+        t = Table(title=f"Gait-phase confusion, {method} ({point['calibration_seconds']:g} s, {point['steps']} steps):"
+                        " row-normalised %, counts summed over folds")
+        t.add_column("true \\ predicted")
+        for p in PHASES:
+            t.add_column(p, justify="right")
+        for phase, row in zip(PHASES, matrix):
+            total = sum(row) or 1
+            t.add_row(phase, *(f"{100 * v / total:.1f}" for v in row))
+        console.print(t)
+
+
+def print_summary(console: Console, built: dict) -> None:
+    from .metrics import METRIC_TITLES
+
+    summary = built["summary"]
+    if not summary:
+        return
+    t = Table(title=f"Summary at {summary['calibration_seconds']:g} s, {summary['steps']} steps: across subjects,"
+                    " Wilcoxon signed-rank p against the best")
+    t.add_column("method")
+    for metric in summary["metrics"]:
+        t.add_column(METRIC_TITLES[metric], justify="right")
+        t.add_column("p", justify="right")
+    methods = list(next(iter(summary["metrics"].values()))["methods"])
+    for method in methods:
+        row = [method]
+        for metric, block in summary["metrics"].items():
+            cell = block["methods"][method]
+            row.append(fmt_interval(cell, metric) + (" (best)" if block["best"] == method else ""))
+            p = cell["wilcoxon_p_vs_best"]
+            row.append("" if p is None else f"{p:.3f}")
+        t.add_row(*row)
+    console.print(t)
+
+
+def export_table(table, fmt: str) -> str:
+    """A table as markdown, csv or LaTeX text (best bold, second underlined)."""
+    headers = ["metric", "method", *map(fmt_column, table.columns)]
+    if fmt == "markdown":
+        from tabulate import tabulate
+
+        rows = table_rows(table, lambda t, r: {1: f"**{t}**", 2: f"<u>{t}</u>"}.get(r, t))
+        return f"### {table.title}\n\n" + tabulate(rows, headers, tablefmt="github") + "\n"
+    if fmt == "csv":
+        import csv
+        import io
+
+        from .metrics import METRIC_TITLES
+
+        out = io.StringIO()
+        writer = csv.writer(out)
+        writer.writerow(["metric", "method", "column", "mean", "half_width", "lo", "hi", "n", "rank"])
+        for metric, by_method in table.cells.items():
+            for method in table.methods:
+                for c in table.columns:
+                    cell = by_method[method].get(c)
+                    if cell:
+                        writer.writerow([metric, method, fmt_column(c), cell["mean"], cell["half_width"], cell["lo"],
+                                         cell["hi"], cell["n"], table.ranks(metric, c).get(method, "")])
+        return out.getvalue()
+    if fmt == "latex":
+        def latex(text, rank):
+            text = text.replace("±", r"$\pm$")
+            return {1: rf"\textbf{{{text}}}", 2: rf"\underline{{{text}}}"}.get(rank, text)
+
+        lines = [rf"% {table.title}", r"\begin{tabular}{ll" + "r" * len(table.columns) + "}", r"\toprule",
+                 " & ".join(h.replace("_", r"\_") for h in headers) + r" \\", r"\midrule"]
+        for i, row in enumerate(table_rows(table, latex)):
+            if i and i % len(table.methods) == 0:
+                lines.append(r"\midrule")
+            lines.append(" & ".join(row) + r" \\")
+        lines += [r"\bottomrule", r"\end{tabular}"]
+        return "\n".join(lines) + "\n"
+    raise ValueError(fmt)

@@ -1,0 +1,194 @@
+"""Suites: declarative TOML files, resolved as defaults < suite file < --set overrides.
+
+Every key a suite may set exists in the defaults (built from the core's settings and each
+discovered method's settings block), so an unknown key or a value of the wrong type is refused
+with a message naming it, whatever its source.
+"""
+from __future__ import annotations
+
+import copy
+import dataclasses
+import sys
+from pathlib import Path
+
+from .errors import ConfigError
+from .model import ModelConfig
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+SUITES_DIR = Path(__file__).resolve().parent.parent / "suites"
+PROTOCOLS = ("task", "subject")
+ALL_METHODS = ["maml", "fomaml", "ri", "de", "tl", "sft"]
+
+
+def core_defaults() -> dict:
+    from .simulator import SimulatorConfig
+
+    simulator = {f.name: f.default for f in dataclasses.fields(SimulatorConfig)}
+    model = {f.name: f.default for f in dataclasses.fields(ModelConfig) if f.name not in ("channels", "window")}
+    return {
+        "suite": {"name": "", "description": ""},
+        "data": {"source": "simulator", "window": 100, "seed": 0, "simulator": simulator},
+        "run": {
+            "methods": list(ALL_METHODS),
+            "folds": "all",  # or a list of held-out subjects
+            "protocol": "task",
+            "repeats": 2,
+            "seed": 0,
+            "eval_stride": 1,  # score every s-th evaluation window
+            "min_evaluation_seconds": 1.0,  # a trial must keep this much to evaluate on
+            "calibration_offset": "random",  # or "start": the first seconds of every trial
+        },
+        "grid": {"calibration_seconds": [3.5], "steps": [0, 1, 2, 3, 4]},
+        "report": {"s1_steps": 4, "s2_calibration_seconds": 3.5, "s3_calibration_seconds": 3.5, "s3_steps": 4,
+                   "confusion_steps": 2},
+        "model": model,
+        "loss": {"gait": 0.6, "incline": 0.2, "mode": 0.2},
+    }
+
+
+def defaults(registry: dict) -> dict:
+    """Core defaults plus each usable method's settings block and fine-tuning lr."""
+    resolved = core_defaults()
+    for name, entry in registry.items():
+        method = entry.method
+        if method is None:
+            continue
+        if method.settings_section:
+            section = resolved.setdefault(method.settings_section, {})
+            for key, value in method.settings_defaults.items():
+                section.setdefault(key, value)
+        if method.fine_tunes:
+            resolved.setdefault(name, {})["lr"] = float(method.default_lr)
+    return resolved
+
+
+def list_suites(directory: Path = SUITES_DIR) -> dict[str, Path]:
+    return {p.stem: p for p in sorted(directory.glob("*.toml"))}
+
+
+def read_suite(name_or_path: str, directory: Path = SUITES_DIR) -> tuple[dict, Path]:
+    path = Path(name_or_path)
+    if not (path.suffix == ".toml" and path.is_file()):
+        suites = list_suites(directory)
+        if name_or_path not in suites:
+            raise ConfigError(f"unknown suite {name_or_path!r} (available: {', '.join(suites)}; or a path to a .toml file)")
+        path = suites[name_or_path]
+    try:
+        return tomllib.loads(path.read_text(encoding="utf-8")), path
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML ({exc})") from None
+
+
+def parse_assignment(text: str) -> tuple[list[str], object]:
+    """'maml.meta_epochs=50' -> (['maml', 'meta_epochs'], 50); values are TOML, bare words are strings."""
+    key, sep, raw = text.partition("=")
+    if not sep or not key.strip():
+        raise ConfigError(f"--set {text!r}: expected KEY=VALUE, e.g. maml.meta_epochs=50")
+    try:
+        value = tomllib.loads(f"v = {raw.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw.strip()
+    return key.strip().split("."), value
+
+
+def _check_type(where: str, default, value):
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where}: expected true or false, got {value!r}")
+        return value
+    if isinstance(default, float):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{where}: expected a number, got {value!r}")
+        return float(value)
+    if isinstance(default, int):
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{where}: expected an integer, got {value!r}")
+        return value
+    if isinstance(default, tuple):  # dataclass fields: TOML gives lists
+        return tuple(_check_type(where, list(default), value))
+    if isinstance(default, list):
+        if not isinstance(value, list):
+            raise ConfigError(f"{where}: expected a list, got {value!r}")
+        if default:
+            return [_check_type(f"{where}[{i}]", default[0], v) for i, v in enumerate(value)]
+        return value
+    if isinstance(default, str):
+        if where == "run.folds" and isinstance(value, list) and all(isinstance(v, str) for v in value):
+            return value
+        if not isinstance(value, str):
+            raise ConfigError(f"{where}: expected a string, got {value!r}")
+        return value
+    if default is None:
+        return value
+    raise ConfigError(f"{where}: unsupported value {value!r}")
+
+
+def merge(base: dict, layer: dict, source: str, prefix: str = "") -> dict:
+    """base updated with layer; every key of layer must exist in base with a compatible type."""
+    out = copy.deepcopy(base)
+    for key, value in layer.items():
+        where = f"{prefix}{key}"
+        if key not in out:
+            known = ", ".join(sorted(out))
+            raise ConfigError(f"{source}: unknown key {where!r} (known here: {known})")
+        if isinstance(out[key], dict):
+            if not isinstance(value, dict):
+                raise ConfigError(f"{source}: {where!r} is a table of settings, got {value!r}")
+            out[key] = merge(out[key], value, source, f"{where}.")
+        else:
+            try:
+                out[key] = _check_type(where, out[key], value)
+            except ConfigError as exc:
+                raise ConfigError(f"{source}: {exc}") from None
+    return out
+
+
+def nest(path: list[str], value) -> dict:
+    layer: dict = value
+    for part in reversed(path):
+        layer = {part: layer}
+    return layer
+
+
+def resolve(suite: dict, overrides: list[str], registry: dict, source: str = "suite") -> dict:
+    """The fully resolved configuration: defaults < suite < --set, then checked."""
+    config = merge(defaults(registry), suite, source)
+    for text in overrides:
+        path, value = parse_assignment(text)
+        config = merge(config, nest(path, value), f"--set {text}")
+    validate(config, registry)
+    return config
+
+
+def validate(config: dict, registry: dict) -> None:
+    run, grid = config["run"], config["grid"]
+    if run["protocol"] not in PROTOCOLS:
+        raise ConfigError(f"run.protocol: expected one of {', '.join(PROTOCOLS)}, got {run['protocol']!r}")
+    if run["calibration_offset"] not in ("random", "start"):
+        raise ConfigError(f"run.calibration_offset: expected 'random' or 'start', got {run['calibration_offset']!r}")
+    if run["repeats"] < 1:
+        raise ConfigError(f"run.repeats: must be at least 1, got {run['repeats']}")
+    if run["eval_stride"] < 1:
+        raise ConfigError(f"run.eval_stride: must be at least 1, got {run['eval_stride']}")
+    if not run["methods"]:
+        raise ConfigError("run.methods: no method to run")
+    for name in run["methods"]:
+        from .registry import get_method
+
+        get_method(name, registry)
+    if len(set(run["methods"])) != len(run["methods"]):
+        raise ConfigError(f"run.methods: a method is listed twice: {run['methods']}")
+    if not grid["steps"] or any(s < 0 for s in grid["steps"]):
+        raise ConfigError(f"grid.steps: need one or more step counts >= 0, got {grid['steps']}")
+    if not grid["calibration_seconds"] or any(c <= 0 for c in grid["calibration_seconds"]):
+        raise ConfigError(f"grid.calibration_seconds: need one or more lengths > 0, got {grid['calibration_seconds']}")
+    if config["data"]["window"] < 2:
+        raise ConfigError(f"data.window: must be at least 2 frames, got {config['data']['window']}")
+    for name in run["methods"]:
+        section = config.get(name, {})
+        if "lr" in section and not section["lr"] > 0:
+            raise ConfigError(f"{name}.lr: must be > 0, got {section['lr']}")

@@ -1,0 +1,239 @@
+"""The harness: folds x methods x repeats, each cell adapted and scored, records appended.
+
+Data flows one way: dataset -> windows and tasks -> folds -> methods (pre-train once per fold and
+pre-training key, adapt per calibration set) -> records. Every random draw comes from a seed
+derived from the suite seed and the names of what it is for, so that
+
+- calibration segments depend on (seed, subject, trial, repeat) only: every method sees the same;
+- pre-training depends on (seed, held-out subject, pre-training key): DE, TL and SFT share it;
+- adaptation depends on (seed, held-out subject, method, repeat): adding a method changes nothing
+  else.
+"""
+from __future__ import annotations
+
+import hashlib
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from . import model
+from .errors import ConfigError
+from .method import Calibration, Pretrained, PretrainContext
+from .metrics import point_metrics
+from .model import Labels, ModelConfig
+from .progress import Progress
+from .results import SCHEMA_VERSION, RunFolder, git_state, machine, stable_hash
+from .schema import Dataset
+from .windows import Fold, Task, WindowedData, calibration_split, leave_one_subject_out
+
+ADAPT_BATCH = 8  # calibration sets adapted together (bounds the parameter copies held at once)
+
+
+def derive_seed(*parts) -> int:
+    digest = hashlib.sha256("\x1f".join(map(str, parts)).encode()).digest()
+    return int.from_bytes(digest[:8], "little") >> 1
+
+
+def data_fingerprint(dataset: Dataset) -> str:
+    h = hashlib.sha256(f"{dataset.name}|{dataset.fs_hz}|{dataset.channels}".encode())
+    for t in dataset.trials:
+        h.update(f"{t.subject}|{t.trial}|{t.frames}".encode())
+        for array in (t.signals, t.mode, t.phase, t.incline_deg):
+            h.update(np.ascontiguousarray(array).tobytes())
+    return h.hexdigest()[:16]
+
+
+@dataclass
+class Point:
+    """One trial's calibration and evaluation windows at one calibration length and repeat."""
+
+    task: Task
+    calibration_seconds: float
+    calibration: np.ndarray
+    evaluation: np.ndarray
+
+
+@dataclass
+class Plan:
+    folds: list[Fold]
+    excluded: list[dict] = field(default_factory=list)  # trials too short for a calibration length
+
+
+def first_label(task: Task, window: int, calibration_frames: int, min_eval_frames: int, u: float,
+                mode: str) -> int | None:
+    """Where a calibration segment starts; None when the trial cannot serve this length.
+
+    The segment is placed so that at least `min_eval_frames` evaluation windows follow it.
+    """
+    lo = task.start + window - 1
+    hi = task.stop - calibration_frames - window + 1 - min_eval_frames
+    if hi < lo:
+        return None
+    return lo if mode == "start" else lo + int(u * (hi - lo + 1))
+
+
+class Harness:
+    def __init__(self, config: dict, registry: dict, dataset: Dataset, folder: RunFolder,
+                 progress: Progress | None = None):
+        self.config = config
+        self.registry = registry
+        self.dataset = dataset
+        self.folder = folder
+        self.progress = progress or Progress(enabled=False)
+        run = config["run"]
+        self.window = config["data"]["window"]
+        self.data = WindowedData(dataset, self.window)
+        self.seed = run["seed"]
+        self.model_config = ModelConfig(channels=len(dataset.channels), window=self.window, **config["model"])
+        self.weights = model.LossWeights(**config["loss"])
+        held_out = None if run["folds"] == "all" else list(run["folds"])
+        self.folds = leave_one_subject_out(dataset.subjects, held_out)
+        self.fingerprint = data_fingerprint(dataset)
+        self._pretrained: dict[str, Pretrained] = {}
+
+    # ---------------------------------------------------------------------------------- planning
+    def points(self, fold: Fold, repeat: int) -> tuple[list[Point], list[dict]]:
+        run, fs = self.config["run"], self.dataset.fs_hz
+        min_eval = max(1, round(run["min_evaluation_seconds"] * fs))
+        points, excluded = [], []
+        for task in self.data.tasks_of([fold.held_out]):
+            u = np.random.default_rng(derive_seed(self.seed, "calibration", task.subject, task.trial, repeat)).random()
+            for seconds in sorted(self.config["grid"]["calibration_seconds"]):
+                frames = round(seconds * fs)
+                start = first_label(task, self.window, frames, min_eval, u, run["calibration_offset"])
+                if start is None:
+                    excluded.append({"subject": task.subject, "trial": task.trial, "calibration_seconds": seconds,
+                                     "frames": task.frames})
+                    continue
+                calibration, evaluation = calibration_split(task, self.window, frames, start, min_eval)
+                points.append(Point(task, seconds, calibration, evaluation[::run["eval_stride"]]))
+        return points, excluded
+
+    def plan(self) -> Plan:
+        """Check what every fold can evaluate before any work starts."""
+        plan = Plan(self.folds)
+        for fold in self.folds:
+            points, excluded = self.points(fold, 0)
+            plan.excluded.extend(excluded)
+            lengths = {p.calibration_seconds for p in points}
+            missing = sorted(set(self.config["grid"]["calibration_seconds"]) - lengths)
+            if missing:
+                raise ConfigError(f"subject {fold.held_out}: no trial is long enough for {missing[0]} s of calibration"
+                                  f" plus {self.config['run']['min_evaluation_seconds']} s of evaluation"
+                                  f" (window {self.window} frames)")
+        return plan
+
+    # ------------------------------------------------------------------------------- pre-training
+    def pretrain_key(self, method, fold: Fold) -> tuple[str, int]:
+        seed = derive_seed(self.seed, fold.held_out, method.pretraining)
+        key = stable_hash({"pretraining": method.pretraining, "settings": self.config.get(method.settings_section, {}),
+                           "model": self.config["model"], "loss": self.config["loss"], "window": self.window,
+                           "train": fold.train_subjects, "data": self.fingerprint, "seed": seed,
+                           "schema": SCHEMA_VERSION})
+        return f"{method.pretraining}-{fold.held_out}-{key}", seed
+
+    def pretrained(self, method, fold: Fold) -> Pretrained:
+        key, seed = self.pretrain_key(method, fold)
+        if key in self._pretrained:
+            return self._pretrained[key]
+        artifact = self.folder.load_artifact(key)
+        if artifact is None:
+            tasks = self.data.tasks_of(fold.train_subjects)
+            mean, std = self.data.channel_stats(tasks)
+            buffers = {**model.init_buffers(self.model_config), "input_mean": mean, "input_std": std}
+            context = PretrainContext(self.data, tasks, self.model_config, buffers,
+                                      dict(self.config.get(method.settings_section, {})), seed,
+                                      self.progress.callback(f"{fold.held_out} {method.pretraining}"))
+            started = time.perf_counter()
+            artifact = method.pretrain(context)
+            artifact.info["pretrain_seconds"] = time.perf_counter() - started
+            self.folder.save_artifact(key, artifact)
+            artifact.info["cached"] = False
+        else:
+            artifact.info["cached"] = True
+        self._pretrained[key] = artifact
+        return artifact
+
+    # ---------------------------------------------------------------------------------- the cells
+    def cell_id(self, fold: Fold, method_name: str, repeat: int) -> str:
+        return f"{fold.held_out}/{method_name}/{repeat}"
+
+    def lr_of(self, method_name: str, method) -> float:
+        return float(self.config[method_name]["lr"]) if method.fine_tunes else 0.0
+
+    def run(self) -> None:
+        done = self.folder.completed_cells()
+        methods = self.config["run"]["methods"]
+        repeats = self.config["run"]["repeats"]
+        todo = [(f, m, r) for f in self.folds for m in methods for r in range(repeats)
+                if self.cell_id(f, m, r) not in done]
+        self.progress.start_cells(len(todo), total=len(self.folds) * len(methods) * repeats)
+        for fold, name, repeat in todo:
+            method = self.registry[name].method
+            self.progress.cell(f"{fold.held_out} {name} repeat {repeat}")
+            pretrained = self.pretrained(method, fold)
+            records = self.evaluate_cell(method, name, pretrained, fold, repeat)
+            self.folder.append_cell(self.cell_id(fold, name, repeat), records)
+            self.progress.cell_done()
+
+    def evaluate_cell(self, method, name: str, pretrained: Pretrained, fold: Fold, repeat: int) -> list[dict]:
+        steps = sorted(self.config["grid"]["steps"])
+        points, _ = self.points(fold, repeat)
+        seed = derive_seed(self.seed, fold.held_out, name, repeat)
+        lr = self.lr_of(name, method)
+        protocol = self.config["run"]["protocol"]
+        records = []
+        if protocol == "task":
+            groups = [points[i:i + ADAPT_BATCH] for i in range(0, len(points), ADAPT_BATCH)]
+        else:  # one adaptation per subject and calibration length, on all its trials pooled
+            lengths = sorted({p.calibration_seconds for p in points})
+            groups = [[p for p in points if p.calibration_seconds == s] for s in lengths]
+        for group_index, group in enumerate(groups):
+            if protocol == "task":
+                calibrations = [self.calibration(p.calibration) for p in group]
+            else:
+                calibrations = [self.calibration(np.concatenate([p.calibration for p in group]))]
+            started = time.perf_counter()
+            trajectories = method.adapt_many(pretrained, calibrations, max(steps), lr,
+                                             derive_seed(seed, group_index))
+            per_step = (time.perf_counter() - started) / len(calibrations) / max(1, max(steps))
+            for index, point in enumerate(group):
+                trajectory = trajectories[index if protocol == "task" else 0]
+                x = self.data.inputs(point.evaluation)
+                y = Labels(*self.data.labels(point.evaluation))
+                for step in steps:
+                    metrics = point_metrics(trajectory[step](x), y)
+                    confusion = metrics.pop("confusion")
+                    records.append({
+                        "fold": fold.held_out, "subject": fold.held_out, "method": name, "protocol": protocol,
+                        "calibration_seconds": point.calibration_seconds, "steps": step, "repeat": repeat,
+                        "task": point.task.trial, "mode": point.task.mode, "lr": lr, "status": "ok",
+                        "calibration_windows": int(len(point.calibration)), "metrics": metrics,
+                        "confusion": confusion,
+                        "timing": {"pretrain_s": round(pretrained.info.get("pretrain_seconds", math.nan), 4),
+                                   "pretrain_cached": bool(pretrained.info.get("cached")),
+                                   "finetune_s_per_step": round(per_step, 6)},
+                    })
+        return records
+
+    def calibration(self, ends: np.ndarray) -> Calibration:
+        return Calibration(self.data.inputs(ends), Labels(*self.data.labels(ends)))
+
+    # ---------------------------------------------------------------------------------- manifest
+    def manifest(self, plan: Plan) -> dict:
+        from . import __version__
+
+        methods = {n: {"package": self.registry[n].package, "version": self.registry[n].version,
+                       "target": self.registry[n].target} for n in self.config["run"]["methods"]}
+        return {
+            "schema_version": SCHEMA_VERSION, "fewshotgait_version": __version__,
+            "config": self.config, "config_hash": stable_hash({"config": self.config, "data": self.fingerprint}),
+            "data": {"name": self.dataset.name, "fingerprint": self.fingerprint, "subjects": self.dataset.subjects,
+                     "trials": len(self.dataset.trials), "frames": self.dataset.frames, "fs_hz": self.dataset.fs_hz,
+                     "channels": list(self.dataset.channels)},
+            "folds": [f.held_out for f in self.folds], "excluded": plan.excluded, "methods": methods,
+            "git": git_state(), "machine": machine(), "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        }

@@ -1,0 +1,147 @@
+"""A run folder: manifest.json, records.jsonl, pre-training artifacts, tables and figures.
+
+records.jsonl holds one JSON line per evaluated point. A cell (fold x method x repeat) is
+appended in one write followed by fsync, and every line carries its cell id and the cell's line
+count: a reader keeps only complete cells, so a crash mid-write loses at most the cell being
+written, never corrupts another, and a resumed run redoes exactly the incomplete cells.
+"""
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import os
+import platform
+import subprocess
+from pathlib import Path
+
+import torch
+
+from .atomic import atomic_path, atomic_write_text
+from .errors import FewShotGaitError
+
+SCHEMA_VERSION = 1
+RECORDS = "records.jsonl"
+MANIFEST = "manifest.json"
+
+
+def stable_hash(obj) -> str:
+    return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def git_state() -> dict:
+    root = Path(__file__).resolve().parent.parent
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True,
+                                timeout=5).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
+                               capture_output=True, text=True, timeout=5).stdout.strip() != ""
+    except (OSError, subprocess.SubprocessError):
+        return {"commit": None, "dirty": None}
+    return {"commit": commit or None, "dirty": dirty if commit else None}
+
+
+def machine() -> dict:
+    cpu = platform.processor()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {"platform": platform.platform(), "python": platform.python_version(), "cpu": cpu,
+            "cpu_count": os.cpu_count(), "torch": torch.__version__, "torch_threads": torch.get_num_threads()}
+
+
+class RunFolder:
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+
+    # ------------------------------------------------------------------ creation and the manifest
+    def prepare(self, manifest: dict, force: bool) -> None:
+        """Create the folder, or check that an existing one was made by the same configuration."""
+        existing = self.read_manifest()
+        if existing is not None and existing.get("config_hash") != manifest["config_hash"] and not force:
+            raise FewShotGaitError(
+                f"{self.path}: holds a run with a different configuration (manifest config_hash"
+                f" {existing.get('config_hash')} != {manifest['config_hash']}); use another --out or --force")
+        try:
+            self.path.mkdir(parents=True, exist_ok=True)
+            (self.path / "artifacts").mkdir(exist_ok=True)
+            if existing is not None and existing.get("config_hash") != manifest["config_hash"]:
+                # --force on a different configuration: the old records do not belong to it.
+                (self.path / RECORDS).unlink(missing_ok=True)
+            self.write_manifest(manifest)
+        except OSError as exc:
+            raise FewShotGaitError(f"{self.path}: cannot write the results folder ({exc.strerror})") from None
+
+    def read_manifest(self) -> dict | None:
+        path = self.path / MANIFEST
+        if not path.is_file():
+            return None
+        try:
+            return json.loads(path.read_text(encoding="utf-8"))
+        except json.JSONDecodeError as exc:
+            raise FewShotGaitError(f"{path}: not valid JSON ({exc})") from None
+
+    def write_manifest(self, manifest: dict) -> None:
+        atomic_write_text(self.path / MANIFEST, json.dumps(manifest, indent=2, default=str) + "\n")
+
+    # ------------------------------------------------------------------------------------ records
+    def read_records(self) -> list[dict]:
+        """Records of complete cells only (torn or partial cells are ignored)."""
+        path = self.path / RECORDS
+        if not path.is_file():
+            return []
+        lines: dict[str, list[dict]] = {}
+        with open(path, encoding="utf-8") as handle:
+            for line in handle:
+                if not line.endswith("\n"):
+                    break  # a torn last line
+                try:
+                    record = json.loads(line)
+                except json.JSONDecodeError:
+                    continue
+                lines.setdefault(record["cell"], []).append(record)
+        return [r for cell in lines.values() if len(cell) == cell[0]["cell_records"] for r in cell]
+
+    def completed_cells(self) -> set[str]:
+        return {r["cell"] for r in self.read_records()}
+
+    def compact(self) -> None:
+        """Rewrite records.jsonl with complete cells only, so new cells append after clean lines."""
+        path = self.path / RECORDS
+        if not path.is_file():
+            return
+        records = self.read_records()
+        text = "".join(json.dumps(r, sort_keys=True) + "\n" for r in records)
+        if path.read_text(encoding="utf-8") != text:
+            atomic_write_text(path, text)
+
+    def append_cell(self, cell: str, records: list[dict]) -> None:
+        block = "".join(json.dumps({**r, "cell": cell, "cell_records": len(records)}, sort_keys=True) + "\n"
+                        for r in records)
+        try:
+            with open(self.path / RECORDS, "a", encoding="utf-8") as handle:
+                handle.write(block)
+                handle.flush()
+                os.fsync(handle.fileno())
+        except OSError as exc:
+            raise FewShotGaitError(f"{self.path / RECORDS}: cannot append records ({exc.strerror})") from None
+
+    # ---------------------------------------------------------------------------------- artifacts
+    def artifact_path(self, key: str) -> Path:
+        return self.path / "artifacts" / f"{key}.pt"
+
+    def load_artifact(self, key: str):
+        path = self.artifact_path(key)
+        if not path.is_file():
+            return None
+        return torch.load(path, weights_only=False)
+
+    def save_artifact(self, key: str, obj) -> None:
+        buffer = io.BytesIO()
+        torch.save(obj, buffer)
+        with atomic_path(self.artifact_path(key)) as tmp:
+            tmp.write_bytes(buffer.getvalue())

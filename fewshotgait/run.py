@@ -1,0 +1,99 @@
+"""The jobs behind `fewshotgait run` and `fewshotgait report`: resolve, execute, write outputs."""
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+from .atomic import atomic_write_text
+from .config import read_suite, resolve
+from .datasets import load_data
+from .errors import FewShotGaitError
+from .harness import Harness
+from .progress import Progress
+from .registry import discover
+from .results import RunFolder
+from .tables import build
+
+REPORT_FORMATS = ("rich", "markdown", "latex", "csv", "json")
+
+
+def resolve_run(suite: str, overrides: list[str], data_dir: str | None, seed: int | None, registry: dict) -> dict:
+    suite_config, path = read_suite(suite)
+    extra = list(overrides)
+    if seed is not None:
+        extra.append(f"run.seed={seed}")
+    if data_dir is not None:
+        extra.append(f"data.source={json.dumps(str(Path(data_dir).resolve()))}")
+    config = resolve(suite_config, extra, registry, source=str(path))
+    config["suite"]["name"] = config["suite"]["name"] or path.stem
+    return config
+
+
+def dataset_for(config: dict):
+    data = config["data"]
+    source = None if data["source"] == "simulator" else data["source"]
+    return load_data(source, window=data["window"], simulator_overrides=data["simulator"], seed=data["seed"])
+
+
+def default_out(config: dict) -> Path:
+    return Path("results") / f"{config['suite']['name']}-{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}"
+
+
+def run_suite(config: dict, registry: dict, out: Path, force: bool = False, progress: Progress | None = None) -> RunFolder:
+    dataset = dataset_for(config)
+    folder = RunFolder(out)
+    progress = progress or Progress()
+    harness = Harness(config, registry, dataset, folder, progress)
+    plan = harness.plan()  # refuses an impossible grid before anything is written
+    for item in plan.excluded:
+        progress.log(f"warning: trial {item['subject']}/{item['trial']} ({item['frames']} frames) is too short for"
+                     f" {item['calibration_seconds']:g} s of calibration and is left out of that point")
+    folder.prepare(harness.manifest(plan), force=force)
+    folder.compact()
+    with progress:
+        harness.run()
+    return folder
+
+
+def report(folder: RunFolder) -> dict:
+    """Every table and figure of a run, rebuilt from records.jsonl (and the manifest's report settings)."""
+    manifest = folder.read_manifest()
+    if manifest is None:
+        raise FewShotGaitError(f"{folder.path}: no manifest.json (not a fewshotgait run folder)")
+    records = folder.read_records()
+    if not records:
+        raise FewShotGaitError(f"{folder.path}: no complete records yet")
+    return build(records, manifest["config"]["report"])
+
+
+def write_outputs(folder: RunFolder, built: dict) -> list[Path]:
+    """Tables (markdown, csv, LaTeX), summary JSON and figures into the run folder."""
+    from .plots import plot_confusions, plot_curves
+    from .reporting import export_table
+
+    written = []
+    for key, table in built["tables"].items():
+        for fmt, suffix in (("markdown", "md"), ("csv", "csv"), ("latex", "tex")):
+            path = folder.path / f"table_{key}.{suffix}"
+            atomic_write_text(path, export_table(table, fmt))
+            written.append(path)
+        if key in ("s1", "s2"):
+            label = "calibration seconds" if key == "s1" else "fine-tuning steps"
+            written.append(plot_curves(table, folder.path / f"fig_{key}.png", label))
+    if built["confusion"]:
+        written.append(plot_confusions(built["confusion"], built["confusion_point"], folder.path / "fig_confusion.png"))
+    path = folder.path / "summary.json"
+    atomic_write_text(path, json.dumps(as_json(built), indent=2) + "\n")
+    written.append(path)
+    return written
+
+
+def as_json(built: dict) -> dict:
+    return {"tables": {k: {"title": t.title, "columns": t.columns, "methods": t.methods, "cells": t.cells,
+                           "notes": t.notes} for k, t in built["tables"].items()},
+            "summary": built["summary"], "confusion": built["confusion"],
+            "confusion_point": built["confusion_point"], "failed": len(built["failed"])}
+
+
+__all__ = ["resolve_run", "run_suite", "report", "write_outputs", "discover", "default_out", "REPORT_FORMATS"]

@@ -1,0 +1,167 @@
+"""From records to the paper's tables, as plain data (rendering lives in reporting.py).
+
+Statistics follow PROTOCOL.md: within a subject, average over its tasks and repeats; across
+subjects, a Student-t 95% interval. Per-subject cells use the spread over that subject's tasks
+and repeats. Each table marks the best and second-best method per column (incline RMSE: lower).
+"""
+from __future__ import annotations
+
+from collections import defaultdict
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .metrics import LOWER_IS_BETTER, METRIC_TITLES, METRICS, t_interval, wilcoxon_p
+
+
+@dataclass
+class Table:
+    key: str  # file stem, e.g. "s2"
+    title: str
+    column_title: str
+    columns: list  # x values or subject / mode names
+    methods: list[str]
+    # cells[metric][method][column] = interval dict (mean, half_width, lo, hi, n)
+    cells: dict = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)
+
+    def ranks(self, metric: str, column) -> dict[str, int]:
+        """1 for the best method in this column, 2 for the second (ties share a rank)."""
+        values = {m: self.cells[metric][m].get(column, {}).get("mean") for m in self.methods}
+        finite = sorted({round(v, 12) for v in values.values() if v is not None},
+                        reverse=metric not in LOWER_IS_BETTER)
+        return {m: finite.index(round(v, 12)) + 1 for m, v in values.items() if v is not None and
+                finite.index(round(v, 12)) < 2}
+
+
+def ok(records: list[dict]) -> list[dict]:
+    return [r for r in records if r.get("status") == "ok"]
+
+
+def methods_in(records: list[dict]) -> list[str]:
+    return list(dict.fromkeys(r["method"] for r in records))
+
+
+def subject_values(records, metric) -> dict[tuple[str, str], list[float]]:
+    """(method, subject) -> every value of that subject (its tasks x repeats)."""
+    out = defaultdict(list)
+    for r in records:
+        out[(r["method"], r["subject"])].append(r["metrics"][metric])
+    return out
+
+
+def across_subjects(records, metric) -> dict[str, dict]:
+    """method -> t-interval across subjects of the per-subject means."""
+    by_method = defaultdict(list)
+    for (method, _), values in sorted(subject_values(records, metric).items()):
+        by_method[method].append(float(np.mean(values)))
+    return {m: t_interval(v) for m, v in by_method.items()}
+
+
+def curve_table(records, key, title, x_field, fixed: dict) -> Table | None:
+    chosen = [r for r in ok(records) if all(r[k] == v for k, v in fixed.items())]
+    xs = sorted({r[x_field] for r in chosen})
+    if len(xs) < 2:
+        return None
+    methods = methods_in(chosen)
+    table = Table(key, title, x_field.replace("_", " "), xs, methods)
+    for metric in METRICS:
+        table.cells[metric] = {m: {} for m in methods}
+        for x in xs:
+            for method, interval in across_subjects([r for r in chosen if r[x_field] == x], metric).items():
+                table.cells[metric][method][x] = interval
+    return table
+
+
+def point_records(records, calibration_seconds, steps):
+    return [r for r in ok(records) if r["calibration_seconds"] == calibration_seconds and r["steps"] == steps]
+
+
+def per_subject_table(records, calibration_seconds, steps) -> Table | None:
+    chosen = point_records(records, calibration_seconds, steps)
+    if not chosen:
+        return None
+    subjects = sorted({r["subject"] for r in chosen})
+    methods = methods_in(chosen)
+    table = Table("s3_subjects", f"Per subject ({calibration_seconds:g} s calibration, {steps} steps)",
+                  "subject", subjects + ["Average"], methods)
+    for metric in METRICS:
+        values = subject_values(chosen, metric)
+        averages = across_subjects(chosen, metric)
+        table.cells[metric] = {m: {s: t_interval(values[(m, s)]) for s in subjects if (m, s) in values} for m in methods}
+        for m in methods:
+            table.cells[metric][m]["Average"] = averages[m]
+    table.notes.append("Subject columns: mean and t-interval over that subject's tasks and repeats;"
+                       " Average: across subjects.")
+    return table
+
+
+def per_mode_table(records, calibration_seconds, steps) -> Table | None:
+    chosen = point_records(records, calibration_seconds, steps)
+    if not chosen:
+        return None
+    from .schema import MODES
+
+    modes = [m for m in MODES if any(r["mode"] == m for r in chosen)]
+    methods = methods_in(chosen)
+    table = Table("s3_modes", f"Per locomotion mode ({calibration_seconds:g} s calibration, {steps} steps)",
+                  "mode", modes + ["Average"], methods)
+    for metric in METRICS:
+        table.cells[metric] = {m: {} for m in methods}
+        for mode in modes:
+            for method, interval in across_subjects([r for r in chosen if r["mode"] == mode], metric).items():
+                table.cells[metric][method][mode] = interval
+        for method, interval in across_subjects(chosen, metric).items():
+            table.cells[metric][method]["Average"] = interval
+    table.notes.append("Each mode: across subjects of the subject's mean over that mode's tasks.")
+    return table
+
+
+def summary(records, calibration_seconds, steps) -> dict | None:
+    """Per method and metric: interval across subjects, and Wilcoxon p against the best method."""
+    chosen = point_records(records, calibration_seconds, steps)
+    if not chosen:
+        return None
+    out = {"calibration_seconds": calibration_seconds, "steps": steps, "metrics": {}}
+    for metric in METRICS:
+        intervals = across_subjects(chosen, metric)
+        lower = metric in LOWER_IS_BETTER
+        best = min(intervals, key=lambda m: intervals[m]["mean"] * (1 if lower else -1))
+        values = subject_values(chosen, metric)
+        subjects = sorted({s for (_, s) in values})
+        paired = {m: [float(np.mean(values[(m, s)])) for s in subjects if (m, s) in values] for m in intervals}
+        out["metrics"][metric] = {
+            "best": best,
+            "methods": {m: {**intervals[m], "wilcoxon_p_vs_best": None if m == best else
+                            wilcoxon_p(paired[m], paired[best]) if len(paired[m]) == len(paired[best]) else None}
+                        for m in intervals}}
+    return out
+
+
+def confusion_matrices(records, calibration_seconds, steps) -> dict[str, list[list[int]]]:
+    """Raw gait-phase counts summed over folds, tasks and repeats, per method."""
+    out: dict[str, np.ndarray] = {}
+    for r in point_records(records, calibration_seconds, steps):
+        out[r["method"]] = out.get(r["method"], 0) + np.asarray(r["confusion"], dtype=np.int64)
+    return {m: c.tolist() for m, c in out.items()}
+
+
+def build(records: list[dict], report: dict) -> dict:
+    """Every table the records support, keyed by name, plus summary and confusion matrices."""
+    s1 = curve_table(records, "s1", f"S1 data efficiency ({report['s1_steps']} fine-tuning steps)",
+                     "calibration_seconds", {"steps": report["s1_steps"]})
+    s2 = curve_table(records, "s2", f"S2 computation efficiency ({report['s2_calibration_seconds']:g} s calibration)",
+                     "steps", {"calibration_seconds": report["s2_calibration_seconds"]})
+    subjects = per_subject_table(records, report["s3_calibration_seconds"], report["s3_steps"])
+    modes = per_mode_table(records, report["s3_calibration_seconds"], report["s3_steps"])
+    tables = {t.key: t for t in (s1, s2, subjects, modes) if t is not None}
+    return {
+        "tables": tables,
+        "summary": summary(records, report["s3_calibration_seconds"], report["s3_steps"]),
+        "confusion": confusion_matrices(records, report["s2_calibration_seconds"], report["confusion_steps"]),
+        "confusion_point": {"calibration_seconds": report["s2_calibration_seconds"], "steps": report["confusion_steps"]},
+        "failed": [r for r in records if r.get("status") != "ok"],
+    }
+
+
+__all__ = ["Table", "build", "METRICS", "METRIC_TITLES"]
