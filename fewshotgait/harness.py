@@ -201,7 +201,8 @@ class Harness:
                                              derive_seed(seed, group_index))
             per_step = (time.perf_counter() - started) / len(calibrations) / max(1, max(steps))
             for index, point in enumerate(group):
-                trajectory = trajectories[index if protocol == "task" else 0]
+                which = index if protocol == "task" else 0
+                trajectory = trajectories[which]
                 x = self.data.inputs(point.evaluation)
                 y = Labels(*self.data.labels(point.evaluation))
                 for step in steps:
@@ -211,7 +212,7 @@ class Harness:
                         "fold": fold.held_out, "subject": fold.held_out, "method": name, "protocol": protocol,
                         "calibration_seconds": point.calibration_seconds, "steps": step, "repeat": repeat,
                         "task": point.task.trial, "mode": point.task.mode, "lr": lr, "status": "ok",
-                        "calibration_windows": int(len(point.calibration)), "metrics": metrics,
+                        "calibration_windows": int(len(calibrations[which].x)), "metrics": metrics,
                         "confusion": confusion,
                         "timing": {"pretrain_s": round(pretrained.info.get("pretrain_seconds", math.nan), 4),
                                    "pretrain_cached": bool(pretrained.info.get("cached")),

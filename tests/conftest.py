@@ -40,3 +40,11 @@ def cli():
         return runner.invoke(main, [str(a) for a in args], catch_exceptions=False)
 
     return invoke
+
+
+@pytest.fixture
+def harness_dataset() -> Dataset:
+    """Long enough trials for 3.5 s of calibration plus evaluation (window 50)."""
+    trials = [make_trial(f"S0{s}", f"T{t}", 800 + 50 * t, mode=t % 5, seed=100 * s + t)
+              for s in range(1, 4) for t in range(4)]
+    return Dataset(name="harness", fs_hz=100.0, channels=CHANNELS, trials=trials)

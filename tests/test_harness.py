@@ -1,0 +1,167 @@
+"""The harness end to end on small data: resume, report, seeds, protocols, configuration."""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from fewshotgait.config import resolve
+from fewshotgait.errors import ConfigError
+from fewshotgait.harness import Harness
+from fewshotgait.metrics import t_interval
+from fewshotgait.recordings import write_recordings
+from fewshotgait.registry import discover
+from fewshotgait.results import RunFolder
+
+TINY = Path(__file__).parent / "suites" / "tiny.toml"
+
+
+def metric_view(records):
+    """What must be reproducible: everything but wall-clock timing."""
+    return sorted((json.dumps({k: v for k, v in r.items() if k != "timing"}, sort_keys=True) for r in records))
+
+
+@pytest.fixture
+def recordings(tmp_path, harness_dataset):
+    directory = tmp_path / "rec"
+    write_recordings(harness_dataset, directory)
+    return directory
+
+
+def fewshotgait(*args, **kwargs):
+    return subprocess.run([sys.executable, "-m", "fewshotgait.cli", *map(str, args)], capture_output=True,
+                          text=True, **kwargs)
+
+
+def test_t_interval_equals_scipy():
+    values = [0.71, 0.84, 0.79, 0.92, 0.66, 0.75]
+    lo, hi = stats.t.interval(0.95, len(values) - 1, loc=np.mean(values), scale=stats.sem(values))
+    ci = t_interval(values)
+    assert ci["lo"] == pytest.approx(lo, abs=1e-12) and ci["hi"] == pytest.approx(hi, abs=1e-12)
+    assert ci["mean"] == pytest.approx(np.mean(values)) and ci["n"] == 6
+
+
+def test_set_overrides_and_refuses_bad_keys():
+    registry = discover()
+    config = resolve({}, ["maml.meta_epochs=50", "grid.steps=[0,1,2]", "run.protocol=subject"], registry)
+    assert config["maml"]["meta_epochs"] == 50 and config["grid"]["steps"] == [0, 1, 2]
+    assert config["run"]["protocol"] == "subject"
+    assert resolve({"maml": {"meta_epochs": 7}}, [], registry)["maml"]["meta_epochs"] == 7  # suite > defaults
+    assert resolve({"maml": {"meta_epochs": 7}}, ["maml.meta_epochs=9"], registry)["maml"]["meta_epochs"] == 9
+    for bad, message in [("maml.meta_epoch=5", "unknown key 'maml.meta_epoch'"),
+                         ("maml.meta_epochs=many", "expected an integer"),
+                         ("grid.steps=[-1]", "grid.steps"),
+                         ("run.repeats=0", "run.repeats"),
+                         ("run.methods=['nope']", "unknown method 'nope'")]:
+        with pytest.raises(ConfigError, match=message.replace("[", r"\[")):
+            resolve({}, [bad], registry)
+
+
+def test_cli_bad_set_exits_2_and_writes_nothing(tmp_path):
+    proc = fewshotgait("run", "--suite", TINY, "--set", "maml.no_such_key=1", "--out", tmp_path / "out")
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines()[-1].startswith("fewshotgait: error: --set maml.no_such_key=1: unknown key")
+    assert len(proc.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "out").exists()
+
+
+def harness_for(tmp_path, dataset, overrides=(), name="run"):
+    from fewshotgait.config import read_suite
+
+    registry = discover()
+    suite, _ = read_suite(str(TINY))
+    config = resolve(suite, list(overrides), registry)
+    folder = RunFolder(tmp_path / name)
+    harness = Harness(config, registry, dataset, folder)
+    folder.prepare(harness.manifest(harness.plan()), force=False)
+    return harness, folder
+
+
+def test_task_protocol_calibration_and_evaluation_share_no_frame(tmp_path, harness_dataset):
+    harness, _ = harness_for(tmp_path, harness_dataset, ["run.eval_stride=1"])
+    k = harness.window
+    for fold in harness.folds:
+        points, _ = harness.points(fold, 1)
+        assert points
+        for p in points:
+            cal = set(np.concatenate([np.arange(e - k + 1, e + 1) for e in p.calibration]))
+            ev = set(np.concatenate([np.arange(e - k + 1, e + 1) for e in p.evaluation]))
+            assert not cal & ev
+            assert all(p.task.start <= f < p.task.stop for f in cal | ev)
+
+
+def test_method_records_do_not_depend_on_other_methods(tmp_path, harness_dataset):
+    alone, folder_a = harness_for(tmp_path, harness_dataset, ["run.methods=['tl']", "run.folds=['S01']"], "a")
+    alone.run()
+    both, folder_b = harness_for(tmp_path, harness_dataset, ["run.methods=['ri','tl']", "run.folds=['S01']"], "b")
+    both.run()
+    tl_b = [r for r in folder_b.read_records() if r["method"] == "tl"]
+    assert metric_view(folder_a.read_records()) == metric_view(tl_b)
+
+
+def test_subject_protocol_runs_one_adaptation_per_subject(tmp_path, harness_dataset):
+    harness, folder = harness_for(tmp_path, harness_dataset, ["run.protocol=subject", "run.methods=['tl']",
+                                                           "run.folds=['S02']", "run.repeats=1"])
+    harness.run()
+    records = folder.read_records()
+    assert {r["protocol"] for r in records} == {"subject"}
+    # Pooled calibration: every trial's record reports the pooled calibration set's size.
+    at = [r for r in records if r["calibration_seconds"] == 1.5 and r["steps"] == 0]
+    assert len({r["calibration_windows"] for r in at}) == 1
+    assert at[0]["calibration_windows"] == 150 * len(at)
+
+
+def test_interrupted_run_resumes_to_the_same_records(tmp_path, recordings):
+    common = ["run", "--suite", TINY, "--data", recordings, "--set", "run.methods=['ri','tl']"]
+    reference = fewshotgait(*common, "--out", tmp_path / "ref")
+    assert reference.returncode == 0, reference.stderr
+    out = tmp_path / "killed"
+    proc = subprocess.Popen([sys.executable, "-m", "fewshotgait.cli", *map(str, common), "--out", str(out)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    records = out / "records.jsonl"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None:
+        if records.is_file() and records.read_text().count("\n") > 0:
+            break
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    partial = RunFolder(out).read_records()
+    total = len(RunFolder(tmp_path / "ref").read_records())
+    assert 0 < len(partial) < total, "the kill should land mid-run"
+    resumed = fewshotgait(*common, "--out", out)
+    assert resumed.returncode == 0, resumed.stderr
+    assert "resuming" in resumed.stderr
+    assert metric_view(RunFolder(out).read_records()) == metric_view(RunFolder(tmp_path / "ref").read_records())
+    # report rebuilds identical tables from the records alone
+    first = fewshotgait("report", out, "--format", "json", "--no-files")
+    again = fewshotgait("report", tmp_path / "ref", "--format", "json", "--no-files")
+    assert first.returncode == 0 and first.stdout == again.stdout
+    assert (out / "table_s2.md").read_text() == (tmp_path / "ref" / "table_s2.md").read_text()
+
+
+def test_a_different_config_on_the_same_out_is_refused(tmp_path, recordings):
+    common = ["run", "--suite", TINY, "--data", recordings, "--set", "run.methods=['de']", "--set", "run.folds=['S01']"]
+    assert fewshotgait(*common, "--out", tmp_path / "o").returncode == 0
+    proc = fewshotgait(*common, "--set", "run.repeats=1", "--out", tmp_path / "o")
+    assert proc.returncode == 2 and "different configuration" in proc.stderr
+    assert fewshotgait(*common, "--set", "run.repeats=1", "--out", tmp_path / "o", "--force").returncode == 0
+
+
+def test_torn_last_line_is_ignored(tmp_path):
+    folder = RunFolder(tmp_path)
+    folder.append_cell("a", [{"x": 1}, {"x": 2}])
+    with open(tmp_path / "records.jsonl", "a") as handle:
+        handle.write('{"x": 3, "cell": "b", "cell_records": 2}\n{"x": 4, "ce')
+    assert [r["x"] for r in folder.read_records()] == [1, 2]
+    folder.compact()
+    folder.append_cell("b", [{"x": 3}, {"x": 4}])
+    assert [r["x"] for r in folder.read_records()] == [1, 2, 3, 4]
