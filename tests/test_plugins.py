@@ -1,0 +1,102 @@
+"""Plugins are discovered through entry points; broken ones are warnings, never fatal."""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+EXAMPLE = ROOT / "examples" / "heads_only_plugin"
+BUILTINS = {"maml", "fomaml", "ri", "de", "tl", "sft"}
+
+
+def fake_distribution(site: Path, name: str, entry_points: dict[str, str], module: str | None = None,
+                      source: str = "") -> None:
+    """A throw-away installed distribution: a dist-info with entry_points.txt on a sys.path entry."""
+    info = site / f"{name.replace('-', '_')}-0.1.dist-info"
+    info.mkdir(parents=True)
+    (info / "METADATA").write_text(f"Metadata-Version: 2.1\nName: {name}\nVersion: 0.1\n")
+    lines = "\n".join(f"{k} = {v}" for k, v in entry_points.items())
+    (info / "entry_points.txt").write_text(f"[fewshotgait.methods]\n{lines}\n")
+    if module:
+        (site / f"{module}.py").write_text(source)
+
+
+def fewshotgait(site: Path, *args, env_extra=None):
+    env = {**os.environ, "PYTHONPATH": str(site), **(env_extra or {})}
+    return subprocess.run([sys.executable, "-m", "fewshotgait.cli", *map(str, args)], capture_output=True,
+                          text=True, env=env)
+
+
+@pytest.fixture
+def site(tmp_path):
+    site = tmp_path / "site"
+    site.mkdir()
+    shutil.copy(EXAMPLE / "fewshotgait_heads.py", site)
+    fake_distribution(site, "fewshotgait-heads", {"heads": "fewshotgait_heads:HeadsOnly"})
+    fake_distribution(site, "broken-import", {"kaput": "kaput_plugin:Method"}, "kaput_plugin",
+                      "raise RuntimeError('plugin exploded at import')\n")
+    fake_distribution(site, "wrong-shape", {"shapeless": "shapeless_plugin:Thing"}, "shapeless_plugin",
+                      "class Thing:\n    name = 'shapeless'\n")
+    return site
+
+
+def test_methods_lists_builtins_plugins_and_broken_ones(site):
+    proc = fewshotgait(site, "methods", "--json")
+    assert proc.returncode == 0, proc.stderr
+    entries = {e["name"]: e for e in json.loads(proc.stdout)}
+    assert BUILTINS <= set(entries)
+    assert all(entries[n]["package"] == "fewshotgait" and entries[n]["error"] is None for n in BUILTINS)
+    assert entries["heads"]["package"] == "fewshotgait-heads" and entries["heads"]["error"] is None
+    assert "plugin exploded at import" in entries["kaput"]["error"]
+    assert "does not satisfy the Method interface" in entries["shapeless"]["error"]
+    # Duplicate registrations are one entry.
+    assert len([e for e in entries.values() if e["name"] == "maml"]) == 1
+
+
+def test_broken_plugin_is_a_warning_without_traceback(site):
+    proc = fewshotgait(site, "methods")
+    assert proc.returncode == 0
+    assert "Traceback" not in proc.stderr
+    warnings = [l for l in proc.stderr.splitlines() if l.startswith("fewshotgait: warning:")]
+    assert len(warnings) == 2 and any("kaput" in w for w in warnings)
+    for name in ("maml", "sft", "heads"):
+        assert name in proc.stdout
+
+
+def test_autoload_can_be_disabled(site):
+    proc = fewshotgait(site, "methods", "--json", env_extra={"FEWSHOTGAIT_DISABLE_PLUGIN_AUTOLOAD": "1"})
+    assert {e["name"] for e in json.loads(proc.stdout)} == BUILTINS
+
+
+def test_a_run_uses_the_plugin(site, tmp_path):
+    tiny = ROOT / "tests" / "suites" / "tiny.toml"
+    proc = fewshotgait(site, "run", "--suite", tiny, "--set", "run.methods=['heads','de']", "--set", "run.folds=['S01']",
+                       "--set", "run.repeats=1", "--out", tmp_path / "out")
+    assert proc.returncode == 0, proc.stderr
+    records = [json.loads(l) for l in (tmp_path / "out" / "records.jsonl").read_text().splitlines()]
+    assert {r["method"] for r in records} == {"heads", "de"}
+    manifest = json.loads((tmp_path / "out" / "manifest.json").read_text())
+    assert manifest["methods"]["heads"]["package"] == "fewshotgait-heads"
+    # The plugin shares the supervised artifact with DE: one supervised model for the fold.
+    assert len(list((tmp_path / "out" / "artifacts").glob("supervised-*.pt"))) == 1
+    heads = [r for r in records if r["method"] == "heads" and r["steps"] == 4]
+    assert heads and all(r["lr"] == 1e-3 for r in heads)
+
+
+def test_broken_method_in_a_run_is_one_line_exit_2(site, tmp_path):
+    proc = fewshotgait(site, "run", "--suite", ROOT / "tests" / "suites" / "tiny.toml", "--set", "run.methods=['kaput']",
+                       "--out", tmp_path / "out")
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines() == [
+        "fewshotgait: error: method 'kaput' from broken-import is broken: failed to load: RuntimeError: plugin exploded at import"]
+
+
+def test_readme_example_is_the_tested_file():
+    readme = (ROOT / "README.md").read_text()
+    assert (EXAMPLE / "fewshotgait_heads.py").read_text().strip() in readme
