@@ -11,8 +11,9 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from .atomic import atomic_path  # noqa: E402
+from .errors import DataError  # noqa: E402
 from .metrics import METRIC_TITLES  # noqa: E402
-from .schema import PHASES  # noqa: E402
+from .schema import PHASES, Dataset  # noqa: E402
 
 
 def save(fig, path: Path) -> Path:
@@ -62,3 +63,41 @@ def plot_confusions(confusion: dict, point: dict, path: Path) -> Path:
     fig.suptitle(f"Gait-phase confusion ({point['calibration_seconds']:g} s calibration, {point['steps']} steps),"
                  " row-normalised; counts summed over folds")
     return save(fig, path)
+
+
+PHASE_COLORS = ("#4C72B0", "#DD8452", "#55A868", "#C44E52")
+
+
+def plot_trial(dataset: Dataset, subject: str, trial: str, out_png: str | Path, *,
+               seconds: tuple[float, float] | None = None) -> Path:
+    """Plot one trial: a subplot per channel on a shared time axis, gait phases shaded (G1..G4),
+    title with subject, trial, mode, incline and speed. `seconds` = (start, end) zooms in."""
+    from matplotlib.patches import Patch
+
+    found = [tr for tr in dataset.trials_of(subject) if tr.trial == trial]
+    if not found:
+        known = ", ".join(tr.trial for tr in dataset.trials_of(subject)) or "none; subjects: " + ", ".join(dataset.subjects)
+        raise DataError(f"no trial {trial!r} of subject {subject!r} in {dataset.name!r} (its trials: {known})")
+    tr = found[0]
+    t = tr.time_s if tr.time_s is not None else np.arange(tr.frames) / dataset.fs_hz
+    sel = np.ones(tr.frames, dtype=bool) if seconds is None else (t >= seconds[0]) & (t <= seconds[1])
+    t_sel, phase = t[sel], tr.phase[sel]
+    fig, axes = plt.subplots(len(dataset.channels), 1, sharex=True, figsize=(11, 7), constrained_layout=True)
+    axes = np.atleast_1d(axes)
+    for i, ax in enumerate(axes):
+        for k, color in enumerate(PHASE_COLORS):
+            mask = phase == k
+            mask[1:] |= mask[:-1]  # close the one-frame gap at the end of each band
+            ax.fill_between(t_sel, 0, 1, where=mask, step="post", color=color, alpha=0.22,
+                            linewidth=0, transform=ax.get_xaxis_transform())
+        ax.plot(t_sel, tr.signals[sel, i], color="black", linewidth=0.8)
+        ax.set_ylabel(dataset.channels[i])
+    axes[-1].set_xlabel("time (s)")
+    axes[0].legend(handles=[Patch(color=c, alpha=0.5, label=p) for p, c in zip(PHASES, PHASE_COLORS)],
+                   ncol=4, loc="lower right", bbox_to_anchor=(1.0, 1.0), fontsize=8, frameon=False)
+    inc = float(tr.incline_deg[0])
+    speed = "n/a" if tr.speed_mps is None else f"{float(tr.speed_mps[0]):.2f} m/s"
+    fig.suptitle(f"{subject} / {trial}: mode {tr.main_mode}, incline {inc:+.1f} deg, speed {speed}")
+    out = Path(out_png)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    return save(fig, out)

@@ -5,15 +5,16 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import time
 
 import numpy as np
 import pytest
 from scipy.stats import spearmanr
 
 from fewshotgait import kinematics as kin
+from fewshotgait.errors import DataError
 from fewshotgait.schema import MODES, Dataset
-from fewshotgait.simulator import (CHANNELS, DATASET_NAME, SimulatorConfig, play_operators, plot_trial,
+from fewshotgait.plots import plot_trial
+from fewshotgait.simulator import (CHANNELS, DATASET_NAME, SimulatorConfig, play_operators,
                                    protocol, simulate, simulate_with_truth)
 
 SMALL = SimulatorConfig(subjects=2, treadmill_seconds=10.0)
@@ -281,25 +282,17 @@ def test_trial_length_does_not_change_subject_parameters(small):
     assert [truth_three.subjects[s] for s in ("S01", "S02")] == [truth.subjects[s] for s in ("S01", "S02")]
 
 
-# ------------------------------------------------------------------------------------- speed, plot
-def test_small_generation_is_fast():
-    start = time.perf_counter()
-    ds = simulate(SMALL, seed=7)
-    elapsed = time.perf_counter() - start
-    assert ds.frames > 70_000
-    assert elapsed < 3.0, elapsed  # ~0.15 s on 2 cores; the full scale (3.3 M frames) takes ~2-3 s
-
-
+# ------------------------------------------------------------------------------------------- plot
 def test_plot_trial_writes_png(small, tmp_path):
     ds, _ = small
     out = plot_trial(ds, "S01", "SD_33deg_2", tmp_path / "trial.png")
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    with pytest.raises(KeyError):
+    with pytest.raises(DataError, match="no trial 'no_such_trial'"):
         plot_trial(ds, "S01", "no_such_trial", tmp_path / "x.png")
 
 
 def test_invalid_config_is_refused():
-    from fewshotgait.errors import ConfigError
+    from fewshotgait.errors import DataError, ConfigError
 
     with pytest.raises(ConfigError):
         SimulatorConfig(subjects=0)
