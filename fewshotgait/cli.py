@@ -14,8 +14,8 @@ from rich.console import Console
 
 from .errors import FewShotGaitError
 
-stdout = Console()
-stderr = Console(stderr=True)
+# Tables are wide: when output goes to a file or pipe, do not wrap them at rich's default 80.
+stdout = Console(width=None if sys.stdout.isatty() else 160)
 
 
 def fail(message: str) -> None:
