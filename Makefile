@@ -16,7 +16,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: setup
-	$(VENV)/bin/fewshotgait data summary
+	$(VENV)/bin/fewshotgait run --suite quick
 
 test: setup
 	$(PY) -m pytest -q

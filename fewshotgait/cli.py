@@ -121,12 +121,15 @@ def synth(out_dir: str, subjects: int, treadmill_seconds: float, seed: int, fmt:
 @click.option("--trial", required=True)
 @click.option("--out", "out_png", type=click.Path(dir_okay=False), required=True, help="PNG file to write.")
 @click.option("--seed", type=int, default=0, show_default=True, help="Simulator seed.")
-def show(data_dir: str | None, subject: str, trial: str, out_png: str, seed: int) -> None:
+@click.option("--start", type=click.FloatRange(min=0), default=0.0, show_default=True, help="First second shown.")
+@click.option("--end", type=click.FloatRange(min=0), default=8.0, show_default=True,
+              help="Last second shown (0: the whole trial).")
+def show(data_dir: str | None, subject: str, trial: str, out_png: str, seed: int, start: float, end: float) -> None:
     """Plot one trial's channels with the gait phases shaded."""
     from .datasets import load_data
     from .plots import plot_trial
 
-    plot_trial(load_data(data_dir, seed=seed), subject, trial, out_png)
+    plot_trial(load_data(data_dir, seed=seed), subject, trial, out_png, seconds=None if end == 0 else (start, end))
     stdout.print(f"wrote {out_png}")
 
 

@@ -40,7 +40,7 @@ def plot_curves(table, path: Path, x_label: str) -> Path:
         ax.set_xlabel(x_label)
         ax.grid(alpha=0.3)
     np.atleast_1d(axes)[0].legend(fontsize=8)
-    fig.suptitle(f"{table.title}: mean and 95% CI across subjects")
+    fig.suptitle(f"{table.title}: mean and 95% CI across subjects", y=1.03)
     return save(fig, path)
 
 
