@@ -47,6 +47,17 @@ def core_defaults() -> dict:
                    "confusion_steps": 2},
         "model": model,
         "loss": {"gait": 0.6, "incline": 0.2, "mode": 0.2},
+        # `fewshotgait tune-lr` (docs: fewshotgait/tuning.py, README "Tuning learning rates").
+        "tune": {
+            "budget": 12,  # probes in all: the first `initial_points` random, the rest guided
+            "initial_points": 3,  # stratified random probes over log10(lr) before the GP guides
+            "xi": 0.01,  # expected-improvement exploration margin (objective units)
+            "incline_weight": 0.0,  # objective -= weight * incline RMSE (deg, capped at 90)
+            "outer_folds": 0,  # 0: every fold of run.folds; N: the first N of them
+            "validation_subjects": 1,  # inner validation subjects per outer fold
+            "repeats": 1,  # calibration draws per validation subject and probe
+            "use_tuned": True,  # `run` uses a matching registered tuned lr (results/tuned/)
+        },
     }
 
 
@@ -177,9 +188,10 @@ def validate(config: dict, registry: dict) -> None:
     if not run["methods"]:
         raise ConfigError("run.methods: no method to run")
     for name in run["methods"]:
-        from .registry import get_method
-
-        get_method(name, registry)
+        # A registered but broken plugin is accepted here: its cells are recorded as failed.
+        if name not in registry:
+            usable = ", ".join(sorted(n for n, e in registry.items() if e.method is not None))
+            raise ConfigError(f"run.methods: unknown method {name!r} (available: {usable})")
     if len(set(run["methods"])) != len(run["methods"]):
         raise ConfigError(f"run.methods: a method is listed twice: {run['methods']}")
     if not grid["steps"] or any(s < 0 for s in grid["steps"]):
@@ -192,3 +204,11 @@ def validate(config: dict, registry: dict) -> None:
         section = config.get(name, {})
         if "lr" in section and not section["lr"] > 0:
             raise ConfigError(f"{name}.lr: must be > 0, got {section['lr']}")
+    tune = config["tune"]
+    for key, low in (("budget", 1), ("initial_points", 1), ("outer_folds", 0), ("validation_subjects", 1),
+                     ("repeats", 1)):
+        if tune[key] < low:
+            raise ConfigError(f"tune.{key}: must be at least {low}, got {tune[key]}")
+    for key in ("xi", "incline_weight"):
+        if not tune[key] >= 0:
+            raise ConfigError(f"tune.{key}: must be >= 0, got {tune[key]}")

@@ -20,7 +20,7 @@ import numpy as np
 import torch
 
 from . import model
-from .errors import ConfigError
+from .errors import ConfigError, FewShotGaitError
 from .method import Calibration, Pretrained, PretrainContext
 from .metrics import point_metrics
 from .model import Labels, ModelConfig
@@ -60,6 +60,31 @@ class Point:
 class Plan:
     folds: list[Fold]
     excluded: list[dict] = field(default_factory=list)  # trials too short for a calibration length
+
+
+class MethodFailure(Exception):
+    """A method (or its plugin) failed inside a cell: the cell is recorded as failed."""
+
+
+def describe(exc: BaseException) -> str:
+    return f"{type(exc).__name__}: {' '.join(str(exc).split())}"[:500]
+
+
+def _finite(tensors) -> bool:
+    return all(bool(torch.isfinite(t).all()) for t in tensors)
+
+
+def check_outputs(outputs, trajectory, step: int, x) -> str:
+    """'ok', or 'diverged' when fine-tuning turned finite predictions into non-finite ones.
+
+    Non-finite predictions before any fine-tuning step are the method's fault: MethodFailure,
+    and the cell is recorded as failed.
+    """
+    if _finite(outputs):
+        return "ok"
+    if step > 0 and _finite(trajectory[0](x)):  # evaluated only when something is non-finite
+        return "diverged"
+    raise MethodFailure(f"non-finite predictions at step {step}" + (" (before any fine-tuning)" if step else ""))
 
 
 def first_label(task: Task, window: int, calibration_frames: int, min_eval_frames: int, u: float,
@@ -164,26 +189,53 @@ class Harness:
     def lr_of(self, method_name: str, method) -> float:
         return float(self.config[method_name]["lr"]) if method.fine_tunes else 0.0
 
-    def run(self) -> None:
+    def run(self) -> list[dict]:
+        """Every cell not yet done; returns the failed cells (each also recorded as failed)."""
         done = self.folder.completed_cells()
         methods = self.config["run"]["methods"]
         repeats = self.config["run"]["repeats"]
         todo = [(f, m, r) for f in self.folds for m in methods for r in range(repeats)
                 if self.cell_id(f, m, r) not in done]
         self.progress.start_cells(len(todo), total=len(self.folds) * len(methods) * repeats)
+        failures, broken_pretraining = [], {}
         for fold, name, repeat in todo:
-            method = self.registry[name].method
+            cell = self.cell_id(fold, name, repeat)
             self.progress.cell(f"{fold.held_out} {name} repeat {repeat}")
-            pretrained = self.pretrained(method, fold)
-            records = self.evaluate_cell(method, name, pretrained, fold, repeat)
-            self.folder.append_cell(self.cell_id(fold, name, repeat), records)
+            try:
+                entry = self.registry[name]
+                if entry.method is None:
+                    raise MethodFailure(f"method {name!r} from {entry.package} is broken: {entry.error}")
+                key = self.pretrain_key(entry.method, fold)[0]
+                if key in broken_pretraining:  # do not pre-train again what already failed this run
+                    raise MethodFailure(broken_pretraining[key])
+                try:
+                    pretrained = self.pretrained(entry.method, fold)
+                except (FewShotGaitError, KeyboardInterrupt):
+                    raise
+                except Exception as exc:
+                    broken_pretraining[key] = f"pretrain failed: {describe(exc)}"
+                    raise MethodFailure(broken_pretraining[key]) from exc
+                records = self.evaluate_cell(entry.method, name, pretrained, fold, repeat)
+            except (FewShotGaitError, KeyboardInterrupt):
+                raise
+            except Exception as exc:  # a method's failure is recorded; the other cells go on
+                error = str(exc) if isinstance(exc, MethodFailure) else f"adapt failed: {describe(exc)}"
+                records = [{"fold": fold.held_out, "subject": fold.held_out, "method": name,
+                            "protocol": self.config["run"]["protocol"], "repeat": repeat, "status": "failed",
+                            "error": error}]
+                failures.append({"cell": cell, "error": error})
+                self.progress.log(f"cell {cell} failed: {error}")
+            self.folder.append_cell(cell, records)
             self.progress.cell_done()
+        return failures
 
-    def evaluate_cell(self, method, name: str, pretrained: Pretrained, fold: Fold, repeat: int) -> list[dict]:
+    def evaluate_cell(self, method, name: str, pretrained: Pretrained, fold: Fold, repeat: int,
+                      lr: float | None = None) -> list[dict]:
+        """Records of one cell; `lr` (tune-lr's probe) replaces the configured learning rate."""
         steps = sorted(self.config["grid"]["steps"])
         points, _ = self.points(fold, repeat)
         seed = derive_seed(self.seed, fold.held_out, name, repeat)
-        lr = self.lr_of(name, method)
+        lr = self.lr_of(name, method) if lr is None else float(lr)
         protocol = self.config["run"]["protocol"]
         records = []
         if protocol == "task":
@@ -206,12 +258,14 @@ class Harness:
                 x = self.data.inputs(point.evaluation)
                 y = Labels(*self.data.labels(point.evaluation))
                 for step in steps:
-                    metrics = point_metrics(trajectory[step](x), y)
-                    confusion = metrics.pop("confusion")
+                    outputs = trajectory[step](x)
+                    status = check_outputs(outputs, trajectory, step, x)
+                    metrics = point_metrics(outputs, y) if status == "ok" else None
+                    confusion = metrics.pop("confusion") if metrics else None
                     records.append({
                         "fold": fold.held_out, "subject": fold.held_out, "method": name, "protocol": protocol,
                         "calibration_seconds": point.calibration_seconds, "steps": step, "repeat": repeat,
-                        "task": point.task.trial, "mode": point.task.mode, "lr": lr, "status": "ok",
+                        "task": point.task.trial, "mode": point.task.mode, "lr": lr, "status": status,
                         "calibration_windows": int(len(calibrations[which].x)), "metrics": metrics,
                         "confusion": confusion,
                         "timing": {"pretrain_s": round(pretrained.info.get("pretrain_seconds", math.nan), 4),

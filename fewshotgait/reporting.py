@@ -89,6 +89,31 @@ def print_result_tables(console: Console, built: dict, protocol: str) -> None:
         console.print(rich_table)
     print_confusion(console, built)
     print_summary(console, built)
+    print_failures(console, built)
+
+
+def print_failures(console: Console, built: dict) -> None:
+    """Failed cells and diverged points, listed as such (they are never averaged into a cell)."""
+    failed = [r for r in built["failed"] if r["status"] == "failed"]
+    diverged = [r for r in built["failed"] if r["status"] == "diverged"]
+    if failed:
+        t = Table(title=f"[red]Failed cells ({len(failed)})[/red]")
+        for column in ("fold", "method", "repeat", "error"):
+            t.add_column(column)
+        for r in failed:
+            t.add_row(r["fold"], r["method"], str(r["repeat"]), r["error"])
+        console.print(t)
+    if diverged:
+        t = Table(title=f"[yellow]Diverged fine-tuning ({len(diverged)} points): left out of every table[/yellow]")
+        for column in ("method", "lr", "calibration s", "steps", "points"):
+            t.add_column(column)
+        groups: dict = {}
+        for r in diverged:
+            key = (r["method"], r["lr"], r["calibration_seconds"], r["steps"])
+            groups[key] = groups.get(key, 0) + 1
+        for (method, lr, seconds, steps), count in sorted(groups.items()):
+            t.add_row(method, f"{lr:g}", f"{seconds:g}", str(steps), str(count))
+        console.print(t)
 
 
 def print_confusion(console: Console, built: dict) -> None:

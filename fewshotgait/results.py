@@ -107,14 +107,19 @@ class RunFolder:
         return [r for cell in lines.values() if len(cell) == cell[0]["cell_records"] for r in cell]
 
     def completed_cells(self) -> set[str]:
-        return {r["cell"] for r in self.read_records()}
+        """Cells that ran to the end; a failed cell is not complete and runs again on resume."""
+        records = self.read_records()
+        failed = {r["cell"] for r in records if r.get("status") == "failed"}
+        return {r["cell"] for r in records} - failed
 
     def compact(self) -> None:
-        """Rewrite records.jsonl with complete cells only, so new cells append after clean lines."""
+        """Rewrite records.jsonl with the complete cells only (torn, partial and failed cells go),
+        so that the cells run next append after clean lines."""
         path = self.path / RECORDS
         if not path.is_file():
             return
-        records = self.read_records()
+        done = self.completed_cells()
+        records = [r for r in self.read_records() if r["cell"] in done]
         text = "".join(json.dumps(r, sort_keys=True) + "\n" for r in records)
         if path.read_text(encoding="utf-8") != text:
             atomic_write_text(path, text)

@@ -1,6 +1,8 @@
 """Shared fixtures: a tiny hand-made dataset whose every value is known."""
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from click.testing import CliRunner
@@ -48,3 +50,15 @@ def harness_dataset() -> Dataset:
     trials = [make_trial(f"S0{s}", f"T{t}", 800 + 50 * t, mode=t % 5, seed=100 * s + t)
               for s in range(1, 4) for t in range(4)]
     return Dataset(name="harness", fs_hz=100.0, channels=CHANNELS, trials=trials)
+
+
+def fake_distribution(site: Path, name: str, entry_points: dict[str, str], module: str | None = None,
+                      source: str = "") -> None:
+    """A throw-away installed distribution: a dist-info with entry_points.txt on a sys.path entry."""
+    info = site / f"{name.replace('-', '_')}-0.1.dist-info"
+    info.mkdir(parents=True)
+    (info / "METADATA").write_text(f"Metadata-Version: 2.1\nName: {name}\nVersion: 0.1\n")
+    lines = "\n".join(f"{k} = {v}" for k, v in entry_points.items())
+    (info / "entry_points.txt").write_text(f"[fewshotgait.methods]\n{lines}\n")
+    if module:
+        (site / f"{module}.py").write_text(source)

@@ -9,22 +9,11 @@ import sys
 from pathlib import Path
 
 import pytest
+from conftest import fake_distribution
 
 ROOT = Path(__file__).resolve().parent.parent
 EXAMPLE = ROOT / "examples" / "heads_only_plugin"
 BUILTINS = {"maml", "fomaml", "ri", "de", "tl", "sft"}
-
-
-def fake_distribution(site: Path, name: str, entry_points: dict[str, str], module: str | None = None,
-                      source: str = "") -> None:
-    """A throw-away installed distribution: a dist-info with entry_points.txt on a sys.path entry."""
-    info = site / f"{name.replace('-', '_')}-0.1.dist-info"
-    info.mkdir(parents=True)
-    (info / "METADATA").write_text(f"Metadata-Version: 2.1\nName: {name}\nVersion: 0.1\n")
-    lines = "\n".join(f"{k} = {v}" for k, v in entry_points.items())
-    (info / "entry_points.txt").write_text(f"[fewshotgait.methods]\n{lines}\n")
-    if module:
-        (site / f"{module}.py").write_text(source)
 
 
 def fewshotgait(site: Path, *args, env_extra=None):
@@ -89,12 +78,13 @@ def test_a_run_uses_the_plugin(site, tmp_path):
     assert heads and all(r["lr"] == 1e-3 for r in heads)
 
 
-def test_broken_method_in_a_run_is_one_line_exit_2(site, tmp_path):
-    proc = fewshotgait(site, "run", "--suite", ROOT / "tests" / "suites" / "tiny.toml", "--set", "run.methods=['kaput']",
+def test_unknown_method_in_a_run_is_one_line_exit_2(site, tmp_path):
+    proc = fewshotgait(site, "run", "--suite", ROOT / "tests" / "suites" / "tiny.toml", "--set", "run.methods=['nope']",
                        "--out", tmp_path / "out")
     assert proc.returncode == 2
-    assert proc.stderr.strip().splitlines() == [
-        "fewshotgait: error: method 'kaput' from broken-import is broken: failed to load: RuntimeError: plugin exploded at import"]
+    assert len(proc.stderr.strip().splitlines()) == 1
+    assert "run.methods: unknown method 'nope'" in proc.stderr
+    assert not (tmp_path / "out").exists()
 
 
 def test_readme_example_is_the_tested_file():

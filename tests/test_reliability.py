@@ -1,0 +1,215 @@
+"""What happens when things go wrong: bad input, misbehaving plugins, divergence, interruptions."""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from conftest import fake_distribution
+
+from fewshotgait.recordings import write_recordings
+from fewshotgait.results import RunFolder
+
+ROOT = Path(__file__).resolve().parent.parent
+TINY = ROOT / "tests" / "suites" / "tiny.toml"
+
+MISBEHAVING = '''
+import torch
+from fewshotgait.method import Method
+from fewshotgait.model import Outputs
+from fewshotgait.training import random_init
+
+
+class Raises(Method):
+    name = "raises"
+    description = "raises inside adapt"
+    default_lr = 1e-3
+    pretraining = "misbehaving"
+    settings_section = "misbehaving"
+    settings_defaults = {}
+
+    def pretrain(self, context):
+        return random_init(context)
+
+    def adapt(self, pretrained, calibration, steps, lr, seed):
+        raise ValueError("adapt exploded")
+
+
+class NaNs(Raises):
+    description = "predicts NaN"
+
+    def adapt(self, pretrained, calibration, steps, lr, seed):
+        def predict(x):
+            n = len(x)
+            return Outputs(torch.full((n, 5), float("nan")), torch.full((n, 4), float("nan")),
+                           torch.full((n,), float("nan")))
+        return [predict] * (steps + 1)
+'''
+
+
+def fewshotgait(*args, env_extra=None, **kwargs):
+    env = {**os.environ, **(env_extra or {})}
+    return subprocess.run([sys.executable, "-m", "fewshotgait.cli", *map(str, args)], capture_output=True,
+                          text=True, env=env, **kwargs)
+
+
+def one_line_exit_2(proc):
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("fewshotgait: error: "), proc.stderr
+    assert "Traceback" not in proc.stderr
+    return lines[0]
+
+
+@pytest.fixture
+def plugins(tmp_path):
+    site = tmp_path / "site"
+    site.mkdir()
+    fake_distribution(site, "kaput", {"kaput": "kaput_plugin:X"}, "kaput_plugin", "raise ImportError('no such thing')\n")
+    fake_distribution(site, "shapeless", {"shapeless": "shapeless_plugin:Thing"}, "shapeless_plugin",
+                      "class Thing:\n    pass\n")
+    fake_distribution(site, "misbehaving", {"raises": "misbehaving:Raises", "nans": "misbehaving:NaNs"},
+                      "misbehaving", MISBEHAVING)
+    return {"PYTHONPATH": str(site)}
+
+
+def test_misbehaving_plugins_fail_their_cells_only(plugins, tmp_path):
+    out = tmp_path / "out"
+    proc = fewshotgait("run", "--suite", TINY, "--set", "run.methods=['kaput','shapeless','raises','nans','de']",
+                       "--set", "run.folds=['S01']", "--set", "run.repeats=1", "--out", out, env_extra=plugins)
+    assert proc.returncode == 1, proc.stderr
+    assert "Traceback" not in proc.stderr
+    records = RunFolder(out).read_records()
+    by_method = {}
+    for r in records:
+        by_method.setdefault(r["method"], []).append(r)
+    assert all(r["status"] == "ok" for r in by_method["de"]) and len(by_method["de"]) > 1
+    errors = {m: by_method[m][0]["error"] for m in ("kaput", "shapeless", "raises", "nans")}
+    assert all(by_method[m][0]["status"] == "failed" and len(by_method[m]) == 1 for m in errors)
+    assert "ImportError: no such thing" in errors["kaput"]
+    assert "does not satisfy the Method interface" in errors["shapeless"]
+    assert "ValueError: adapt exploded" in errors["raises"]
+    assert "non-finite predictions" in errors["nans"]
+    assert "4 cell(s) failed" in proc.stderr
+    # report shows failed cells as such, never as numbers
+    report = fewshotgait("report", out, "--no-files", env_extra=plugins)
+    assert report.returncode == 0
+    assert "Failed cells (4)" in report.stdout and "adapt exploded" in report.stdout
+    tables = json.loads(fewshotgait("report", out, "--format", "json", "--no-files", env_extra=plugins).stdout)
+    assert tables["failed"] == 4
+    assert set(tables["tables"]["s2"]["methods"]) == {"de"}
+
+
+def test_a_diverging_fine_tune_is_recorded_as_diverged(tmp_path):
+    out = tmp_path / "out"
+    proc = fewshotgait("run", "--suite", TINY, "--set", "run.methods=['tl']", "--set", "tl.lr=1e12",
+                       "--set", "run.folds=['S01']", "--set", "run.repeats=1", "--out", out)
+    assert proc.returncode == 0, proc.stderr
+    records = RunFolder(out).read_records()
+    assert {r["status"] for r in records if r["steps"] == 0} == {"ok"}
+    diverged = [r for r in records if r["status"] == "diverged"]
+    assert diverged and all(r["steps"] > 0 and r["metrics"] is None for r in diverged)
+    assert "Diverged fine-tuning" in proc.stdout
+
+
+@pytest.fixture
+def broken_recordings(tmp_path, harness_dataset):
+    directory = tmp_path / "broken"
+    write_recordings(harness_dataset, directory)
+    lines = (directory / "S02.csv").read_text().splitlines()
+    lines[5] = lines[5].replace("G", "X", 1)
+    (directory / "S02.csv").write_text("\n".join(lines) + "\n")
+    return directory
+
+
+BAD_RUNS = {
+    "unknown suite": (["--suite", "S9"], "unknown suite 'S9'"),
+    "unknown method": (["--set", "run.methods=['xyz']"], "unknown method 'xyz'"),
+    "unknown key": (["--set", "grid.stepz=[1]"], "unknown key 'grid.stepz'"),
+    "wrong type": (["--set", "run.repeats=two"], "expected an integer"),
+    "negative steps": (["--set", "grid.steps=[-1,2]"], "grid.steps"),
+    "zero repeats": (["--set", "run.repeats=0"], "run.repeats: must be at least 1"),
+    "calibration no trial can serve": (["--set", "grid.calibration_seconds=[60.0]"], "no trial is long enough for 60.0 s"),
+    "window longer than every trial": (["--set", "data.window=100000"], "shorter than one window"),
+    "data pointing at nothing": (["--data", "/nonexistent/recordings"], "/nonexistent/recordings: no such directory"),
+    "unknown protocol": (["--set", "run.protocol=both"], "run.protocol"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_RUNS))
+def test_bad_run_input_is_one_line_and_writes_nothing(tmp_path, case):
+    args, expected = BAD_RUNS[case]
+    if "--suite" not in args:
+        args = ["--suite", TINY, *args]
+    out = tmp_path / "out"
+    line = one_line_exit_2(fewshotgait("run", *args, "--out", out))
+    assert expected in line
+    assert not out.exists()
+
+
+def test_broken_recording_is_one_line_and_writes_nothing(tmp_path, broken_recordings):
+    out = tmp_path / "out"
+    line = one_line_exit_2(fewshotgait("run", "--suite", TINY, "--data", broken_recordings, "--out", out))
+    assert "S02.csv" in line and "unknown label" in line
+    assert not out.exists()
+
+
+def test_unknown_report_format_and_missing_run(tmp_path):
+    one_line_exit_2(fewshotgait("report", tmp_path, "--format", "docx"))
+    assert "no manifest.json" in one_line_exit_2(fewshotgait("report", tmp_path / "nothing"))
+
+
+def test_unwritable_results_folder_is_a_clear_error(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a directory")
+    line = one_line_exit_2(fewshotgait("run", "--suite", TINY, "--set", "run.methods=['de']", "--out", blocker / "out"))
+    assert "cannot write the results folder" in line
+
+
+def test_same_seed_same_records(tmp_path, harness_dataset):
+    from test_harness import harness_for, metric_view
+
+    first, folder_a = harness_for(tmp_path, harness_dataset, ["run.methods=['maml','tl']", "run.folds=['S02']"], "a")
+    first.run()
+    second, folder_b = harness_for(tmp_path, harness_dataset, ["run.methods=['maml','tl']", "run.folds=['S02']"], "b")
+    second.run()
+    assert metric_view(folder_a.read_records()) == metric_view(folder_b.read_records())
+    third, folder_c = harness_for(tmp_path, harness_dataset, ["run.methods=['maml','tl']", "run.folds=['S02']",
+                                                              "run.seed=1"], "c")
+    third.run()
+    assert metric_view(folder_a.read_records()) != metric_view(folder_c.read_records())
+
+
+@pytest.mark.parametrize("sig,after_lines", [(signal.SIGINT, 1), (signal.SIGKILL, 40)])
+def test_interrupt_then_resume_equals_uninterrupted(tmp_path, harness_dataset, sig, after_lines):
+    recordings = tmp_path / "rec"
+    write_recordings(harness_dataset, recordings)
+    common = ["run", "--suite", TINY, "--data", recordings, "--set", "run.methods=['de','tl']"]
+    reference = fewshotgait(*common, "--out", tmp_path / "ref")
+    assert reference.returncode == 0, reference.stderr
+    out = tmp_path / "cut"
+    proc = subprocess.Popen([sys.executable, "-m", "fewshotgait.cli", *map(str, common), "--out", str(out)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    deadline = time.monotonic() + 120
+    records = out / "records.jsonl"
+    while time.monotonic() < deadline and proc.poll() is None:
+        if records.is_file() and records.read_text().count("\n") >= after_lines:
+            break
+        time.sleep(0.02)
+    os.killpg(proc.pid, sig)
+    _, err = proc.communicate()
+    total = len(RunFolder(tmp_path / "ref").read_records())
+    assert 0 < len(RunFolder(out).read_records()) < total, "the signal should land mid-run"
+    if sig == signal.SIGINT:
+        assert proc.returncode == 130 and "interrupted" in err and "Traceback" not in err
+    assert fewshotgait("report", out, "--no-files").returncode == 0  # readable, no torn record
+    resumed = fewshotgait(*common, "--out", out)
+    assert resumed.returncode == 0, resumed.stderr
+    from test_harness import metric_view
+
+    assert metric_view(RunFolder(out).read_records()) == metric_view(RunFolder(tmp_path / "ref").read_records())
