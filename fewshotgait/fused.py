@@ -1,0 +1,570 @@
+"""The DCNN with conv -> BatchNorm -> Linear folded into one affine map: the fast, exact path.
+
+There is no nonlinearity between the convolution, the BatchNorm and the features Linear, so for
+given BatchNorm statistics (running, a calibration set's, or a batch's own) they are one affine
+map of the normalised window x~ (C*k values):
+
+    s = gamma / sqrt(var + eps)                       (F,)      BN scale per filter
+    E = s * Wc                                        (F, C, K) BN-scaled conv weight
+    q = beta + s * (bc - mean)                        (F,)      what BN adds per filter
+    M[j, c, tau] = sum_{f,t} W1[j, f, tau - t] E[f, c, t]      (H, C*k)  = convT(W1, E)
+    c = b1 + sum_l W1[:, :, l] q                      (H,)
+    h = relu(x~ M^T + c)
+
+A window costs 2*C*k*H multiply-adds in the first layer instead of 2*(C*K*F*L + F*L*H): 6x fewer
+FLOPs for the default model. Batch statistics are closed forms of the input patches' moments
+(a patch = the C*K values one conv output sees): mean = Wc.pbar + bc, var_f = Wc_f Sigma Wc_f^T,
+so conv.bias cancels exactly, as it does in BatchNorm.
+
+What is built on it (all equal to the plain model.forward / autograd computation to float
+precision; tests/test_fused.py and tests/test_engine.py check it):
+
+- `forward_loss_and_grads`: the loss and its gradient per task for a batch of tasks (or
+  calibration sets, padded and weighted), with a hand-written backward that stays differentiable
+  (so autograd can differentiate it once more for second-order MAML).
+- `meta_loss_and_grad`: MAML / FOMAML meta-gradient of a meta-batch, all tasks at once, no vmap.
+  The adapted features weight W1' = W1 - a*G_i is never formed: G_i = corr(dM_i, E_i) + dc_i q_i
+  enters the query's M'_i through a (C*k x C*k) banded operator K(E_i, E''_i), so the per-task
+  work stays in the C*k = 400 dimensional input space and the big GEMMs are shared by all tasks.
+- `finetune_many`: full-batch SGD fine-tuning of many calibration sets at once.
+- `predict_many`: outputs of several parameter sets (e.g. every fine-tuning step) on the same
+  windows, one GEMM for all their first layers.
+"""
+from __future__ import annotations
+
+from collections.abc import Collection, Sequence
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+from .model import FEATURE_EXTRACTOR_FROZEN, Buffers, Labels, LossWeights, Outputs, Params
+
+HEAD_LAYERS = ("mode.0", "mode.2", "phase.0", "phase.2", "incline.0", "incline.2")
+HEAD_NAMES = tuple(f"{layer}.{kind}" for layer in HEAD_LAYERS for kind in ("weight", "bias"))
+FIRST_NAMES = ("conv.weight", "conv.bias", "bn.weight", "bn.bias", "features.weight", "features.bias")
+PARAM_NAMES = FIRST_NAMES + HEAD_NAMES
+
+
+def supports(params: Params) -> bool:
+    """True when params are the DCNN of model.py (the only model this path knows)."""
+    return set(params) == set(PARAM_NAMES) and params["conv.weight"].dim() == 3
+
+
+# ---------------------------------------------------------------------------------------------
+# Shapes and small helpers
+# ---------------------------------------------------------------------------------------------
+
+
+class Dims:
+    """C channels, k window, F filters, K kernel, L = k - K + 1 conv length, H feature dim."""
+
+    def __init__(self, params: Params):
+        self.F, self.C, self.K = params["conv.weight"].shape[-3:]
+        self.H = params["features.bias"].shape[-1]
+        self.L = params["features.weight"].shape[-1] // self.F
+        self.k = self.L + self.K - 1
+        self.D = self.C * self.k  # input dimension of the folded first layer
+
+
+def normalize(x: Tensor, buffers: Buffers) -> Tensor:
+    """(..., C, k) windows -> (..., C*k) normalised by the input scaling buffers."""
+    xt = (x - buffers["input_mean"][:, None]) / buffers["input_std"][:, None]
+    return xt.reshape(*x.shape[:-2], -1)
+
+
+def uniform_weights(B: int, N: int, like: Tensor) -> Tensor:
+    return torch.full((B, N), 1.0 / N, dtype=like.dtype, device=like.device)
+
+
+def _valid_taps(k: int, K: int, like: Tensor) -> Tensor:
+    """J[t, tau] = 1 when output position tau - t is inside the conv output [0, L)."""
+    L = k - K + 1
+    t = torch.arange(K)[:, None]
+    tau = torch.arange(k)[None, :]
+    return ((tau - t >= 0) & (tau - t < L)).to(dtype=like.dtype, device=like.device)
+
+
+# ---------------------------------------------------------------------------------------------
+# BatchNorm statistics from input moments
+# ---------------------------------------------------------------------------------------------
+
+
+def patch_moments(xt: Tensor, w: Tensor, d: Dims) -> tuple[Tensor, Tensor]:
+    """Weighted mean (B, C*K) and covariance (B, C*K, C*K) of the conv input patches.
+
+    xt (B, N, C*k) normalised windows, w (B, N) window weights summing to 1 per task; every window
+    contributes its L patches equally, as BatchNorm's mean over (N, L) does. Computed from the
+    window Gram (a well-shaped GEMM) after a per-task shift (covariance is shift invariant; the
+    shift keeps the second moment free of cancellation).
+    """
+    B, N, _ = xt.shape
+    shift = (w[:, :, None] * xt).sum(1).view(B, d.C, d.k).mean(-1)  # per-task channel mean
+    xs = (xt.view(B, N, d.C, d.k) - shift[:, None, :, None]).reshape(B, N, d.D)
+    mean_window = (w[:, :, None] * xs).sum(1).view(B, d.C, d.k)  # (B, C, k)
+    pbar = mean_window.unfold(-1, d.L, 1).mean(-1).reshape(B, d.C * d.K)  # (B, C*K)
+    C, k, K = d.C, d.k, d.K
+    gram = torch.bmm((xs * w[:, :, None]).transpose(1, 2), xs)  # (B, D, D)
+    # second[(c,t1),(c',t2)] = mean over l of gram[(c,l+t1),(c',l+t2)]: band read-out, then sum
+    # the L positions of each tap pair.
+    band = _dense_to_band(gram.view(B, C, k, C, k).transpose(2, 3), k, K)  # (B, c, c', tau, u)
+    s2 = torch.einsum("ta,bxyau->bxytu", _valid_taps(k, K, xt), band) / d.L  # (B, c, c', t1, u)
+    second = torch.gather(s2, -1, (_diag_index(K, xt.device)[:, :K] * 0 + torch.arange(K, device=xt.device)[None, :]
+                                   - torch.arange(K, device=xt.device)[:, None] + K - 1).expand(B, C, C, K, K))
+    second = second.permute(0, 1, 3, 2, 4).reshape(B, C * K, C * K)
+    sigma = second - pbar[:, :, None] * pbar[:, None, :]
+    return pbar + shift.repeat_interleave(d.K, dim=1), sigma
+
+
+def batch_stats(wc: Tensor, bc: Tensor, pbar: Tensor, sigma: Tensor) -> tuple[Tensor, Tensor]:
+    """BatchNorm input mean and biased variance per filter, (B, F) each, from patch moments."""
+    wf = wc.reshape(*wc.shape[:-2], -1)  # (B?, F, C*K)
+    mean = (wf * pbar[:, None, :]).sum(-1) + bc
+    var = (torch.matmul(wf, sigma) * wf).sum(-1)
+    return mean, var
+
+
+# ---------------------------------------------------------------------------------------------
+# The folded first layer
+# ---------------------------------------------------------------------------------------------
+
+
+class FirstLayer:
+    """Per task b: E (B, F, C, K), q (B, F), and what they were made from (for the backward)."""
+
+    def __init__(self, E, q, s, var, eps, scale_src, mean_term, batch):
+        self.E, self.q, self.s, self.var, self.eps = E, q, s, var, eps
+        self.scale_src = scale_src  # conv weight (B?, F, C, K) that E scales
+        self.mean_term = mean_term  # (B, F): bc - mean (fixed stats) or -(Wc.pbar) (batch)
+        self.batch = batch
+
+
+def effective(p: Params, B: int, eps: Tensor, stats, moments=None) -> FirstLayer:
+    """E and q per task. stats: "batch" (needs moments = (pbar, sigma)) or (mean, var) tensors of
+    shape (F,) or (B, F)."""
+    wc, bc, gamma, beta = p["conv.weight"], p["conv.bias"], p["bn.weight"], p["bn.bias"]
+    if isinstance(stats, str):
+        if stats != "batch":
+            raise ValueError(f"stats must be 'batch' or (mean, var), got {stats!r}")
+        pbar, sigma = moments
+        wf = wc.reshape(*wc.shape[:-2], -1)
+        var = (torch.matmul(wf, sigma) * wf).sum(-1)  # (B, F)
+        mean_term = -(wf * pbar[:, None, :]).sum(-1)  # bc - mean, with bc cancelled exactly
+        batch = True
+    else:
+        mean, var = stats
+        mean_term = (bc - mean).expand(B, -1) if (bc - mean).dim() == 1 else bc - mean
+        var = var.expand(B, -1) if var.dim() == 1 else var
+        batch = False
+    s = gamma / torch.sqrt(var + eps)  # (B, F)
+    E = s[:, :, None, None] * wc  # (B, F, C, K)
+    q = beta + s * mean_term
+    return FirstLayer(E, q, s, var, eps, wc, mean_term, batch)
+
+
+def unfold_w1(W1: Tensor, d: Dims) -> Tensor:
+    """Ut (F*K, H*k) with Ut[(f,r),(j,tau)] = W1[j, f, tau + r - K + 1] (zero outside [0, L))."""
+    W1 = W1.reshape(d.H, d.F, d.L)
+    return F.pad(W1, (d.K - 1, d.K - 1)).unfold(2, d.K, 1).permute(1, 3, 0, 2).reshape(d.F * d.K, d.H * d.k)
+
+
+def fold_M(Ut: Tensor, E: Tensor, d: Dims) -> Tensor:
+    """M (B, H, C*k) = convT(W1, E_b) for every task b at once (shared W1, one GEMM)."""
+    B = E.shape[0]
+    e = E.flip(-1).transpose(1, 2).reshape(B * d.C, d.F * d.K)  # [(b,c),(f,r)]
+    m = e @ Ut  # (B*C, H*k)
+    return m.view(B, d.C, d.H, d.k).transpose(1, 2).reshape(B, d.H, d.D)
+
+
+def unfold_M_grad(Ut: Tensor, dM: Tensor, d: Dims) -> Tensor:
+    """dE (B, F, C, K) from dM (B, H, C*k) through M = fold_M(Ut, E) (shared W1)."""
+    B = dM.shape[0]
+    dm = dM.view(B, d.H, d.C, d.k).transpose(1, 2).reshape(B * d.C, d.H * d.k)
+    de = dm @ Ut.transpose(0, 1)  # (B*C, F*K)
+    return de.view(B, d.C, d.F, d.K).transpose(1, 2).flip(-1)
+
+
+def _diag_index(K: int, device) -> Tensor:
+    """idx[t, u] = t + u: picks P[t, t + u - (K - 1)] from P padded by K - 1 on the right index."""
+    return (torch.arange(K, device=device)[:, None] + torch.arange(2 * K - 1, device=device)[None, :])
+
+
+def _band_to_dense(Bd: Tensor, k: int, K: int) -> Tensor:
+    """(..., k, 2K-1) band Bd[tau', u] -> dense (..., k, k) with D[tau', tau' + u - K + 1] = Bd[tau', u]."""
+    R = k + 2 * K - 2
+    buf = F.pad(Bd, (0, R + 1 - (2 * K - 1)))  # (..., k, R+1); the shift trick: rows of length R
+    flat = buf.reshape(*Bd.shape[:-2], k * (R + 1))[..., :k * R]
+    return flat.reshape(*Bd.shape[:-2], k, R)[..., K - 1:K - 1 + k]
+
+
+def _dense_to_band(D: Tensor, k: int, K: int) -> Tensor:
+    """The inverse read-out: (..., k, k) -> (..., k, 2K-1) band entries Bd[tau', u] = D[tau', tau' + u - K + 1]."""
+    R = k + 2 * K - 2
+    Dp = F.pad(D, (K - 1, K - 1))  # (..., k, R)
+    flat = F.pad(Dp.reshape(*D.shape[:-2], k * R), (0, k))
+    return flat.reshape(*D.shape[:-2], k, R + 1)[..., :2 * K - 1]
+
+
+def band_operator(E_out: Tensor, E_in: Tensor, d: Dims) -> Tensor:
+    """Kop (B, C*k, C*k): y -> convT(corr(y, E_in), E_out) on (C*k)-vectors, exactly (with the
+    conv's boundaries). Kop[(c',l+t'),(c,l+t)] = sum_f E_out[f,c',t'] E_in[f,c,t], l in [0, L).
+    band_operator(E_in, E_out) is its transpose."""
+    B, C, k, K = E_out.shape[0], d.C, d.k, d.K
+    P = torch.bmm(E_out.reshape(B, d.F, -1).transpose(1, 2), E_in.reshape(B, d.F, -1))  # (B, CK, CK)
+    P = P.view(B, C, K, C, K).transpose(2, 3)  # (B, c', c, t', t)
+    # Q[t', u] = P[t', t' + u - K + 1]: the diagonals of each K x K block.
+    Q = torch.gather(F.pad(P, (K - 1, K - 1)), -1, _diag_index(K, P.device).expand(B, C, C, K, 2 * K - 1))
+    # Band entry (tau', u) sums the taps t' with l = tau' - t' inside the conv output [0, L).
+    Bd = torch.einsum("ta,bxytu->bxyau", _valid_taps(k, K, P), Q)  # (B, c', c, tau', u)
+    return _band_to_dense(Bd, k, K).permute(0, 1, 3, 2, 4).reshape(B, C * k, C * k)
+
+
+def corr_dense(dM: Tensor, E: Tensor, d: Dims) -> Tensor:
+    """corr(dM_b, E_b) (B, H, F*L): the features-weight gradient for each task (dense)."""
+    B = dM.shape[0]
+    u = dM.view(B, d.H, d.C, d.k).unfold(-1, d.K, 1)  # (B, H, C, L, K): dM[j, c, l + t]
+    u = u.permute(0, 1, 3, 2, 4).reshape(B, d.H * d.L, d.C * d.K)
+    g = torch.bmm(u, E.reshape(B, d.F, -1).transpose(1, 2))  # (B, H*L, F)
+    return g.view(B, d.H, d.L, d.F).transpose(2, 3).reshape(B, d.H, d.F * d.L)
+
+
+def convT_dense(W1: Tensor, E: Tensor, d: Dims) -> Tensor:
+    """M (B, H, C*k) = convT(W1_b, E_b) for per-task weights W1 (B, H, F*L)."""
+    B = W1.shape[0]
+    w = W1.view(B, d.H, d.F, d.L).transpose(2, 3).reshape(B, d.H * d.L, d.F)
+    r = torch.bmm(w, E.reshape(B, d.F, -1)).view(B, d.H, d.L, d.C, d.K)  # [j, l, c, t]
+    out = r.new_zeros(B, d.H, d.C, d.k)
+    for t in range(d.K):  # M[j, c, l + t] += r[j, l, c, t]
+        out[:, :, :, t:t + d.L] += r[:, :, :, :, t].transpose(2, 3)
+    return out.reshape(B, d.H, d.D)
+
+
+# ---------------------------------------------------------------------------------------------
+# Heads: forward, loss, and a differentiable hand-written backward
+# ---------------------------------------------------------------------------------------------
+
+
+def _lin(a: Tensor, W: Tensor, b: Tensor) -> Tensor:
+    if W.dim() == 2:
+        return F.linear(a, W, b)
+    return torch.baddbmm(b.unsqueeze(1), a, W.transpose(1, 2))
+
+
+def _back(dout: Tensor, W: Tensor) -> Tensor:
+    return dout @ W if W.dim() == 2 else torch.bmm(dout, W)
+
+
+def heads_forward(h: Tensor, p: Params) -> dict:
+    """Everything the heads compute from features h (B, N, H), kept for the backward."""
+    f = {"h": h}
+    f["m1p"] = _lin(h, p["mode.0.weight"], p["mode.0.bias"])
+    f["m1"] = torch.relu(f["m1p"])
+    f["ml"] = _lin(f["m1"], p["mode.2.weight"], p["mode.2.bias"])
+    f["sm"] = torch.softmax(f["ml"], dim=-1)
+    f["hm"] = torch.cat([h, f["sm"]], dim=-1)
+    f["p1p"] = _lin(f["hm"], p["phase.0.weight"], p["phase.0.bias"])
+    f["p1"] = torch.relu(f["p1p"])
+    f["pl"] = _lin(f["p1"], p["phase.2.weight"], p["phase.2.bias"])
+    f["i1p"] = _lin(f["hm"], p["incline.0.weight"], p["incline.0.bias"])
+    f["i1"] = torch.relu(f["i1p"])
+    f["inc"] = _lin(f["i1"], p["incline.2.weight"], p["incline.2.bias"]).squeeze(-1)
+    return f
+
+
+def task_losses(f: dict, y: Labels, w: Tensor, lw: LossWeights) -> tuple[Tensor, dict]:
+    """Per-task loss (B,) = weighted CE(phase), RMSE(incline), CE(mode); w (B, N) sums to 1."""
+    logp = torch.log_softmax(f["pl"], -1)
+    logm = torch.log_softmax(f["ml"], -1)
+    ce_phase = -(w * logp.gather(-1, y.phase.unsqueeze(-1)).squeeze(-1)).sum(1)
+    ce_mode = -(w * logm.gather(-1, y.mode.unsqueeze(-1)).squeeze(-1)).sum(1)
+    r = f["inc"] - y.incline
+    rmse = torch.sqrt((w * r * r).sum(1))
+    return lw.gait * ce_phase + lw.incline * rmse + lw.mode * ce_mode, {"logp": logp, "r": r, "rmse": rmse}
+
+
+def heads_backward(f: dict, aux: dict, p: Params, y: Labels, w: Tensor, lw: LossWeights,
+                   need_head_grads: bool = True) -> tuple[Tensor, dict]:
+    """d(per-task loss)/d(features pre-activation) (B, N, H) and the heads' per-task gradients."""
+    g = {}
+    n_ph, n_mo = f["pl"].shape[-1], f["ml"].shape[-1]
+    dpl = lw.gait * w[..., None] * (aux["logp"].exp() - F.one_hot(y.phase, n_ph).to(w.dtype))
+    dml = lw.mode * w[..., None] * (f["sm"] - F.one_hot(y.mode, n_mo).to(w.dtype))
+    dinc = (lw.incline * w * aux["r"] / aux["rmse"][:, None]).unsqueeze(-1)  # (B, N, 1)
+
+    def layer(name, dout, a):
+        if need_head_grads:
+            g[f"{name}.weight"] = torch.bmm(dout.transpose(1, 2), a)
+            g[f"{name}.bias"] = dout.sum(1)
+
+    layer("phase.2", dpl, f["p1"])
+    dp1p = _back(dpl, p["phase.2.weight"]) * (f["p1p"] > 0)
+    layer("phase.0", dp1p, f["hm"])
+    layer("incline.2", dinc, f["i1"])
+    di1p = _back(dinc, p["incline.2.weight"]) * (f["i1p"] > 0)
+    layer("incline.0", di1p, f["hm"])
+    dhm = _back(dp1p, p["phase.0.weight"]) + _back(di1p, p["incline.0.weight"])
+    H = f["h"].shape[-1]
+    dh, dsm = dhm[..., :H], dhm[..., H:]
+    sm = f["sm"]
+    dml = dml + sm * (dsm - (sm * dsm).sum(-1, keepdim=True))
+    layer("mode.2", dml, f["m1"])
+    dm1p = _back(dml, p["mode.2.weight"]) * (f["m1p"] > 0)
+    layer("mode.0", dm1p, f["h"])
+    dh = dh + _back(dm1p, p["mode.0.weight"])
+    return dh, g
+
+
+def first_layer_param_grads(fl: FirstLayer, dE: Tensor, dq: Tensor, moments=None) -> dict:
+    """conv and BN parameter gradients (B, ...) from dE (B, F, C, K) and dq (B, F)."""
+    wc = fl.scale_src
+    s, var = fl.s, fl.var
+    ds = (dE * wc).sum((-1, -2)) + dq * fl.mean_term
+    g = {"bn.bias": dq, "bn.weight": ds / torch.sqrt(var + fl.eps)}
+    dwc = s[:, :, None, None] * dE
+    if fl.batch:  # var and the mean depend on the conv weight; the conv bias cancels
+        pbar, sigma = moments
+        B = dq.shape[0]
+        wf = wc.reshape(*wc.shape[:-2], -1)
+        dvar = -0.5 * ds * s / (var + fl.eps)
+        extra = -(s * dq)[:, :, None] * pbar[:, None, :] + 2 * dvar[:, :, None] * torch.matmul(wf, sigma)
+        g["conv.weight"] = dwc + extra.view(B, *wc.shape[-3:])
+        g["conv.bias"] = torch.zeros_like(dq)
+    else:  # given statistics are constants
+        g["conv.weight"] = dwc
+        g["conv.bias"] = s * dq
+    return g
+
+
+# ---------------------------------------------------------------------------------------------
+# Forward, loss and per-task gradients for a batch of tasks sharing parameters
+# ---------------------------------------------------------------------------------------------
+
+
+def prepare(x: Tensor, buffers: Buffers, d: Dims, w: Tensor | None, batch_stats_needed: bool):
+    """Normalised windows, weights and (if needed) patch moments of a (B, N, C, k) batch."""
+    B, N = x.shape[:2]
+    xt = normalize(x, buffers)
+    if w is None:
+        w = uniform_weights(B, N, xt)
+    moments = patch_moments(xt, w, d) if batch_stats_needed else None
+    return xt, w, moments
+
+
+def shared_forward_and_grads(p: Params, buffers: Buffers, xt: Tensor, y: Labels, w: Tensor, moments,
+                             stats, lw: LossWeights, d: Dims, U: Tensor | None = None):
+    """Per-task losses and gradients at SHARED params p (no task dim) for B tasks.
+
+    Returns losses (B,), grads (per task, B-leading, for every parameter except the features
+    weight), and the low-rank pieces of the features-weight gradient: dM (B, H, C*k), dc (B, H),
+    with the FirstLayer fl (dW1_b = corr(dM_b, fl.E_b) + dc_b q_b^T over every l).
+    Differentiable with respect to p (second order) when p requires grad.
+    """
+    B = xt.shape[0]
+    eps = buffers["bn_eps"]
+    fl = effective(p, B, eps, stats, moments)
+    U = unfold_w1(p["features.weight"], d) if U is None else U
+    W1sum = p["features.weight"].view(d.H, d.F, d.L).sum(-1)  # (H, F)
+    M = fold_M(U, fl.E, d)
+    c = p["features.bias"] + fl.q @ W1sum.transpose(0, 1)  # (B, H)
+    hp = torch.baddbmm(c.unsqueeze(1), xt, M.transpose(1, 2))
+    f = heads_forward(torch.relu(hp), p)
+    losses, aux = task_losses(f, y, w, lw)
+    dh, g = heads_backward(f, aux, p, y, w, lw)
+    delta = dh * (hp > 0)
+    dM = torch.bmm(delta.transpose(1, 2), xt)  # (B, H, C*k)
+    dc = delta.sum(1)  # (B, H)
+    dE = unfold_M_grad(U, dM, d)
+    dq = dc @ W1sum
+    g.update(first_layer_param_grads(fl, dE, dq, moments))
+    g["features.bias"] = dc
+    return losses, g, dM, dc, fl
+
+
+# ---------------------------------------------------------------------------------------------
+# MAML / FOMAML meta-gradient, all tasks of a meta-batch at once
+# ---------------------------------------------------------------------------------------------
+
+
+def meta_loss_and_grad(params: Params, buffers: Buffers, tasks, lr: float, first_order: bool,
+                       weights: LossWeights = LossWeights()) -> tuple[Tensor, Params]:
+    """sum_i L_qry(theta'_i), theta'_i = theta - lr * grad L_spt,i(theta), and its gradient.
+
+    One inner SGD step; BatchNorm with each set's own batch statistics (support in the inner
+    step, query in the outer loss), as engine.meta_loss_and_grad with MetaConfig(inner_steps=1).
+    """
+    d = Dims(params)
+    B = tasks.x_support.shape[0]
+    theta = {k: v.detach().requires_grad_(True) for k, v in params.items()}
+    with torch.enable_grad():
+        xs, ws, mom_s = prepare(tasks.x_support, buffers, d, None, True)
+        xq, wq, mom_q = prepare(tasks.x_query, buffers, d, None, True)
+        U = unfold_w1(theta["features.weight"], d)
+        if first_order:
+            with torch.no_grad():
+                _, g, dM, dc, fl = shared_forward_and_grads(theta, buffers, xs, tasks.y_support, ws, mom_s,
+                                                            "batch", weights, d, U.detach())
+        else:
+            _, g, dM, dc, fl = shared_forward_and_grads(theta, buffers, xs, tasks.y_support, ws, mom_s,
+                                                        "batch", weights, d, U)
+        adapted = {k: theta[k] - lr * g[k] for k in PARAM_NAMES if k != "features.weight"}
+        E_in, q_in = fl.E, fl.q
+        # The query at theta'_i: E'', q'' from the adapted conv/BN and the query's own moments.
+        eps = buffers["bn_eps"]
+        flq = effective(adapted, B, eps, "batch", mom_q)
+        W1sum = theta["features.weight"].view(d.H, d.F, d.L).sum(-1)
+        # M'_i = convT(W1 - lr*G_i, E''_i), G_i = corr(dM_i, E_i) + dc_i q_i (every l).
+        Kt = band_operator(E_in, flq.E, d)  # the transpose of y -> convT(corr(y, E_i), E''_i)
+        J = _valid_taps(d.k, d.K, xq)
+        v = torch.einsum("bf,bfct,tu->bcu", q_in, flq.E, J).reshape(B, d.D)
+        M = fold_M(U, flq.E, d) - lr * (torch.bmm(dM, Kt) + dc[:, :, None] * v[:, None, :])
+        S = dM.view(B, d.H, d.C, d.k).unfold(-1, d.L, 1).sum(-1).reshape(B, d.H, d.C * d.K)
+        G_sum = torch.bmm(S, E_in.reshape(B, d.F, -1).transpose(1, 2)) + d.L * dc[:, :, None] * q_in[:, None, :]
+        W1sum_q = W1sum - lr * G_sum  # (B, H, F)
+        c = adapted["features.bias"] + torch.bmm(W1sum_q, flq.q.unsqueeze(-1)).squeeze(-1)
+        hp = torch.baddbmm(c.unsqueeze(1), xq, M.transpose(1, 2))
+        f = heads_forward(torch.relu(hp), adapted)
+        losses, _ = task_losses(f, tasks.y_query, wq, weights)
+        total = losses.sum()
+        names = list(theta)
+        grads = torch.autograd.grad(total, [theta[k] for k in names], allow_unused=True)
+    out = {k: (gk if gk is not None else torch.zeros_like(theta[k])) for k, gk in zip(names, grads)}
+    return total.detach(), out
+
+
+# ---------------------------------------------------------------------------------------------
+# Fine-tuning many calibration sets at once, and evaluating many predictors at once
+# ---------------------------------------------------------------------------------------------
+
+
+def pad_batch(xs: Sequence[Tensor], ys: Sequence[Labels]) -> tuple[Tensor, Labels, Tensor]:
+    """Stack sets of different sizes: zero-padded windows and weights 1/N_b on real rows, 0 else."""
+    n_max = max(len(x) for x in xs)
+    B = len(xs)
+    x0 = xs[0]
+    X = x0.new_zeros(B, n_max, *x0.shape[1:])
+    w = x0.new_zeros(B, n_max)
+    mode = torch.zeros(B, n_max, dtype=ys[0].mode.dtype)
+    phase = torch.zeros(B, n_max, dtype=ys[0].phase.dtype)
+    incline = x0.new_zeros(B, n_max)
+    for b, (x, y) in enumerate(zip(xs, ys)):
+        n = len(x)
+        X[b, :n] = x
+        w[b, :n] = 1.0 / n
+        mode[b, :n], phase[b, :n], incline[b, :n] = y.mode, y.phase, y.incline
+    return X, Labels(mode, phase, incline), w
+
+
+def _per_task_forward_and_grads(p: Params, buffers: Buffers, xt, y, w, moments, stats, lw, d: Dims,
+                                trainable: Collection[str]):
+    """Losses and gradients at PER-TASK params p (every tensor B-leading; dense features weight)."""
+    B = xt.shape[0]
+    eps = buffers["bn_eps"]
+    fl = effective(p, B, eps, stats, moments)
+    W1 = p["features.weight"]  # (B, H, F*L)
+    W1sum = W1.view(B, d.H, d.F, d.L).sum(-1)  # (B, H, F)
+    M = convT_dense(W1, fl.E, d)
+    c = p["features.bias"] + torch.bmm(W1sum, fl.q.unsqueeze(-1)).squeeze(-1)
+    hp = torch.baddbmm(c.unsqueeze(1), xt, M.transpose(1, 2))
+    f = heads_forward(torch.relu(hp), p)
+    losses, aux = task_losses(f, y, w, lw)
+    dh, g = heads_backward(f, aux, p, y, w, lw)
+    delta = dh * (hp > 0)
+    dM = torch.bmm(delta.transpose(1, 2), xt)
+    dc = delta.sum(1)
+    g["features.bias"] = dc
+    if "features.weight" in trainable:
+        g["features.weight"] = corr_dense(dM, fl.E, d) + (dc[:, :, None] * fl.q[:, None, :]).repeat_interleave(d.L, -1)
+    if trainable & {"conv.weight", "conv.bias", "bn.weight", "bn.bias"}:
+        # dE[f,c,t] = sum_{j,l} W1[j,f,l] dM[j,c,l+t]
+        u = dM.view(B, d.H, d.C, d.k).unfold(-1, d.K, 1)  # (B, H, C, L, K)
+        dE = torch.einsum("bjfl,bjclt->bfct", W1.view(B, d.H, d.F, d.L), u)
+        dq = torch.bmm(dc.unsqueeze(1), W1sum).squeeze(1)
+        g.update(first_layer_param_grads(fl, dE, dq, moments))
+    return losses, g, fl
+
+
+@torch.no_grad()
+def finetune_many(params: Params, buffers: Buffers, xs: Sequence[Tensor], ys: Sequence[Labels], lr: float,
+                  steps: int, *, bn: str = "running", trainable: Collection[str] | None = None,
+                  weights: LossWeights = LossWeights()) -> list[list[tuple[Params, object]]]:
+    """Full-batch SGD on each calibration set (x_b, y_b); for every set the (params, bn_stats) after
+    0..steps steps. bn="running": BatchNorm uses buffers' running statistics throughout;
+    "calibration": each step uses the calibration set's batch statistics at the current params,
+    and the returned statistics are those (exactly what engine.finetune_trajectory with
+    bn_stats="batch" followed by model.bn_batch_stats gives)."""
+    d = Dims(params)
+    trainable = set(params) if trainable is None else set(trainable)
+    X, Y, w = pad_batch(xs, ys)
+    B = X.shape[0]
+    xt, w, moments = prepare(X, buffers, d, w, bn == "calibration")
+    stats = "batch" if bn == "calibration" else (buffers["bn_mean"], buffers["bn_var"])
+    current = {k: v.detach().unsqueeze(0).expand(B, *v.shape) for k, v in params.items()}
+    frozen = dict(current)
+    out: list[list] = [[] for _ in range(B)]
+
+    def record(p):
+        if bn == "calibration":
+            mean, var = batch_stats(p["conv.weight"], p["conv.bias"], *moments)
+        for b in range(B):
+            # Names outside `trainable` are the input tensors themselves (as finetune_trajectory).
+            pb = {k: (p[k][b] if k in trainable and p[k] is not frozen[k] else params[k]) for k in params}
+            out[b].append((pb, (mean[b], var[b]) if bn == "calibration" else "running"))
+
+    record(current)
+    for _ in range(steps):
+        _, g, _ = _per_task_forward_and_grads(current, buffers, xt, Y, w, moments, stats, weights, d, trainable)
+        current = {k: (v - lr * g[k] if k in trainable else v) for k, v in current.items()}
+        current = {k: (v.contiguous() if k in trainable else v) for k, v in current.items()}
+        record(current)
+    return out
+
+
+def first_layer_of(params: Params, buffers: Buffers, bn_stats, d: Dims) -> tuple[Tensor, Tensor]:
+    """(M (H, C*k), c (H,)) of one parameter set with fixed BatchNorm statistics."""
+    if isinstance(bn_stats, str):
+        if bn_stats != "running":
+            raise ValueError("the folded first layer needs fixed BatchNorm statistics")
+        mean, var = buffers["bn_mean"], buffers["bn_var"]
+    else:
+        mean, var = bn_stats
+    p1 = {k: v.unsqueeze(0) for k, v in params.items() if k in FIRST_NAMES}
+    fl = effective({**p1, "conv.weight": params["conv.weight"]}, 1, buffers["bn_eps"],
+                   (mean.unsqueeze(0), var.unsqueeze(0)))
+    W1 = params["features.weight"]
+    M = fold_M(unfold_w1(W1, d), fl.E, d)[0]
+    c = params["features.bias"] + W1.view(d.H, d.F, d.L).sum(-1) @ fl.q[0]
+    return M, c
+
+
+@torch.no_grad()
+def predict_many(predictors: Sequence[tuple[Params, Buffers, object]], x: Tensor, chunk: int = 8192) -> list[Outputs]:
+    """Outputs of several (params, buffers, bn_stats) on the same windows x (N, C, k).
+
+    Windows are normalised once per input scaling; the first layers of all parameter sets are one
+    GEMM; the heads run stacked (one bmm per layer for all sets).
+    """
+    if not predictors:
+        return []
+    d = Dims(predictors[0][0])
+    layers = [first_layer_of(p, b, s, d) for p, b, s in predictors]
+    S = len(predictors)
+    Ms = torch.stack([m for m, _ in layers])  # (S, H, D)
+    cs = torch.stack([c for _, c in layers])  # (S, H)
+    heads = {k: torch.stack([p[k] for p, _, _ in predictors]) for k in HEAD_NAMES}
+    scalings = {}
+    for i, (_, b, _) in enumerate(predictors):
+        key = (id(b["input_mean"]), id(b["input_std"]))
+        scalings.setdefault(key, (b, []))[1].append(i)
+    results: list[list[Outputs]] = [[] for _ in range(S)]
+    for start in range(0, len(x), chunk):
+        xc = x[start:start + chunk]
+        hp = x.new_empty(S, len(xc), d.H)
+        for b, idx in scalings.values():
+            xt = normalize(xc, b)
+            sel = torch.tensor(idx)
+            hp_sel = (xt @ Ms[sel].reshape(-1, d.D).transpose(0, 1)).view(len(xc), len(idx), d.H)
+            hp[sel] = hp_sel.transpose(0, 1) + cs[sel][:, None, :]
+        f = heads_forward(torch.relu(hp), heads)
+        for i in range(S):
+            results[i].append(Outputs(f["ml"][i], f["pl"][i], f["inc"][i]))
+    return [Outputs(*(torch.cat(part) for part in zip(*r))) for r in results]
