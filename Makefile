@@ -18,7 +18,12 @@ $(STAMP): pyproject.toml
 demo: setup
 	$(VENV)/bin/fewshotgait run --suite quick
 
-test: setup
+# The tests also cover --executor ray, so they install the [ray] extra.
+$(VENV)/.ray: $(STAMP)
+	$(PY) -m pip install -q -e ".[test,ray]"
+	touch $@
+
+test: setup $(VENV)/.ray
 	$(PY) -m pytest -q
 
 clean:
