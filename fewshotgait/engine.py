@@ -10,11 +10,16 @@ Two layers:
   (for the DCNN, (x, Labels)).  The closed-form tests run through this same code.
 - DCNN: `adapt`, `meta_loss_and_grad`, `MetaLearner`, `finetune_trajectory` bind model.loss.
 
-Two paths behind one API (MetaConfig.batched), equal to float precision:
-- per task: a loop with plain torch.autograd.grad(create_graph=True), one backward per task
-  (the learn2learn computation; the faster one on CPU, see ENGINE_NOTES.md);
-- batched: torch.func.vmap over tasks of torch.func.grad_and_value of the per-task query loss,
-  whose inner step uses torch.func.grad (autograd.grad does not work under vmap).
+Three paths behind one API, equal to float precision:
+- per task (the default): a loop with plain torch.autograd.grad(create_graph=True), one backward
+  per task (the learn2learn computation, and the reference the others are tested against);
+- batched (MetaConfig.batched): torch.func.vmap over tasks of torch.func.grad_and_value of the
+  per-task query loss, whose inner step uses torch.func.grad (autograd.grad does not work under
+  vmap);
+- fused (MetaConfig.fused): fewshotgait.fused, the DCNN's conv + BatchNorm + Linear folded into
+  one affine map per task and the whole meta-batch computed at once with a hand-written inner
+  gradient (several times faster on CPU; `fewshotgait bench` measures it). It covers the DCNN
+  with one inner step and every parameter adapted; anything else runs the per-task loop.
 
 No input dict or tensor is ever written to.  First order takes the inner gradient at detached
 parameters, so theta' = theta - a * stopgrad(g), d theta'/d theta = I, and the meta-gradient is
@@ -31,7 +36,7 @@ import torch.utils._pytree as pytree
 from torch import Tensor
 from torch.func import grad, grad_and_value, vmap
 
-from fewshotgait import model
+from fewshotgait import fused, model
 from fewshotgait.model import Buffers, BNStats, Labels, LossWeights, Params
 
 LossFn = Callable[[Params, Any], Tensor]
@@ -43,6 +48,7 @@ class MetaConfig:
     inner_steps: int = 1
     first_order: bool = False  # FOMAML: drop the Hessian term
     batched: bool = False  # vmap over the meta-batch instead of a loop over tasks; same result
+    fused: bool = False  # fewshotgait.fused (folded first layer, all tasks at once); same result
 
 
 class TaskBatch(NamedTuple):
@@ -215,6 +221,8 @@ def meta_loss_and_grad(
     BatchNorm uses batch statistics throughout, as in the MAML paper: the support windows' in the
     inner step, the query windows' in the outer loss (per task, also under vmap).
     """
+    if cfg.fused and fused_applies(params, cfg, trainable):
+        return fused.meta_loss_and_grad(params, buffers, tasks, cfg.inner_lr, cfg.first_order, weights)
     return maml_grad(
         dcnn_loss_fn(buffers, weights, "batch"),
         params,
@@ -226,6 +234,11 @@ def meta_loss_and_grad(
         batched=cfg.batched,
         trainable=trainable,
     )
+
+
+def fused_applies(params: Params, cfg: MetaConfig, trainable: Collection[str] | None = None) -> bool:
+    """Whether MetaConfig(fused=True) runs fewshotgait.fused (else the per-task loop runs)."""
+    return cfg.inner_steps == 1 and (trainable is None or set(trainable) >= set(params)) and fused.supports(params)
 
 
 class MetaLearner:

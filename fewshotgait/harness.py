@@ -21,7 +21,7 @@ import torch
 
 from . import model
 from .errors import ConfigError, FewShotGaitError
-from .method import Calibration, Pretrained, PretrainContext
+from .method import Calibration, Pretrained, PretrainContext, predict_many
 from .metrics import point_metrics
 from .model import Labels, ModelConfig
 from .progress import Progress
@@ -257,8 +257,8 @@ class Harness:
                 trajectory = trajectories[which]
                 x = self.data.inputs(point.evaluation)
                 y = Labels(*self.data.labels(point.evaluation))
-                for step in steps:
-                    outputs = trajectory[step](x)
+                scored = predict_many([trajectory[step] for step in steps], x)  # every step count in one pass
+                for step, outputs in zip(steps, scored):
                     status = check_outputs(outputs, trajectory, step, x)
                     metrics = point_metrics(outputs, y) if status == "ok" else None
                     confusion = metrics.pop("confusion") if metrics else None

@@ -22,7 +22,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from . import model
+from . import fused, model
 from .model import Buffers, BNStats, Labels, ModelConfig, Outputs, Params
 from .windows import Task, WindowedData
 
@@ -71,11 +71,43 @@ class Predictor:
     buffers: Buffers
     bn_stats: BNStats = "running"
 
+    @property
+    def foldable(self) -> bool:
+        """True when fewshotgait.fused computes it (the DCNN with fixed BatchNorm statistics)."""
+        return not (isinstance(self.bn_stats, str) and self.bn_stats != "running") and fused.supports(self.params)
+
     @torch.no_grad()
     def __call__(self, x: Tensor, chunk: int = 8192) -> Outputs:
+        if self.foldable:
+            return fused.predict_many([(self.params, self.buffers, self.bn_stats)], x, chunk)[0]
+        return self.reference(x, chunk)
+
+    @torch.no_grad()
+    def reference(self, x: Tensor, chunk: int = 8192) -> Outputs:
+        """model.forward, a chunk at a time (what __call__ equals to float precision)."""
         parts = [model.forward(self.params, self.buffers, x[i:i + chunk], self.bn_stats)
                  for i in range(0, len(x), chunk)]
         return Outputs(*(torch.cat(p) for p in zip(*parts)))
+
+
+@torch.no_grad()
+def predict_many(predictors, x: Tensor, chunk: int = 8192) -> list[Outputs]:
+    """Each predictor's outputs on the same windows x, e.g. every step count of one adaptation.
+
+    Built-in Predictors of the DCNN share one pass (fused.predict_many: x is normalised once and
+    their first layers are one GEMM); a repeated predictor is computed once; anything else (a
+    plugin's own predictor class) is called as it is.
+    """
+    unique = {id(p): p for p in predictors}
+    fast = [p for p in unique.values() if type(p) is Predictor and p.foldable]
+    results = {}
+    if fast:
+        outputs = fused.predict_many([(p.params, p.buffers, p.bn_stats) for p in fast], x, chunk)
+        results = {id(p): o for p, o in zip(fast, outputs)}
+    for key, p in unique.items():
+        if key not in results:
+            results[key] = p(x)
+    return [results[id(p)] for p in predictors]
 
 
 class Method:

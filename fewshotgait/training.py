@@ -10,7 +10,7 @@ from collections.abc import Collection
 import numpy as np
 import torch
 
-from . import engine, model
+from . import engine, fused, model
 from .method import Calibration, Predictor, Pretrained, PretrainContext
 from .model import Labels, LossWeights
 from .windows import Task, WindowedData, sample_support_query
@@ -42,6 +42,9 @@ MAML_DEFAULTS = {
     "inner_steps": 1,
     "meta_lr": 1e-3,  # beta (Adam)
     "batched": False,  # vmap over the meta-batch; no faster on CPU (ENGINE_NOTES.md)
+    # The folded first-layer engine (fewshotgait.fused): same meta-gradient, several times
+    # faster; false runs the per-task autograd loop (or vmap with batched = true).
+    "fused": True,
     "bn_stat_windows": 20_000,
 }
 
@@ -106,7 +109,7 @@ def meta_pretrain(ctx: PretrainContext, first_order: bool, weights: LossWeights 
     """MAML (or first-order MAML) meta-training: every meta-epoch visits every training task once."""
     s, data, rng = ctx.settings, ctx.data, ctx.rng()
     cfg = engine.MetaConfig(inner_lr=s["inner_lr"], inner_steps=s["inner_steps"], first_order=first_order,
-                            batched=s["batched"])
+                            batched=s["batched"], fused=s.get("fused", False) and not s["batched"])
     learner = engine.MetaLearner(model.init_params(ctx.model, ctx.generator()), ctx.buffers, cfg,
                                  meta_lr=s["meta_lr"], weights=weights)
     history = []
@@ -151,8 +154,30 @@ def finetune(pretrained: Pretrained, calibration: Calibration, steps: int, lr: f
     predictor keeps them fixed): what a MAML inner step and a from-scratch model see. Never the
     evaluation windows' own statistics.
     """
+    return finetune_many(pretrained, [calibration], steps, lr, bn=bn, trainable=trainable, weights=weights)[0]
+
+
+def finetune_many(pretrained: Pretrained, calibrations: list[Calibration], steps: int, lr: float, *,
+                  bn: str = "running", trainable: Collection[str] | None = None,
+                  weights: LossWeights = LossWeights()) -> list[list[Predictor]]:
+    """`finetune` of every calibration set, all sets at once (fewshotgait.fused, sets of different
+    sizes padded and weighted); the same Predictors as one `finetune` each, to float precision."""
     if bn not in ("running", "calibration"):
         raise ValueError(f"bn must be 'running' or 'calibration', got {bn!r}")
+    if not calibrations:
+        return []
+    if fused.supports(pretrained.params):
+        runs = fused.finetune_many(pretrained.params, pretrained.buffers, [c.x for c in calibrations],
+                                   [c.y for c in calibrations], lr, steps, bn=bn, trainable=trainable, weights=weights)
+        return [[Predictor(p, pretrained.buffers, stats) for p, stats in run] for run in runs]
+    return [finetune_reference(pretrained, c, steps, lr, bn=bn, trainable=trainable, weights=weights)
+            for c in calibrations]
+
+
+def finetune_reference(pretrained: Pretrained, calibration: Calibration, steps: int, lr: float, *,
+                       bn: str = "running", trainable: Collection[str] | None = None,
+                       weights: LossWeights = LossWeights()) -> list[Predictor]:
+    """`finetune` through plain autograd on model.loss, one calibration set (the reference)."""
     trajectory = engine.finetune_trajectory(
         pretrained.params, pretrained.buffers, calibration.x, calibration.y, lr, steps, weights=weights,
         bn_stats="running" if bn == "running" else "batch", trainable=trainable)

@@ -1,6 +1,6 @@
 """MAML (the paper's method): second-order meta-training, then SGD on the calibration set."""
 from fewshotgait.method import Method
-from fewshotgait.training import MAML_DEFAULTS, finetune, meta_pretrain
+from fewshotgait.training import MAML_DEFAULTS, finetune, finetune_many, meta_pretrain
 
 
 class MAML(Method):
@@ -18,3 +18,6 @@ class MAML(Method):
     def adapt(self, pretrained, calibration, steps, lr, seed):
         # BatchNorm uses the calibration set's statistics, as the inner step did in meta-training.
         return finetune(pretrained, calibration, steps, lr, bn="calibration")
+
+    def adapt_many(self, pretrained, calibrations, steps, lr, seed):
+        return finetune_many(pretrained, calibrations, steps, lr, bn="calibration")  # all sets at once

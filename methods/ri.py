@@ -1,6 +1,6 @@
 """RI: no pre-training; the calibration set is all the model ever sees."""
 from fewshotgait.method import Method
-from fewshotgait.training import finetune, random_init
+from fewshotgait.training import finetune, finetune_many, random_init
 
 
 class RandomInit(Method):
@@ -17,3 +17,6 @@ class RandomInit(Method):
     def adapt(self, pretrained, calibration, steps, lr, seed):
         # No pre-training statistics exist: BatchNorm uses the calibration set's.
         return finetune(pretrained, calibration, steps, lr, bn="calibration")
+
+    def adapt_many(self, pretrained, calibrations, steps, lr, seed):
+        return finetune_many(pretrained, calibrations, steps, lr, bn="calibration")  # all sets at once

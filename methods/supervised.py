@@ -1,7 +1,7 @@
 """DE, TL and SFT: one supervised pre-trained model (shared), three ways to adapt it."""
 from fewshotgait.method import Method
 from fewshotgait.model import FEATURE_EXTRACTOR_FROZEN
-from fewshotgait.training import SUPERVISED_DEFAULTS, finetune, supervised_pretrain
+from fewshotgait.training import SUPERVISED_DEFAULTS, finetune, finetune_many, supervised_pretrain
 
 
 class Supervised(Method):
@@ -23,6 +23,10 @@ class DirectEvaluation(Supervised):
     def adapt(self, pretrained, calibration, steps, lr, seed):
         return finetune(pretrained, calibration, 0, 0.0) * (steps + 1)
 
+    def adapt_many(self, pretrained, calibrations, steps, lr, seed):
+        only = finetune(pretrained, calibrations[0], 0, 0.0)[0] if calibrations else None
+        return [[only] * (steps + 1) for _ in calibrations]  # the same model for every set
+
 
 class TransferLearning(Supervised):
     name = "tl"
@@ -30,8 +34,11 @@ class TransferLearning(Supervised):
     default_lr = 8e-4
 
     def adapt(self, pretrained, calibration, steps, lr, seed):
+        return self.adapt_many(pretrained, [calibration], steps, lr, seed)[0]
+
+    def adapt_many(self, pretrained, calibrations, steps, lr, seed):
         trainable = [k for k in pretrained.params if k not in FEATURE_EXTRACTOR_FROZEN]
-        return finetune(pretrained, calibration, steps, lr, bn="running", trainable=trainable)
+        return finetune_many(pretrained, calibrations, steps, lr, bn="running", trainable=trainable)
 
 
 class StandardFineTuning(Supervised):
@@ -41,3 +48,6 @@ class StandardFineTuning(Supervised):
 
     def adapt(self, pretrained, calibration, steps, lr, seed):
         return finetune(pretrained, calibration, steps, lr, bn="running")
+
+    def adapt_many(self, pretrained, calibrations, steps, lr, seed):
+        return finetune_many(pretrained, calibrations, steps, lr, bn="running")  # all sets at once
