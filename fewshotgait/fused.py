@@ -103,15 +103,11 @@ def patch_moments(xt: Tensor, w: Tensor, d: Dims) -> tuple[Tensor, Tensor]:
     xs = (xt.view(B, N, d.C, d.k) - shift[:, None, :, None]).reshape(B, N, d.D)
     mean_window = (w[:, :, None] * xs).sum(1).view(B, d.C, d.k)  # (B, C, k)
     pbar = mean_window.unfold(-1, d.L, 1).mean(-1).reshape(B, d.C * d.K)  # (B, C*K)
-    C, k, K = d.C, d.k, d.K
     gram = torch.bmm((xs * w[:, :, None]).transpose(1, 2), xs)  # (B, D, D)
-    # second[(c,t1),(c',t2)] = mean over l of gram[(c,l+t1),(c',l+t2)]: band read-out, then sum
-    # the L positions of each tap pair.
-    band = _dense_to_band(gram.view(B, C, k, C, k).transpose(2, 3), k, K)  # (B, c, c', tau, u)
-    s2 = torch.einsum("ta,bxyau->bxytu", _valid_taps(k, K, xt), band) / d.L  # (B, c, c', t1, u)
-    second = torch.gather(s2, -1, (_diag_index(K, xt.device)[:, :K] * 0 + torch.arange(K, device=xt.device)[None, :]
-                                   - torch.arange(K, device=xt.device)[:, None] + K - 1).expand(B, C, C, K, K))
-    second = second.permute(0, 1, 3, 2, 4).reshape(B, C * K, C * K)
+    # second[(c,t1),(c',t2)] = mean over l of gram[(c,l+t1),(c',l+t2)]
+    idx = _moment_index(d.C, d.k, d.K, xt.device)
+    second = gram.view(B, -1).index_select(1, idx).view(B, d.C * d.K * d.C * d.K, d.L).mean(-1)
+    second = second.view(B, d.C * d.K, d.C * d.K)
     sigma = second - pbar[:, :, None] * pbar[:, None, :]
     return pbar + shift.repeat_interleave(d.K, dim=1), sigma
 
@@ -184,39 +180,51 @@ def unfold_M_grad(Ut: Tensor, dM: Tensor, d: Dims) -> Tensor:
     return de.view(B, d.C, d.F, d.K).transpose(1, 2).flip(-1)
 
 
-def _diag_index(K: int, device) -> Tensor:
-    """idx[t, u] = t + u: picks P[t, t + u - (K - 1)] from P padded by K - 1 on the right index."""
-    return (torch.arange(K, device=device)[:, None] + torch.arange(2 * K - 1, device=device)[None, :])
+_MOMENT_INDEX: dict = {}
 
 
-def _band_to_dense(Bd: Tensor, k: int, K: int) -> Tensor:
-    """(..., k, 2K-1) band Bd[tau', u] -> dense (..., k, k) with D[tau', tau' + u - K + 1] = Bd[tau', u]."""
-    R = k + 2 * K - 2
-    buf = F.pad(Bd, (0, R + 1 - (2 * K - 1)))  # (..., k, R+1); the shift trick: rows of length R
-    flat = buf.reshape(*Bd.shape[:-2], k * (R + 1))[..., :k * R]
-    return flat.reshape(*Bd.shape[:-2], k, R)[..., K - 1:K - 1 + k]
+def _moment_index(C: int, k: int, K: int, device) -> Tensor:
+    """Flat Gram positions ((c,l+t),(c',l+t')) ordered by ((c,t),(c',t'), l): L per patch pair."""
+    key = (C, k, K, str(device))
+    if key not in _MOMENT_INDEX:
+        L = k - K + 1
+        c1, t1, c2, t2, l = torch.meshgrid(*(torch.arange(n) for n in (C, K, C, K, L)), indexing="ij")
+        _MOMENT_INDEX[key] = ((c1 * k + l + t1) * (C * k) + (c2 * k + l + t2)).reshape(-1).to(device)
+    return _MOMENT_INDEX[key]
 
 
-def _dense_to_band(D: Tensor, k: int, K: int) -> Tensor:
-    """The inverse read-out: (..., k, k) -> (..., k, 2K-1) band entries Bd[tau', u] = D[tau', tau' + u - K + 1]."""
-    R = k + 2 * K - 2
-    Dp = F.pad(D, (K - 1, K - 1))  # (..., k, R)
-    flat = F.pad(Dp.reshape(*D.shape[:-2], k * R), (0, k))
-    return flat.reshape(*D.shape[:-2], k, R + 1)[..., :2 * K - 1]
+_SHIFTS: dict = {}
 
 
-def band_operator(E_out: Tensor, E_in: Tensor, d: Dims) -> Tensor:
-    """Kop (B, C*k, C*k): y -> convT(corr(y, E_in), E_out) on (C*k)-vectors, exactly (with the
-    conv's boundaries). Kop[(c',l+t'),(c,l+t)] = sum_f E_out[f,c',t'] E_in[f,c,t], l in [0, L).
-    band_operator(E_in, E_out) is its transpose."""
-    B, C, k, K = E_out.shape[0], d.C, d.k, d.K
-    P = torch.bmm(E_out.reshape(B, d.F, -1).transpose(1, 2), E_in.reshape(B, d.F, -1))  # (B, CK, CK)
-    P = P.view(B, C, K, C, K).transpose(2, 3)  # (B, c', c, t', t)
-    # Q[t', u] = P[t', t' + u - K + 1]: the diagonals of each K x K block.
-    Q = torch.gather(F.pad(P, (K - 1, K - 1)), -1, _diag_index(K, P.device).expand(B, C, C, K, 2 * K - 1))
-    # Band entry (tau', u) sums the taps t' with l = tau' - t' inside the conv output [0, L).
-    Bd = torch.einsum("ta,bxytu->bxyau", _valid_taps(k, K, P), Q)  # (B, c', c, tau', u)
-    return _band_to_dense(Bd, k, K).permute(0, 1, 3, 2, 4).reshape(B, C * k, C * k)
+def _tap_shifts(k: int, K: int, like: Tensor) -> Tensor:
+    """S (K*K, k*k): S[(t,t'),(tau,tau')] = 1 when tau = l + t and tau' = l + t' for an l in [0, L)."""
+    key = (k, K, like.dtype, like.device)
+    if key not in _SHIFTS:
+        L = k - K + 1
+        S = torch.zeros(K, K, k, k, dtype=like.dtype, device=like.device)
+        l = torch.arange(L, device=like.device)
+        for t in range(K):
+            for t2 in range(K):
+                S[t, t2, l + t, l + t2] = 1
+        _SHIFTS[key] = S.reshape(K * K, k * k)
+    return _SHIFTS[key]
+
+
+def band_operator(E_a: Tensor, E_b: Tensor, d: Dims) -> Tensor:
+    """Kop (B, C, C*k, k), blocks by output channel: for y (C*k), convT(corr(y, E_a), E_b)[c', :] =
+    y @ Kop[c'] (exactly, with the conv's boundaries). In matrix form Kop[c'][(c,tau), tau'] =
+    sum over l in [0, L) of P[c, tau - l, c', tau' - l], P[c,t,c',t'] = sum_f E_a[f,c,t] E_b[f,c',t']."""
+    B, C, k, K = E_a.shape[0], d.C, d.k, d.K
+    P = torch.bmm(E_a.reshape(B, d.F, -1).transpose(1, 2), E_b.reshape(B, d.F, -1))  # [(c,t),(c',t')]
+    P = P.view(B, C, K, C, K).permute(0, 3, 1, 2, 4).reshape(B * C * C, K * K)  # [(b,c',c),(t,t')]
+    return (P @ _tap_shifts(k, K, P)).view(B, C, C * k, k)  # [(b,c'), (c,tau), tau']
+
+
+def apply_band(Y: Tensor, Kop: Tensor, d: Dims) -> Tensor:
+    """Rows of Y (B, H, C*k) through band_operator's map: (B, H, C*k)."""
+    B = Y.shape[0]
+    out = torch.matmul(Y.unsqueeze(1), Kop)  # (B, C', H, k)
+    return out.transpose(1, 2).reshape(B, Y.shape[1], d.D)
 
 
 def corr_dense(dM: Tensor, E: Tensor, d: Dims) -> Tensor:
@@ -413,11 +421,11 @@ def meta_loss_and_grad(params: Params, buffers: Buffers, tasks, lr: float, first
         flq = effective(adapted, B, eps, "batch", mom_q)
         W1sum = theta["features.weight"].view(d.H, d.F, d.L).sum(-1)
         # M'_i = convT(W1 - lr*G_i, E''_i), G_i = corr(dM_i, E_i) + dc_i q_i (every l).
-        Kt = band_operator(E_in, flq.E, d)  # the transpose of y -> convT(corr(y, E_i), E''_i)
+        Kop = band_operator(E_in, flq.E, d)  # y -> convT(corr(y, E_i), E''_i)
         J = _valid_taps(d.k, d.K, xq)
         v = torch.einsum("bf,bfct,tu->bcu", q_in, flq.E, J).reshape(B, d.D)
-        M = fold_M(U, flq.E, d) - lr * (torch.bmm(dM, Kt) + dc[:, :, None] * v[:, None, :])
-        S = dM.view(B, d.H, d.C, d.k).unfold(-1, d.L, 1).sum(-1).reshape(B, d.H, d.C * d.K)
+        M = fold_M(U, flq.E, d) - lr * (apply_band(dM, Kop, d) + dc[:, :, None] * v[:, None, :])
+        S = (dM.view(B, d.H, d.C, d.k) @ J.transpose(0, 1)).reshape(B, d.H, d.C * d.K)  # sum_l dM[., l + t]
         G_sum = torch.bmm(S, E_in.reshape(B, d.F, -1).transpose(1, 2)) + d.L * dc[:, :, None] * q_in[:, None, :]
         W1sum_q = W1sum - lr * G_sum  # (B, H, F)
         c = adapted["features.bias"] + torch.bmm(W1sum_q, flq.q.unsqueeze(-1)).squeeze(-1)
@@ -481,6 +489,23 @@ def _per_task_forward_and_grads(p: Params, buffers: Buffers, xt, y, w, moments, 
         dq = torch.bmm(dc.unsqueeze(1), W1sum).squeeze(1)
         g.update(first_layer_param_grads(fl, dE, dq, moments))
     return losses, g, fl
+
+
+@torch.no_grad()
+def loss_and_grad(params: Params, buffers: Buffers, x: Tensor, y: Labels, weights: LossWeights = LossWeights(),
+                  bn_stats="batch") -> tuple[Tensor, Params]:
+    """model.loss(params, buffers, x, y, weights, bn_stats) and its gradient (a dict like params),
+    e.g. for a supervised training step. bn_stats: "batch", "running" or (mean, var)."""
+    d = Dims(params)
+    X, Y = x.unsqueeze(0), Labels(*(t.unsqueeze(0) for t in y))
+    xt, w, moments = prepare(X, buffers, d, None, isinstance(bn_stats, str) and bn_stats == "batch")
+    if isinstance(bn_stats, str):
+        stats = "batch" if bn_stats == "batch" else (buffers["bn_mean"], buffers["bn_var"])
+    else:
+        stats = bn_stats
+    p1 = {k: v.detach().unsqueeze(0) for k, v in params.items()}
+    losses, g, _ = _per_task_forward_and_grads(p1, buffers, xt, Y, w, moments, stats, weights, d, set(params))
+    return losses[0], {k: g[k][0] for k in params}
 
 
 @torch.no_grad()

@@ -31,6 +31,7 @@ SUPERVISED_DEFAULTS = {
     "validation_share": 0.15,
     "validation_windows": 5000,
     "bn_stat_windows": 20_000,  # windows for the deployment BatchNorm statistics
+    "fused": True,  # gradients by fewshotgait.fused (same values as autograd, faster)
 }
 
 MAML_DEFAULTS = {
@@ -80,13 +81,19 @@ def supervised_pretrain(ctx: PretrainContext, weights: LossWeights = LossWeights
 
     params = {k: v.requires_grad_(True) for k, v in model.init_params(ctx.model, ctx.generator()).items()}
     optimizer = torch.optim.Adam(params.values(), lr=s["lr"])
+    use_fused = s.get("fused", True) and fused.supports(params)
     best, best_loss, stale, history = None, float("inf"), 0, []
     batches = max(1, s["samples_per_epoch"] // s["batch_size"])
     for epoch in range(s["max_epochs"]):
         for b in range(batches):
             x, y = windows_and_labels(data, rng.choice(train_ends, size=s["batch_size"]))
             optimizer.zero_grad(set_to_none=True)
-            model.loss(params, ctx.buffers, x, y, weights, "batch").backward()
+            if use_fused:  # the same gradient as autograd on model.loss, ~2.5x faster (fused.py)
+                _, grads = fused.loss_and_grad(params, ctx.buffers, x, y, weights, "batch")
+                for k, p in params.items():
+                    p.grad = grads[k]
+            else:
+                model.loss(params, ctx.buffers, x, y, weights, "batch").backward()
             optimizer.step()
             ctx.progress("supervised", epoch * batches + b + 1, s["max_epochs"] * batches)
         with torch.no_grad():

@@ -132,7 +132,7 @@ def test_band_operator_is_conv_then_transposed_conv():
     E_in = torch.randn(2, d.F, d.C, d.K, generator=g, dtype=D64)
     E_out = torch.randn(2, d.F, d.C, d.K, generator=g, dtype=D64)
     y = torch.randn(2, d.C, d.k, generator=g, dtype=D64)
-    kop = fused.band_operator(E_out, E_in, d)
+    got = fused.apply_band(y.reshape(2, 1, -1), fused.band_operator(E_in, E_out, d), d)
     for b in range(2):
         want = torch.nn.functional.conv_transpose1d(torch.nn.functional.conv1d(y[b:b + 1], E_in[b]), E_out[b])
-        torch.testing.assert_close(kop[b] @ y[b].reshape(-1), want.reshape(-1), rtol=1e-12, atol=1e-12)
+        torch.testing.assert_close(got[b, 0], want.reshape(-1), rtol=1e-12, atol=1e-12)
