@@ -160,21 +160,28 @@ class Harness:
                            "schema": SCHEMA_VERSION})
         return f"{method.pretraining}-{fold.held_out}-{key}", seed
 
+    def compute_pretrained(self, method, fold: Fold) -> Pretrained:
+        """Pre-train `method` on the fold's training subjects (no cache; workers call this)."""
+        seed = self.pretrain_key(method, fold)[1]
+        tasks = self.data.tasks_of(fold.train_subjects)
+        mean, std = self.data.channel_stats(tasks)
+        buffers = {**model.init_buffers(self.model_config), "input_mean": mean, "input_std": std}
+        context = PretrainContext(self.data, tasks, self.model_config, buffers,
+                                  dict(self.config.get(method.settings_section, {})), seed,
+                                  self.progress.callback(f"{fold.held_out} {method.pretraining}"))
+        started = time.perf_counter()
+        artifact = method.pretrain(context)
+        artifact.info["pretrain_seconds"] = time.perf_counter() - started
+        return artifact
+
     def pretrained(self, method, fold: Fold) -> Pretrained:
-        key, seed = self.pretrain_key(method, fold)
+        """The fold's pre-trained artifact: from memory, from the run folder, or computed and saved."""
+        key = self.pretrain_key(method, fold)[0]
         if key in self._pretrained:
             return self._pretrained[key]
         artifact = self.folder.load_artifact(key)
         if artifact is None:
-            tasks = self.data.tasks_of(fold.train_subjects)
-            mean, std = self.data.channel_stats(tasks)
-            buffers = {**model.init_buffers(self.model_config), "input_mean": mean, "input_std": std}
-            context = PretrainContext(self.data, tasks, self.model_config, buffers,
-                                      dict(self.config.get(method.settings_section, {})), seed,
-                                      self.progress.callback(f"{fold.held_out} {method.pretraining}"))
-            started = time.perf_counter()
-            artifact = method.pretrain(context)
-            artifact.info["pretrain_seconds"] = time.perf_counter() - started
+            artifact = self.compute_pretrained(method, fold)
             self.folder.save_artifact(key, artifact)
             artifact.info["cached"] = False
         else:
@@ -189,45 +196,82 @@ class Harness:
     def lr_of(self, method_name: str, method) -> float:
         return float(self.config[method_name]["lr"]) if method.fine_tunes else 0.0
 
-    def run(self) -> list[dict]:
-        """Every cell not yet done; returns the failed cells (each also recorded as failed)."""
+    def todo(self) -> list[tuple[Fold, str, int]]:
+        """(fold, method, repeat) of every cell not yet complete in the run folder."""
         done = self.folder.completed_cells()
-        methods = self.config["run"]["methods"]
-        repeats = self.config["run"]["repeats"]
-        todo = [(f, m, r) for f in self.folds for m in methods for r in range(repeats)
-                if self.cell_id(f, m, r) not in done]
-        self.progress.start_cells(len(todo), total=len(self.folds) * len(methods) * repeats)
-        failures, broken_pretraining = [], {}
-        for fold, name, repeat in todo:
+        return [(f, m, r) for f in self.folds for m in self.config["run"]["methods"]
+                for r in range(self.config["run"]["repeats"]) if self.cell_id(f, m, r) not in done]
+
+    def method_of(self, name: str):
+        entry = self.registry[name]
+        if entry.method is None:
+            raise MethodFailure(f"method {name!r} from {entry.package} is broken: {entry.error}")
+        return entry.method
+
+    def cell_records(self, fold: Fold, name: str, repeat: int, pretrained) -> list[dict]:
+        """Records of one cell, or one 'failed' record carrying the error.
+
+        `pretrained` is the artifact, or a MethodFailure when pre-training (or loading the
+        method) already failed. Bad input (FewShotGaitError) and interrupts propagate.
+        """
+        try:
+            if isinstance(pretrained, MethodFailure):
+                raise pretrained
+            return self.evaluate_cell(self.method_of(name), name, pretrained, fold, repeat)
+        except (FewShotGaitError, KeyboardInterrupt):
+            raise
+        except Exception as exc:  # a method's failure is recorded; the other cells go on
+            error = str(exc) if isinstance(exc, MethodFailure) else f"adapt failed: {describe(exc)}"
+            return [{"fold": fold.held_out, "subject": fold.held_out, "method": name,
+                     "protocol": self.config["run"]["protocol"], "repeat": repeat, "status": "failed",
+                     "error": error}]
+
+    def pretrained_or_failure(self, name: str, fold: Fold, broken: dict):
+        """The artifact, or a MethodFailure (remembered in `broken`, so it is not retried this run)."""
+        try:
+            method = self.method_of(name)
+            key = self.pretrain_key(method, fold)[0]
+            if key not in broken:
+                return self.pretrained(method, fold)
+            return broken[key]
+        except MethodFailure as exc:
+            return exc
+        except (FewShotGaitError, KeyboardInterrupt):
+            raise
+        except Exception as exc:
+            broken[key] = MethodFailure(f"pretrain failed: {describe(exc)}")
+            return broken[key]
+
+    def run(self, executor=None) -> list[dict]:
+        """Every cell not yet done; returns the failed cells (each also recorded as failed).
+
+        The driver appends each cell's records as it completes, whichever executor computed it
+        (fewshotgait.executors: local, processes, ray), so resume and atomicity are the same.
+        """
+        todo = self.todo()
+        total = len(self.folds) * len(self.config["run"]["methods"]) * self.config["run"]["repeats"]
+        self.progress.start_cells(len(todo), total=total)
+        if executor is None:
+            broken: dict = {}
+            finished = ((fold, name, repeat, self.cell_records(fold, name, repeat,
+                                                               self.pretrained_or_failure(name, fold, broken)))
+                        for fold, name, repeat in self._announce(todo))
+        else:
+            finished = executor.run(self, todo)
+        failures = []
+        for fold, name, repeat, records in finished:
             cell = self.cell_id(fold, name, repeat)
-            self.progress.cell(f"{fold.held_out} {name} repeat {repeat}")
-            try:
-                entry = self.registry[name]
-                if entry.method is None:
-                    raise MethodFailure(f"method {name!r} from {entry.package} is broken: {entry.error}")
-                key = self.pretrain_key(entry.method, fold)[0]
-                if key in broken_pretraining:  # do not pre-train again what already failed this run
-                    raise MethodFailure(broken_pretraining[key])
-                try:
-                    pretrained = self.pretrained(entry.method, fold)
-                except (FewShotGaitError, KeyboardInterrupt):
-                    raise
-                except Exception as exc:
-                    broken_pretraining[key] = f"pretrain failed: {describe(exc)}"
-                    raise MethodFailure(broken_pretraining[key]) from exc
-                records = self.evaluate_cell(entry.method, name, pretrained, fold, repeat)
-            except (FewShotGaitError, KeyboardInterrupt):
-                raise
-            except Exception as exc:  # a method's failure is recorded; the other cells go on
-                error = str(exc) if isinstance(exc, MethodFailure) else f"adapt failed: {describe(exc)}"
-                records = [{"fold": fold.held_out, "subject": fold.held_out, "method": name,
-                            "protocol": self.config["run"]["protocol"], "repeat": repeat, "status": "failed",
-                            "error": error}]
-                failures.append({"cell": cell, "error": error})
-                self.progress.log(f"cell {cell} failed: {error}")
+            if records[0]["status"] == "failed":
+                failures.append({"cell": cell, "error": records[0]["error"]})
+                self.progress.log(f"cell {cell} failed: {records[0]['error']}")
             self.folder.append_cell(cell, records)
             self.progress.cell_done()
         return failures
+
+    def _announce(self, todo):
+        for fold, name, repeat in todo:
+            self.progress.cell(f"{fold.held_out} {name} repeat {repeat}")
+            yield fold, name, repeat
 
     def evaluate_cell(self, method, name: str, pretrained: Pretrained, fold: Fold, repeat: int,
                       lr: float | None = None) -> list[dict]:
