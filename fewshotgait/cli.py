@@ -144,22 +144,60 @@ def show(data_dir: str | None, subject: str, trial: str, out_png: str, seed: int
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None,
               help="Run folder (default results/<suite>-<UTC time>); re-running on it resumes.")
 @click.option("--force", is_flag=True, help="Reuse --out even if it holds a run with another configuration.")
-def run(suite, overrides, data_dir, seed, out_dir, force) -> None:
+@click.option("--tuned-dir", default=None, type=click.Path(file_okay=False),
+              help="Where tune-lr registers tuned learning rates (default $FEWSHOTGAIT_TUNED_DIR or results/tuned).")
+def run(suite, overrides, data_dir, seed, out_dir, force, tuned_dir) -> None:
     """Run a suite: pre-train, adapt and score every fold x method x repeat; print the tables."""
     from pathlib import Path
 
     from .registry import discover
     from .reporting import print_result_tables
     from .run import default_out, report, resolve_run, run_suite, write_outputs
+    from .tuning import pinned_methods
 
     registry = discover()
     config = resolve_run(suite, list(overrides), data_dir, seed, registry)
     out = Path(out_dir) if out_dir else default_out(config)
-    folder = run_suite(config, registry, out, force=force)
+    folder = run_suite(config, registry, out, force=force, pinned_lr=pinned_methods(overrides), tuned_dir=tuned_dir)
     built = report(folder)
     write_outputs(folder, built)
     print_result_tables(stdout, built, config["run"]["protocol"])
     stdout.print(f"results in {out}")
+
+
+@main.command("tune-lr")
+@click.option("--method", required=True, help="A fine-tuning method (see `fewshotgait methods`), or 'all': every"
+              " fine-tuning method of run.methods.")
+@click.option("--suite", default="quick", show_default=True, help="A suite name (see `fewshotgait suites`) or a .toml path.")
+@click.option("--budget", type=click.IntRange(min=1), default=None,
+              help="Probes in all (tune.budget, default 12): tune.initial_points random, then guided.")
+@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",
+              help="Override a suite key, e.g. --set tune.validation_subjects=2. Repeatable.")
+@click.option("--data", "data_dir", type=click.Path(file_okay=False), default=None,
+              help="Tune on a recordings directory instead of the suite's data.")
+@click.option("--seed", type=int, default=None, help="The suite seed (run.seed).")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None,
+              help="Tuning folder (default results/tune-<suite>-<method>-<UTC time>); re-running on it resumes.")
+@click.option("--force", is_flag=True, help="Discard a probe log in --out made with another configuration.")
+@click.option("--tuned-dir", default=None, type=click.Path(file_okay=False),
+              help="Where to register the result for `run` (default $FEWSHOTGAIT_TUNED_DIR or results/tuned).")
+def tune_lr(method, suite, budget, overrides, data_dir, seed, out_dir, force, tuned_dir) -> None:
+    """Select a method's fine-tuning learning rate by Bayesian optimisation on inner validation subjects."""
+    from pathlib import Path
+
+    from .registry import discover
+    from .run import resolve_run
+    from .tuning import default_out, probe_table, tune
+
+    registry = discover()
+    extra = list(overrides) + ([f"tune.budget={budget}"] if budget is not None else [])
+    config = resolve_run(suite, extra, data_dir, seed, registry)
+    out = Path(out_dir) if out_dir else default_out(config, method)
+    for result in tune(config, registry, method, out, tuned=tuned_dir, force=force):
+        stdout.print(probe_table(result))
+        stdout.print(f"{result.method}: best lr {result.best.lr:.4g}; wrote {result.files['json']},"
+                     f" {result.files['figure']}; registered {result.files['registered']}")
+    stdout.print(f"tuning in {out}")
 
 
 @main.command("report")

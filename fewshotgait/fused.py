@@ -230,20 +230,18 @@ def apply_band(Y: Tensor, Kop: Tensor, d: Dims) -> Tensor:
 def corr_dense(dM: Tensor, E: Tensor, d: Dims) -> Tensor:
     """corr(dM_b, E_b) (B, H, F*L): the features-weight gradient for each task (dense)."""
     B = dM.shape[0]
-    u = dM.view(B, d.H, d.C, d.k).unfold(-1, d.K, 1)  # (B, H, C, L, K): dM[j, c, l + t]
-    u = u.permute(0, 1, 3, 2, 4).reshape(B, d.H * d.L, d.C * d.K)
-    g = torch.bmm(u, E.reshape(B, d.F, -1).transpose(1, 2))  # (B, H*L, F)
-    return g.view(B, d.H, d.L, d.F).transpose(2, 3).reshape(B, d.H, d.F * d.L)
+    u = dM.view(B, d.H, d.C, d.k).unfold(-1, d.L, 1).reshape(B, d.H, d.C * d.K, d.L)  # dM[j, c, l + t]
+    return torch.matmul(E.reshape(B, 1, d.F, d.C * d.K), u).reshape(B, d.H, d.F * d.L)
 
 
 def convT_dense(W1: Tensor, E: Tensor, d: Dims) -> Tensor:
     """M (B, H, C*k) = convT(W1_b, E_b) for per-task weights W1 (B, H, F*L)."""
     B = W1.shape[0]
-    w = W1.view(B, d.H, d.F, d.L).transpose(2, 3).reshape(B, d.H * d.L, d.F)
-    r = torch.bmm(w, E.reshape(B, d.F, -1)).view(B, d.H, d.L, d.C, d.K)  # [j, l, c, t]
+    Et = E.reshape(B, d.F, d.C * d.K).transpose(1, 2).unsqueeze(1)  # (B, 1, C*K, F)
+    r = torch.matmul(Et, W1.view(B, d.H, d.F, d.L)).view(B, d.H, d.C, d.K, d.L)  # [j, c, t, l]
     out = r.new_zeros(B, d.H, d.C, d.k)
-    for t in range(d.K):  # M[j, c, l + t] += r[j, l, c, t]
-        out[:, :, :, t:t + d.L] += r[:, :, :, :, t].transpose(2, 3)
+    for t in range(d.K):  # M[j, c, l + t] += r[j, c, t, l]
+        out[..., t:t + d.L] += r[:, :, :, t]
     return out.reshape(B, d.H, d.D)
 
 
@@ -481,7 +479,9 @@ def _per_task_forward_and_grads(p: Params, buffers: Buffers, xt, y, w, moments, 
     dc = delta.sum(1)
     g["features.bias"] = dc
     if "features.weight" in trainable:
-        g["features.weight"] = corr_dense(dM, fl.E, d) + (dc[:, :, None] * fl.q[:, None, :]).repeat_interleave(d.L, -1)
+        gw = corr_dense(dM, fl.E, d)
+        gw.view(B, d.H, d.F, d.L).add_((dc[:, :, None] * fl.q[:, None, :]).unsqueeze(-1))
+        g["features.weight"] = gw
     if trainable & {"conv.weight", "conv.bias", "bn.weight", "bn.bias"}:
         # dE[f,c,t] = sum_{j,l} W1[j,f,l] dM[j,c,l+t]
         u = dM.view(B, d.H, d.C, d.k).unfold(-1, d.K, 1)  # (B, H, C, L, K)
@@ -538,27 +538,46 @@ def finetune_many(params: Params, buffers: Buffers, xs: Sequence[Tensor], ys: Se
     record(current)
     for _ in range(steps):
         _, g, _ = _per_task_forward_and_grads(current, buffers, xt, Y, w, moments, stats, weights, d, trainable)
-        current = {k: (v - lr * g[k] if k in trainable else v) for k, v in current.items()}
-        current = {k: (v.contiguous() if k in trainable else v) for k, v in current.items()}
+        current = {k: (torch.add(v, g[k], alpha=-lr) if k in trainable else v) for k, v in current.items()}
         record(current)
     return out
 
 
-def first_layer_of(params: Params, buffers: Buffers, bn_stats, d: Dims) -> tuple[Tensor, Tensor]:
-    """(M (H, C*k), c (H,)) of one parameter set with fixed BatchNorm statistics."""
-    if isinstance(bn_stats, str):
-        if bn_stats != "running":
-            raise ValueError("the folded first layer needs fixed BatchNorm statistics")
-        mean, var = buffers["bn_mean"], buffers["bn_var"]
-    else:
-        mean, var = bn_stats
-    p1 = {k: v.unsqueeze(0) for k, v in params.items() if k in FIRST_NAMES}
-    fl = effective({**p1, "conv.weight": params["conv.weight"]}, 1, buffers["bn_eps"],
-                   (mean.unsqueeze(0), var.unsqueeze(0)))
-    W1 = params["features.weight"]
-    M = fold_M(unfold_w1(W1, d), fl.E, d)[0]
-    c = params["features.bias"] + W1.view(d.H, d.F, d.L).sum(-1) @ fl.q[0]
+def first_layers(predictors: Sequence[tuple[Params, Buffers, object]], d: Dims) -> tuple[Tensor, Tensor]:
+    """(M (S, H, C*k), c (S, H)) of parameter sets with fixed BatchNorm statistics."""
+    stats = []
+    for params, buffers, bn_stats in predictors:
+        if isinstance(bn_stats, str):
+            if bn_stats != "running":
+                raise ValueError("the folded first layer needs fixed BatchNorm statistics")
+            stats.append((buffers["bn_mean"], buffers["bn_var"]))
+        else:
+            stats.append(tuple(bn_stats))
+    p = {k: torch.stack([params[k] for params, _, _ in predictors]) for k in FIRST_NAMES}
+    mean, var = (torch.stack(v) for v in zip(*stats))
+    eps = predictors[0][1]["bn_eps"]
+    fl = effective(p, len(predictors), eps, (mean, var))
+    W1 = p["features.weight"]
+    M = convT_dense(W1, fl.E, d)
+    c = p["features.bias"] + torch.bmm(W1.view(len(predictors), d.H, d.F, d.L).sum(-1), fl.q.unsqueeze(-1)).squeeze(-1)
     return M, c
+
+
+def heads_predict(h: Tensor, p: Params) -> Outputs:
+    """Head outputs for stacked parameter sets (S leading) from features h (S, N, H), inference only:
+    the phase and incline first layers run as one GEMM, the mode softmax joins it without a concat."""
+    H = h.shape[-1]
+    hidden = p["phase.0.weight"].shape[1]
+    m1 = torch.relu(torch.baddbmm(p["mode.0.bias"].unsqueeze(1), h, p["mode.0.weight"].transpose(1, 2)))
+    ml = torch.baddbmm(p["mode.2.bias"].unsqueeze(1), m1, p["mode.2.weight"].transpose(1, 2))
+    sm = torch.softmax(ml, dim=-1)
+    W = torch.cat([p["phase.0.weight"], p["incline.0.weight"]], dim=1)  # (S, 2*hidden, H + modes)
+    b = torch.cat([p["phase.0.bias"], p["incline.0.bias"]], dim=1)
+    z = torch.baddbmm(b.unsqueeze(1), h, W[:, :, :H].transpose(1, 2))
+    z = torch.baddbmm(z, sm, W[:, :, H:].transpose(1, 2)).relu_()
+    pl = torch.baddbmm(p["phase.2.bias"].unsqueeze(1), z[..., :hidden], p["phase.2.weight"].transpose(1, 2))
+    inc = torch.baddbmm(p["incline.2.bias"].unsqueeze(1), z[..., hidden:], p["incline.2.weight"].transpose(1, 2))
+    return Outputs(ml, pl, inc.squeeze(-1))
 
 
 @torch.no_grad()
@@ -571,25 +590,19 @@ def predict_many(predictors: Sequence[tuple[Params, Buffers, object]], x: Tensor
     if not predictors:
         return []
     d = Dims(predictors[0][0])
-    layers = [first_layer_of(p, b, s, d) for p, b, s in predictors]
     S = len(predictors)
-    Ms = torch.stack([m for m, _ in layers])  # (S, H, D)
-    cs = torch.stack([c for _, c in layers])  # (S, H)
+    Ms, cs = first_layers(predictors, d)
     heads = {k: torch.stack([p[k] for p, _, _ in predictors]) for k in HEAD_NAMES}
-    scalings = {}
+    groups: dict = {}  # predictors sharing an input scaling share the normalised windows
     for i, (_, b, _) in enumerate(predictors):
-        key = (id(b["input_mean"]), id(b["input_std"]))
-        scalings.setdefault(key, (b, []))[1].append(i)
-    results: list[list[Outputs]] = [[] for _ in range(S)]
+        groups.setdefault((id(b["input_mean"]), id(b["input_std"])), (b, []))[1].append(i)
+    parts: list[list[Outputs]] = [[] for _ in range(S)]
     for start in range(0, len(x), chunk):
         xc = x[start:start + chunk]
-        hp = x.new_empty(S, len(xc), d.H)
-        for b, idx in scalings.values():
+        for b, idx in groups.values():
             xt = normalize(xc, b)
-            sel = torch.tensor(idx)
-            hp_sel = (xt @ Ms[sel].reshape(-1, d.D).transpose(0, 1)).view(len(xc), len(idx), d.H)
-            hp[sel] = hp_sel.transpose(0, 1) + cs[sel][:, None, :]
-        f = heads_forward(torch.relu(hp), heads)
-        for i in range(S):
-            results[i].append(Outputs(f["ml"][i], f["pl"][i], f["inc"][i]))
-    return [Outputs(*(torch.cat(part) for part in zip(*r))) for r in results]
+            h = torch.baddbmm(cs[idx].unsqueeze(1), xt.expand(len(idx), *xt.shape), Ms[idx].transpose(1, 2)).relu_()
+            out = heads_predict(h, {k: v[idx] for k, v in heads.items()})
+            for j, i in enumerate(idx):
+                parts[i].append(Outputs(out.mode_logits[j], out.phase_logits[j], out.incline[j]))
+    return [r[0] if len(r) == 1 else Outputs(*(torch.cat(part) for part in zip(*r))) for r in parts]

@@ -101,3 +101,34 @@ def plot_trial(dataset: Dataset, subject: str, trial: str, out_png: str | Path, 
     out = Path(out_png)
     out.parent.mkdir(parents=True, exist_ok=True)
     return save(fig, out)
+
+
+def plot_tuning(probes: list[dict], best_index: int, path: Path, bounds: tuple[float, float],
+                curve: tuple | None = None, *, title: str = "", y_label: str = "objective") -> Path:
+    """tune-lr: every probe's objective against log10(lr), numbered in probing order, random and
+    guided probes marked apart, the best circled; `curve` = (x, mean, std) draws the Gaussian
+    process posterior fitted on all probes (mean and +-2 std)."""
+    fig, ax = plt.subplots(figsize=(7.5, 4.2))
+    if curve is not None:
+        xs, mean, std = (np.asarray(a, dtype=np.float64) for a in curve)
+        ax.plot(xs, mean, color="#4C72B0", linewidth=1.2, label="GP posterior mean")
+        ax.fill_between(xs, mean - 2 * std, mean + 2 * std, color="#4C72B0", alpha=0.15, linewidth=0,
+                        label="+-2 std")
+    for kind, marker, color in (("random", "s", "#DD8452"), ("guided", "o", "#55A868")):
+        chosen = [p for p in probes if p["kind"].startswith(kind)]
+        if chosen:
+            ax.scatter([p["log10_lr"] for p in chosen], [p["objective"] for p in chosen], marker=marker, color=color,
+                       zorder=3, label=f"{kind} probe")
+    for p in probes:
+        ax.annotate(str(p["index"] + 1), (p["log10_lr"], p["objective"]), textcoords="offset points",
+                    xytext=(4, 4), fontsize=7)
+    best = next(p for p in probes if p["index"] == best_index)
+    ax.scatter([best["log10_lr"]], [best["objective"]], s=180, facecolors="none", edgecolors="black", zorder=4,
+               label=f"best: lr {best['lr']:.3g}")
+    ax.set_xlim(*bounds)
+    ax.set_xlabel("log10(learning rate)")
+    ax.set_ylabel(y_label, fontsize=8)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="best")
+    ax.set_title(title, fontsize=9)
+    return save(fig, Path(path))

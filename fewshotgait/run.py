@@ -1,8 +1,10 @@
 """The jobs behind `fewshotgait run` and `fewshotgait report`: resolve, execute, write outputs."""
 from __future__ import annotations
 
+import copy
 import json
 import time
+from collections.abc import Collection
 from pathlib import Path
 
 from .atomic import atomic_write_text
@@ -14,6 +16,7 @@ from .progress import Progress
 from .registry import discover
 from .results import RunFolder
 from .tables import build
+from .tuning import resolve_lrs
 
 REPORT_FORMATS = ("rich", "markdown", "latex", "csv", "json")
 
@@ -40,16 +43,25 @@ def default_out(config: dict) -> Path:
     return Path("results") / f"{config['suite']['name']}-{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}"
 
 
-def run_suite(config: dict, registry: dict, out: Path, force: bool = False, progress: Progress | None = None) -> RunFolder:
+def run_suite(config: dict, registry: dict, out: Path, force: bool = False, progress: Progress | None = None,
+              pinned_lr: Collection[str] = (), tuned_dir: str | Path | None = None) -> RunFolder:
+    """Run every cell not yet done in `out`.
+
+    A registered tune-lr value (tuning.resolve_lrs) replaces the configured lr of each method not in
+    `pinned_lr` (the methods whose lr a --set gives: tuning.pinned_methods).
+    """
     dataset = dataset_for(config)
     folder = RunFolder(out)
     progress = progress or Progress()
-    harness = Harness(config, registry, dataset, folder, progress)
+    harness = Harness(copy.deepcopy(config), registry, dataset, folder, progress)
+    lrs, note = resolve_lrs(harness.config, registry, harness.fingerprint, pinned_lr, tuned_dir)
+    if note:
+        progress.log(note)
     plan = harness.plan()  # refuses an impossible grid before anything is written
     for item in plan.excluded:
         progress.log(f"warning: trial {item['subject']}/{item['trial']} ({item['frames']} frames) is too short for"
                      f" {item['calibration_seconds']:g} s of calibration and is left out of that point")
-    folder.prepare(harness.manifest(plan), force=force)
+    folder.prepare({**harness.manifest(plan), "lr": lrs}, force=force)
     folder.compact()
     with progress:
         harness.run()

@@ -62,3 +62,10 @@ def fake_distribution(site: Path, name: str, entry_points: dict[str, str], modul
     (info / "entry_points.txt").write_text(f"[fewshotgait.methods]\n{lines}\n")
     if module:
         (site / f"{module}.py").write_text(source)
+
+
+@pytest.fixture(autouse=True)
+def isolated_tuned_dir(tmp_path_factory, monkeypatch):
+    """`run` picks up tuned learning rates registered in results/tuned/ (or $FEWSHOTGAIT_TUNED_DIR):
+    point every test, and the commands it starts, at an empty folder instead."""
+    monkeypatch.setenv("FEWSHOTGAIT_TUNED_DIR", str(tmp_path_factory.mktemp("tuned")))

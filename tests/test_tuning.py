@@ -1,0 +1,241 @@
+"""tune-lr: the search finds a known optimum, tuning never sees the held-out subject, an interrupted
+tuning resumes from its probe log, and `run` uses (and records) a registered tuned lr."""
+from __future__ import annotations
+
+import json
+import math
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from fewshotgait import run as run_module
+from fewshotgait import tuning
+from fewshotgait.config import read_suite, resolve
+from fewshotgait.harness import Harness
+from fewshotgait.progress import Progress
+from fewshotgait.recordings import write_recordings
+from fewshotgait.registry import discover
+from fewshotgait.windows import WindowedData
+
+TINY = Path(__file__).parent / "suites" / "tiny.toml"
+
+
+def probe_log(path: Path) -> list[dict]:
+    return [json.loads(line) for line in path.read_text().splitlines()]
+
+
+@pytest.fixture(autouse=True)
+def one_torch_thread():
+    """Tiny models: one thread is fastest, and immune to oversubscription when tests share cores."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+@pytest.fixture
+def recordings(tmp_path, harness_dataset):
+    """3 subjects x 4 trials: 4 adaptations per validation subject and probe (the simulator's tiny
+    suite has 17 trials per subject), so the command-line tests stay quick."""
+    write_recordings(harness_dataset, tmp_path / "rec")
+    return tmp_path / "rec"
+
+
+# ------------------------------------------------------------------------------------ the search
+@pytest.mark.parametrize("optimum", [-5.9, -3.7, -1.6])
+def test_search_finds_the_maximiser_of_a_known_objective(optimum):
+    def objective(x):  # smooth, unimodal in log10(lr), maximum 0.95 at x = optimum
+        return 0.9 * math.exp(-(x - optimum) ** 2 / (2 * 0.8 ** 2)) + 0.05
+
+    probes = tuning.search(objective, (-7.0, -1.0), budget=12, initial_points=3, seed=1)
+    assert len(probes) == 12
+    assert [p.kind for p in probes[:3]] == ["random"] * 3
+    assert all(-7.0 <= p.log10_lr <= -1.0 for p in probes)
+    best = tuning.best_probe(probes)
+    assert abs(best.log10_lr - optimum) < 0.1
+    assert best.objective == pytest.approx(objective(best.log10_lr))
+    # Three stratified random probes: one in each third of the range.
+    assert sorted(int((p.log10_lr + 7.0) // 2.0) for p in probes[:3]) == [0, 1, 2]
+
+
+def test_a_resumed_search_probes_what_an_uninterrupted_one_does():
+    calls = []
+
+    def objective(x):
+        calls.append(x)
+        return -(x + 4.2) ** 2
+
+    straight = tuning.search(objective, (-7.0, -1.0), budget=8, initial_points=3, seed=5)
+    calls.clear()
+    first = tuning.search(objective, (-7.0, -1.0), budget=3, initial_points=3, seed=5)
+    resumed = tuning.search(objective, (-7.0, -1.0), budget=8, initial_points=3, seed=5, history=first)
+    assert len(calls) == 3 + 5  # the 3 logged probes are replayed, not evaluated again
+    assert [(p.log10_lr, p.objective) for p in resumed] == [(p.log10_lr, p.objective) for p in straight]
+
+
+# --------------------------------------------------------------------------------- no leakage
+def test_no_window_of_the_held_out_subject_enters_tuning(tmp_path, harness_dataset, monkeypatch):
+    registry = discover()
+    suite, _ = read_suite(str(TINY))
+    config = resolve(suite, ["run.folds=['S01']", "run.methods=['maml','tl']", "tune.budget=2",
+                             "tune.validation_subjects=1", "run.eval_stride=1"], registry)
+    config["suite"]["name"] = "tiny"
+    monkeypatch.setattr(run_module, "dataset_for", lambda c: harness_dataset)
+    k = config["data"]["window"]
+    # Independent truth: who owns each frame of the concatenated recording, from the trial order.
+    owner = np.concatenate([np.full(t.frames, t.subject, dtype=object) for t in harness_dataset.trials])
+
+    now = {"phase": "setup", "subject": None}
+    used: dict[tuple[str, str], list[np.ndarray]] = {}
+    stats_subjects: dict[str, set] = {}
+
+    def spy(original):
+        def wrapper(self, ends):
+            used.setdefault((now["phase"], now["subject"]), []).append(np.asarray(ends).reshape(-1).copy())
+            return original(self, ends)
+        return wrapper
+
+    def channel_stats(original):
+        def wrapper(self, tasks):
+            stats_subjects.setdefault(now["subject"], set()).update(t.subject for t in tasks)
+            return original(self, tasks)
+        return wrapper
+
+    def within(phase, original):
+        def wrapper(self, method, fold, *args, **kwargs):
+            before = dict(now)
+            now.update(phase=phase, subject=fold.held_out)
+            try:
+                return original(self, method, fold, *args, **kwargs)
+            finally:
+                now.update(before)
+        return wrapper
+
+    monkeypatch.setattr(WindowedData, "inputs", spy(WindowedData.inputs))
+    monkeypatch.setattr(WindowedData, "labels", spy(WindowedData.labels))
+    monkeypatch.setattr(WindowedData, "channel_stats", channel_stats(WindowedData.channel_stats))
+    monkeypatch.setattr(Harness, "pretrained", within("pretrain", Harness.pretrained))
+    original_cell = Harness.evaluate_cell
+
+    def evaluate_cell(self, method, name, pretrained, fold, *args, **kwargs):
+        before = dict(now)
+        now.update(phase="evaluate", subject=fold.held_out)
+        try:
+            return original_cell(self, method, name, pretrained, fold, *args, **kwargs)
+        finally:
+            now.update(before)
+
+    monkeypatch.setattr(Harness, "evaluate_cell", evaluate_cell)
+    results = tuning.tune(config, registry, "all", tmp_path / "tune", tuned=tmp_path / "tuned",
+                          progress=Progress(enabled=False))
+    assert [r.method for r in results] == ["maml", "tl"] and all(len(r.probes) == 2 for r in results)
+
+    def frames_owners(ends: list[np.ndarray]) -> set:
+        ends = np.concatenate(ends)
+        return set(owner[ends[:, None] - np.arange(k)[None, :]].ravel())
+
+    validation = {subject for (phase, subject) in used if phase == "evaluate"}
+    assert len(validation) == 1 and validation <= {"S02", "S03"}
+    (v,) = validation
+    (rest,) = {"S02", "S03"} - {v}
+    assert ("pretrain", v) in used and ("evaluate", v) in used  # both phases were observed
+    for (phase, subject), ends in used.items():
+        assert "S01" not in frames_owners(ends), f"{phase} for {subject} touched the held-out subject"
+    assert frames_owners(used[("pretrain", v)]) == {rest}  # pre-training never sees the validation subject
+    assert frames_owners(used[("evaluate", v)]) == {v}
+    assert stats_subjects == {v: {rest}}  # input normalisation from the inner training subject only
+    document = json.loads((tmp_path / "tuned" / "tiny-tl.json").read_text())
+    assert document["inner_folds"] == [{"outer": "S01", "validation": v, "train": [rest]}]
+
+
+# --------------------------------------------------------------------------------- the command
+def test_tune_lr_refuses_a_method_that_does_not_fine_tune(tmp_path, cli):
+    result = cli("tune-lr", "--method", "de", "--suite", TINY, "--out", tmp_path / "o", "--tuned-dir", tmp_path / "t")
+    assert result.exit_code == 2
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("fewshotgait: error: method 'de' does not fine-tune")
+    assert not (tmp_path / "o").exists() and not (tmp_path / "t").exists()
+    result = cli("tune-lr", "--method", "tl", "--suite", TINY, "--set", "tune.validation_subjects=2",
+                 "--out", tmp_path / "o")
+    assert result.exit_code == 2 and "tune.validation_subjects=2" in result.stderr
+
+
+def test_interrupted_tuning_resumes_from_its_probe_log(tmp_path, cli, monkeypatch, recordings):
+    calls = []
+    real_score = tuning.score
+
+    def counting_score(*args, **kwargs):
+        calls.append(args[-1])
+        if interrupt_at and len(calls) == interrupt_at:
+            raise KeyboardInterrupt
+        return real_score(*args, **kwargs)
+
+    monkeypatch.setattr(tuning, "score", counting_score)
+    common = ["tune-lr", "--method", "tl", "--suite", TINY, "--data", recordings, "--set", "tune.outer_folds=1",
+              "--tuned-dir", tmp_path / "tuned"]
+    out = tmp_path / "tune"
+    interrupt_at = 3  # Ctrl-C during the third probe
+    assert cli(*common, "--budget", 3, "--out", out).exit_code == 130
+    first = (out / "probes-tl.jsonl").read_text().splitlines()
+    assert len(first) == 2
+    interrupt_at, calls[:] = None, []
+    resumed = cli(*common, "--budget", 4, "--out", out)
+    assert resumed.exit_code == 0, resumed.stderr
+    assert len(calls) == 2 and "2 of 4 probes replayed" in resumed.stderr
+    log = probe_log(out / "probes-tl.jsonl")
+    assert (out / "probes-tl.jsonl").read_text().splitlines()[:2] == first and [p["index"] for p in log] == [0, 1, 2, 3]
+    calls.clear()
+    assert cli(*common, "--budget", 4, "--out", out).exit_code == 0 and not calls  # nothing left to probe
+    # The resumed probes are those of an uninterrupted tuning (its pre-training copied: same hash, same artifact).
+    shutil.copytree(out / "artifacts", tmp_path / "straight" / "artifacts")
+    assert cli(*common, "--budget", 4, "--out", tmp_path / "straight").exit_code == 0 and len(calls) == 4
+    straight = probe_log(tmp_path / "straight" / "probes-tl.jsonl")
+    assert [(p["log10_lr"], p["objective"]) for p in straight] == [(p["log10_lr"], p["objective"]) for p in log]
+    document = json.loads((out / "tuned-tl.json").read_text())
+    assert document["lr"] == max(straight, key=lambda p: p["objective"])["lr"] and len(document["probes"]) == 4
+    assert (out / "tune-tl.png").stat().st_size > 0
+    # The probe log refuses another configuration.
+    other = cli(*common, "--budget", 4, "--out", out, "--set", "tune.incline_weight=0.01")
+    assert other.exit_code == 2 and "another configuration" in other.stderr
+
+
+def test_run_uses_a_matching_tuned_lr_and_set_overrides_it(tmp_path, cli, recordings):
+    tuned = tmp_path / "tuned"
+    result = cli("tune-lr", "--method", "tl", "--suite", TINY, "--data", recordings, "--budget", 2,
+                 "--set", "tune.outer_folds=1", "--out", tmp_path / "tune", "--tuned-dir", tuned)
+    assert result.exit_code == 0, result.stderr
+    registered = tuned / "tiny-tl.json"
+    document = json.loads(registered.read_text())
+    assert document == json.loads((tmp_path / "tune" / "tuned-tl.json").read_text())
+    assert document["suite"] == "tiny" and document["method"] == "tl" and document["lr"] != 8e-4
+
+    common = ["run", "--suite", TINY, "--data", recordings, "--set", "run.methods=['de','tl']",
+              "--set", "run.folds=['S02']", "--set", "run.repeats=1", "--tuned-dir", tuned]
+
+    def ran(out, *extra):
+        if (tmp_path / "a" / "artifacts").is_dir():  # the lr is no input of pre-training: reuse it
+            shutil.copytree(tmp_path / "a" / "artifacts", tmp_path / out / "artifacts")
+        result = cli(*common, *extra, "--out", tmp_path / out)
+        assert result.exit_code == 0, result.stderr
+        manifest = json.loads((tmp_path / out / "manifest.json").read_text())
+        records = [json.loads(line) for line in (tmp_path / out / "records.jsonl").read_text().splitlines()]
+        return result, manifest, {r["lr"] for r in records if r["method"] == "tl"}
+
+    result, manifest, lrs = ran("a")
+    assert manifest["lr"]["tl"]["source"] == "tuned" and manifest["lr"]["tl"]["value"] == document["lr"]
+    assert manifest["lr"]["tl"]["file"] == str(registered) and "de" not in manifest["lr"]
+    assert manifest["config"]["tl"]["lr"] == document["lr"] and lrs == {document["lr"]}
+    notes = [line for line in result.stderr.splitlines() if "tuned" in line]
+    assert len(notes) == 1 and f"tl={document['lr']:.3g}" in notes[0]
+
+    _, manifest, lrs = ran("b", "--set", "tl.lr=0.0037")
+    assert manifest["lr"]["tl"] == {"value": 0.0037, "source": "set", "file": None} and lrs == {0.0037}
+
+    # A tuned value for other data is not used (and the run says why).
+    registered.write_text(json.dumps({**document, "data": {**document["data"], "fingerprint": "0" * 16}}))
+    result, manifest, lrs = ran("c")
+    assert manifest["lr"]["tl"]["source"] == "default" and lrs == {8e-4}
+    assert "ignoring" in result.stderr and "tuned for data 0000000000000000" in result.stderr
