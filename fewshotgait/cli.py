@@ -264,5 +264,20 @@ def list_methods(as_json: bool) -> None:
                   f" {entry.error}", file=sys.stderr)
 
 
+
+# -------------------------------------------------------------------------------------------- bench
+@main.command("bench")
+@click.option("--smoke", is_flag=True, help="Tiny sizes, no suites: shows that it works (figures not meaningful).")
+@click.option("--json", "json_path", type=click.Path(dir_okay=False), default=None, help="Also write the figures here.")
+@click.option("--threads", type=click.IntRange(min=1), default=None, help="torch threads (default: torch's).")
+@click.option("--no-suites", is_flag=True, help="Skip the quick-suite run and the eval_stride comparison.")
+@click.option("--no-probe", is_flag=True, help="Skip the paper-scale peak-RSS probe run.")
+def bench_command(smoke, json_path, threads, no_suites, no_probe) -> None:
+    """Measure the engine against the reference loops; estimate the paper suite's cost."""
+    from .bench import command
+
+    command(stdout, smoke=smoke, json_path=json_path, threads=threads, suites=False if no_suites else None,
+            probe=False if no_probe else None)
+
 if __name__ == "__main__":  # pragma: no cover
     main()

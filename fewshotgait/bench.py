@@ -1,0 +1,708 @@
+"""`fewshotgait bench`: what the engine costs on this machine, measured side by side with the
+reference implementations it replaces, and what that makes the paper's protocol cost.
+
+Reference implementations live here (and tests/test_bench.py checks the engine against them):
+
+- `loop_meta_grad`: MAML as learn2learn computes it: per task a forward on the support set,
+  torch.autograd.grad(create_graph=True), adapted parameters, the query loss; one backward over
+  the summed query losses. First order: the inner gradient is taken without a graph.
+- `naive_meta_test`: one adaptation per step count (0, 1, ..., N steps from scratch each), every
+  evaluation window through model.forward.
+
+Every timing is a median over repeats, the reference and the engine alternating in one process so
+that a load change on a shared machine hits both. The load average before and after is recorded.
+"""
+from __future__ import annotations
+
+import json
+import os
+import platform
+import resource
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from . import engine, fused, model
+from .method import Calibration, Predictor, Pretrained, predict_many
+from .metrics import point_metrics
+from .model import FEATURE_EXTRACTOR_FROZEN, Labels, LossWeights, ModelConfig
+from .training import finetune_many, finetune_reference
+
+METRIC_KEYS = ("phase_accuracy", "mode_accuracy", "incline_rmse")
+
+# Targets of issue 6 (README "Performance").
+TARGETS = {
+    "fraction_of_gemm": 0.5,
+    "meta_test_speedup": 3.0,
+    "eval_stride_pp": 0.5,
+    "eval_stride_deg": 0.05,
+    "peak_rss_mb": 2048.0,
+    "paper_suite_s": 3 * 3600.0,
+    "quick_suite_s": 180.0,
+}
+
+# A suite small enough for --smoke (seconds per run).
+SMOKE_SUITE = """
+[suite]
+description = "bench --smoke"
+[data]
+window = 50
+[data.simulator]
+subjects = 3
+treadmill_seconds = 12.0
+treadmill_trials_per_condition = 1
+stair_trials = 1
+[run]
+methods = ["maml", "tl", "de"]
+repeats = 1
+eval_stride = 5
+[grid]
+calibration_seconds = [1.5]
+steps = [0, 2]
+[model]
+conv_filters = 8
+feature_dim = 32
+head_hidden = 16
+[maml]
+meta_epochs = 1
+meta_batch = 8
+n_support = 20
+n_query = 30
+[supervised]
+max_epochs = 1
+samples_per_epoch = 1000
+validation_windows = 300
+bn_stat_windows = 1000
+"""
+
+
+# ---------------------------------------------------------------------------------------------
+# Reference implementations
+# ---------------------------------------------------------------------------------------------
+
+
+def loop_meta_grad(params, buffers, tasks: engine.TaskBatch, lr: float, first_order: bool,
+                   weights: LossWeights = LossWeights()):
+    """learn2learn-style MAML meta-gradient: a loop over tasks, one backward at the end."""
+    theta = {k: v.detach().clone().requires_grad_(True) for k, v in params.items()}
+    total = 0
+    with torch.enable_grad():
+        for i in range(tasks.x_support.shape[0]):
+            ys = Labels(*(t[i] for t in tasks.y_support))
+            yq = Labels(*(t[i] for t in tasks.y_query))
+            inner = model.loss(theta, buffers, tasks.x_support[i], ys, weights, "batch")
+            gs = torch.autograd.grad(inner, list(theta.values()), create_graph=not first_order)
+            fast = {k: v - lr * (g.detach() if first_order else g) for (k, v), g in zip(theta.items(), gs)}
+            total = total + model.loss(fast, buffers, tasks.x_query[i], yq, weights, "batch")
+        grads = torch.autograd.grad(total, list(theta.values()), allow_unused=True)
+    return total.detach(), {k: (g if g is not None else torch.zeros_like(theta[k])) for k, g in zip(theta, grads)}
+
+
+def naive_meta_test(pretrained: Pretrained, calibrations, evaluations, steps, lr, bn, trainable=None):
+    """metrics[set][step]: an adaptation from scratch for every step count, model.forward on every
+    evaluation window."""
+    out = []
+    for cal, (x, y) in zip(calibrations, evaluations):
+        per_step = {}
+        for k in steps:
+            predictor = finetune_reference(pretrained, cal, k, lr, bn=bn, trainable=trainable)[k]
+            per_step[k] = point_metrics(predictor.reference(x), y)
+        out.append(per_step)
+    return out
+
+
+def engine_meta_test(pretrained: Pretrained, calibrations, evaluations, steps, lr, bn, trainable=None):
+    """The same metrics as naive_meta_test: one batched fine-tuning of all sets to max(steps) steps,
+    every step count scored from it in one pass over the windows."""
+    runs = finetune_many(pretrained, calibrations, max(steps), lr, bn=bn, trainable=trainable)
+    out = []
+    for run, (x, y) in zip(runs, evaluations):
+        outputs = predict_many([run[k] for k in steps], x)
+        out.append({k: point_metrics(o, y) for k, o in zip(steps, outputs)})
+    return out
+
+
+def max_metric_diff(a, b) -> float:
+    """Largest difference of accuracy or RMSE between two metrics[set][step] results."""
+    return max(abs(ra[k][m] - rb[k][m]) for ra, rb in zip(a, b) for k in ra for m in METRIC_KEYS)
+
+
+def grad_diff(got, want) -> float:
+    """max |got - want| / max |want| over all parameters (the tests' criterion)."""
+    scale = max(float(v.abs().max()) for v in want.values())
+    return max(float((got[k] - want[k]).abs().max()) for k in want) / scale
+
+
+# ---------------------------------------------------------------------------------------------
+# Measurement helpers
+# ---------------------------------------------------------------------------------------------
+
+
+def alternate(fns: dict[str, Callable[[], object]], repeats: int, warmup: int = 1) -> dict[str, float]:
+    """Median seconds of each function, calls interleaved (a, b, a, b, ...) after warm-up."""
+    for _ in range(warmup):
+        for fn in fns.values():
+            fn()
+    times = {name: [] for name in fns}
+    for _ in range(repeats):
+        for name, fn in fns.items():
+            start = time.perf_counter()
+            fn()
+            times[name].append(time.perf_counter() - start)
+    return {name: statistics.median(ts) for name, ts in times.items()}
+
+
+def gemm_gflops(n: int = 1024, repeats: int = 5, shape: tuple[int, int, int] | None = None) -> float:
+    """fp32 GEMM throughput (median) for (m x k) @ (k x n); square n x n by default."""
+    m, k, nn = shape or (n, n, n)
+    a, b = torch.randn(m, k), torch.randn(k, nn)
+    inner = max(1, int(2e9 // (2 * m * k * nn)))  # ~2 GFLOP per timed sample
+
+    def run():
+        for _ in range(inner):
+            a @ b
+
+    t = alternate({"gemm": run}, repeats)["gemm"]
+    return 2 * m * k * nn * inner / t / 1e9
+
+
+def count_flops(fn: Callable[[], object]) -> int:
+    from torch.utils.flop_counter import FlopCounterMode
+
+    with FlopCounterMode(display=False) as counter:
+        fn()
+    return int(counter.get_total_flops())
+
+
+def random_labels(shape, g, cfg: ModelConfig, dtype=torch.float32) -> Labels:
+    return Labels(torch.randint(0, cfg.n_modes, shape, generator=g), torch.randint(0, cfg.n_phases, shape, generator=g),
+                  (10 * torch.randn(shape, generator=g, dtype=torch.float64)).to(dtype))
+
+
+def random_windows(shape, g, cfg: ModelConfig, dtype=torch.float32):
+    return torch.randn(*shape, cfg.channels, cfg.window, generator=g, dtype=torch.float64).to(dtype)
+
+
+def load_avg() -> list[float]:
+    try:
+        return [round(v, 2) for v in os.getloadavg()]
+    except OSError:  # pragma: no cover
+        return []
+
+
+def cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:  # pragma: no cover
+        pass
+    return platform.processor() or "unknown"
+
+
+# ---------------------------------------------------------------------------------------------
+# The sections
+# ---------------------------------------------------------------------------------------------
+
+
+def bench_meta_train(cfg: ModelConfig, B: int, n: int, m: int, repeats: int, gemm: float, lr: float = 0.01) -> dict:
+    g = torch.Generator().manual_seed(0)
+    params = model.init_params(cfg, g)
+    buffers = model.init_buffers(cfg)
+    tasks = engine.TaskBatch(random_windows((B, n), g, cfg), random_labels((B, n), g, cfg),
+                             random_windows((B, m), g, cfg), random_labels((B, m), g, cfg))
+    one = engine.TaskBatch(*(torch.utils._pytree.tree_map(lambda t: t[:1], f) for f in tasks))
+    out = {"meta_batch": B, "n_support": n, "n_query": m, "inner_lr": lr}
+    flops = {}
+    for name, first_order in (("second_order", False), ("first_order", True)):
+        meta = engine.MetaConfig(inner_lr=lr, first_order=first_order, fused=True)
+        reference = lambda: loop_meta_grad(params, buffers, tasks, lr, first_order)  # noqa: E731
+        fast = lambda: engine.meta_loss_and_grad(params, buffers, tasks, meta)  # noqa: E731
+        diff = grad_diff(fast()[1], reference()[1])
+        t = alternate({"loop": reference, "engine": fast}, repeats)
+        ref_flops = count_flops(lambda: loop_meta_grad(params, buffers, one, lr, first_order))
+        engine_flops = count_flops(fast) / B
+        flops[name] = ref_flops
+        flops[f"engine_{name}"] = int(engine_flops)
+        engine_rate, loop_rate = B / t["engine"], B / t["loop"]
+        out[name] = {
+            "engine_tasks_per_s": round(engine_rate, 1), "loop_tasks_per_s": round(loop_rate, 1),
+            "speedup": round(engine_rate / loop_rate, 2),
+            # The model's FLOPs per task (the reference computation) at the engine's rate, over GEMM.
+            "fraction_of_gemm": round(engine_rate * ref_flops / 1e9 / gemm, 3),
+            "loop_fraction_of_gemm": round(loop_rate * ref_flops / 1e9 / gemm, 3),
+            # What the engine itself executes (fewer FLOPs: the folded first layer).
+            "engine_own_flops_fraction_of_gemm": round(engine_rate * engine_flops / 1e9 / gemm, 3),
+            "max_rel_grad_diff": float(f"{diff:.3g}"),
+        }
+    return {"flops_per_task": flops, "meta_train": out}
+
+
+def meta_test_sets(cfg: ModelConfig, sets: int, n_cal: int, n_eval: int, seed: int = 1):
+    g = torch.Generator().manual_seed(seed)
+    params = model.init_params(cfg, g)
+    buffers = model.init_buffers(cfg)
+    pretrained = Pretrained(params, buffers)
+    # Realistic running statistics (a trained model has them): those of random windows.
+    mean, var = model.population_bn_stats(params, buffers, random_windows((512,), g, cfg))
+    pretrained.buffers = {**buffers, "bn_mean": mean, "bn_var": var}
+    calibrations = [Calibration(random_windows((n_cal,), g, cfg), random_labels((n_cal,), g, cfg)) for _ in range(sets)]
+    evaluations = [(random_windows((n_eval,), g, cfg), random_labels((n_eval,), g, cfg)) for _ in range(sets)]
+    return pretrained, calibrations, evaluations
+
+
+def bench_meta_test(cfg: ModelConfig, sets: int, n_cal: int, n_eval: int, steps: list[int], repeats: int,
+                    lr: float = 1e-3) -> dict:
+    """naive vs engine on the same fine-tunes, for the three ways the built-ins adapt."""
+    pretrained, calibrations, evaluations = meta_test_sets(cfg, sets, n_cal, n_eval)
+    frozen = [k for k in pretrained.params if k not in FEATURE_EXTRACTOR_FROZEN]
+    modes = {"maml/fomaml/ri (calibration BN)": ("calibration", None), "sft (running BN)": ("running", None),
+             "tl (frozen conv+BN)": ("running", frozen)}
+    per_mode, naive_total, engine_total, worst = {}, 0.0, 0.0, 0.0
+    for label, (bn, trainable) in modes.items():
+        args = (pretrained, calibrations, evaluations, steps, lr, bn, trainable)
+        worst = max(worst, max_metric_diff(engine_meta_test(*args), naive_meta_test(*args)))
+        t = alternate({"naive": lambda: naive_meta_test(*args), "engine": lambda: engine_meta_test(*args)},
+                      repeats, warmup=0)
+        naive_total += t["naive"]
+        engine_total += t["engine"]
+        per_mode[label] = {"naive_s": round(t["naive"], 3), "engine_s": round(t["engine"], 3),
+                           "speedup": round(t["naive"] / t["engine"], 2)}
+    finetunes = sets * len(steps) * len(modes)
+    return {"sets": sets, "calibration_windows": n_cal, "evaluation_windows": n_eval, "steps": steps,
+            "engine_finetunes_per_s": round(finetunes / engine_total, 2),
+            "naive_finetunes_per_s": round(finetunes / naive_total, 2),
+            "speedup": round(naive_total / engine_total, 2), "per_mode": per_mode,
+            "max_metric_diff": float(f"{worst:.3g}")}
+
+
+def bench_unit_costs(cfg: ModelConfig, sizes: dict, repeats: int) -> dict:
+    """Unit costs for the paper estimate: supervised samples/s, fine-tune window-steps/s,
+    evaluation window-predictions/s."""
+    g = torch.Generator().manual_seed(2)
+    params = model.init_params(cfg, g)
+    buffers = model.init_buffers(cfg)
+    lw = LossWeights()
+    batch = sizes["batch"]
+    x, y = random_windows((batch,), g, cfg), random_labels((batch,), g, cfg)
+    theta = {k: v.clone().requires_grad_(True) for k, v in params.items()}
+    opt = torch.optim.Adam(theta.values(), lr=1e-4)
+
+    def reference_step():
+        opt.zero_grad(set_to_none=True)
+        model.loss(theta, buffers, x, y, lw, "batch").backward()
+        opt.step()
+
+    def fused_step():
+        opt.zero_grad(set_to_none=True)
+        _, grads = fused.loss_and_grad(theta, buffers, x, y, lw, "batch")
+        for k, p in theta.items():
+            p.grad = grads[k]
+        opt.step()
+
+    t = alternate({"reference": reference_step, "fused": fused_step}, repeats * 4)
+    out = {"pretrain_samples_per_s": round(batch / t["fused"], 1),
+           "pretrain_reference_samples_per_s": round(batch / t["reference"], 1)}
+
+    pretrained, calibrations, evaluations = meta_test_sets(cfg, sizes["sets"], sizes["n_cal"], sizes["n_eval"])
+    frozen = [k for k in pretrained.params if k not in FEATURE_EXTRACTOR_FROZEN]
+    steps = sizes["steps"]
+    for label, bn, trainable in (("calibration", "calibration", None), ("running", "running", None),
+                                 ("frozen", "running", frozen)):
+        tt = alternate({"ft": lambda: finetune_many(pretrained, calibrations, steps, 1e-3, bn=bn, trainable=trainable)},
+                       repeats)["ft"]
+        out[f"finetune_window_steps_per_s_{label}"] = round(sizes["sets"] * sizes["n_cal"] * steps / tt, 1)
+    run = finetune_many(pretrained, calibrations[:1], steps, 1e-3, bn="calibration")[0]
+    xe = evaluations[0][0]
+    te = alternate({"eval": lambda: predict_many(run, xe)}, repeats)["eval"]
+    out["evaluation_window_predictions_per_s"] = round(len(run) * len(xe) / te, 1)
+    te1 = alternate({"eval": lambda: predict_many(run[:1], xe)}, repeats)["eval"]
+    out["evaluation_windows_per_s_single"] = round(len(xe) / te1, 1)
+    tr = alternate({"eval": lambda: run[0].reference(xe)}, repeats)["eval"]
+    out["evaluation_windows_per_s_reference"] = round(len(xe) / tr, 1)
+    return out
+
+
+def bench_meta_step(repeats: int, smoke: bool) -> dict:
+    """Real meta-training steps (sampling from a recording, fused meta-gradient, Adam) on the
+    quick suite's data: tasks/s as training runs them."""
+    from .datasets import load_data
+    from .training import MAML_DEFAULTS, task_batch
+    from .windows import WindowedData
+
+    dataset = load_data(None, simulator_overrides={"subjects": 3, "treadmill_seconds": 20.0,
+                                                   "treadmill_trials_per_condition": 1, "stair_trials": 2})
+    window = 50 if smoke else 100
+    data = WindowedData(dataset, window)
+    cfg = ModelConfig(channels=len(dataset.channels), window=window, **({"conv_filters": 8, "feature_dim": 32,
+                                                                           "head_hidden": 16} if smoke else {}))
+    s = MAML_DEFAULTS
+    B, n, m = (8, 20, 30) if smoke else (s["meta_batch"], s["n_support"], s["n_query"])
+    rng = np.random.default_rng(0)
+    out = {}
+    for name, first_order in (("second_order", False), ("first_order", True)):
+        learner = engine.MetaLearner(model.init_params(cfg, torch.Generator().manual_seed(0)), model.init_buffers(cfg),
+                                     engine.MetaConfig(inner_lr=s["inner_lr"], first_order=first_order, fused=True),
+                                     meta_lr=s["meta_lr"])
+
+        def step():
+            chosen = [data.tasks[i] for i in rng.choice(len(data.tasks), size=B, replace=False)]
+            learner.step(task_batch(data, chosen, n, m, rng))
+
+        t = alternate({"step": step}, repeats)["step"]
+        out[name] = round(B / t, 1)
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# Suites run as subprocesses (the CLI, end to end)
+# ---------------------------------------------------------------------------------------------
+
+
+def run_cli(args: list[str], timeout: float) -> tuple[float, subprocess.CompletedProcess]:
+    start = time.perf_counter()
+    proc = subprocess.run([sys.executable, "-m", "fewshotgait.cli", *args], capture_output=True, text=True,
+                          timeout=timeout)
+    if proc.returncode != 0:
+        raise RuntimeError(f"fewshotgait {' '.join(args)} failed: {proc.stderr.strip()[-2000:]}")
+    return time.perf_counter() - start, proc
+
+
+def suite_summary(records: list[dict]) -> dict:
+    """Mean over subjects of per-subject means, per (method, calibration seconds, steps)."""
+    per: dict = {}
+    for r in records:
+        if r.get("status") != "ok" or not r.get("metrics"):
+            continue
+        key = (r["method"], r["calibration_seconds"], r["steps"])
+        per.setdefault(key, {}).setdefault(r["subject"], []).append(r["metrics"])
+    out = {}
+    for key, subjects in per.items():
+        out[key] = {m: float(np.mean([np.mean([x[m] for x in rows]) for rows in subjects.values()])) for m in METRIC_KEYS}
+    return out
+
+
+def bench_suites(smoke: bool, workdir: Path, timeout: float) -> dict:
+    """The quick suite end to end (timed), then its adaptation and evaluation again at stride 1 and
+    5 with the pre-training cached: the metric change of the stride and the time it saves."""
+    from .results import RunFolder
+
+    if smoke:
+        suite = workdir / "smoke.toml"
+        suite.write_text(SMOKE_SUITE)
+        suite_arg = str(suite)
+    else:
+        suite_arg = "quick"
+    first = workdir / "stride5"
+    quick_s, _ = run_cli(["run", "--suite", suite_arg, "--out", str(first)], timeout)
+    rss_children = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
+    stride = {}
+    for s in (1, 5):
+        folder = workdir / f"cached-stride{s}"
+        (folder / "artifacts").mkdir(parents=True)
+        for artifact in (first / "artifacts").glob("*.pt"):
+            shutil.copy(artifact, folder / "artifacts" / artifact.name)
+        seconds, _ = run_cli(["run", "--suite", suite_arg, "--set", f"run.eval_stride={s}", "--out", str(folder)],
+                             timeout)
+        stride[s] = (seconds, suite_summary(RunFolder(folder).read_records()))
+    a, b = stride[5][1], stride[1][1]
+    keys = sorted(set(a) & set(b))
+    acc = [abs(a[k][m] - b[k][m]) * 100 for k in keys for m in ("phase_accuracy", "mode_accuracy")]
+    deg = [abs(a[k]["incline_rmse"] - b[k]["incline_rmse"]) for k in keys]
+    return {
+        "quick_suite_s": round(quick_s, 1),
+        "quick_suite_rss_mb": round(rss_children, 1),
+        "eval_stride": {
+            "suite": "quick" if not smoke else "smoke", "stride": 5, "cells_compared": len(keys),
+            "max_accuracy_change_pp": round(max(acc), 3), "mean_accuracy_change_pp": round(float(np.mean(acc)), 3),
+            "max_incline_rmse_change_deg": round(max(deg), 4),
+            "mean_incline_rmse_change_deg": round(float(np.mean(deg)), 4),
+            "adapt_and_evaluate_s_stride1": round(stride[1][0], 1),
+            "adapt_and_evaluate_s_stride5": round(stride[5][0], 1),
+            "saved_s": round(stride[1][0] - stride[5][0], 1),
+            "note": "whole CLI runs with pre-training loaded from the stride-5 run's artifacts",
+        },
+    }
+
+
+PROBE_SETTINGS = ["run.folds=['S01']", "run.repeats=1", "maml.meta_epochs=1", "fomaml.meta_epochs=1",
+                  "supervised.max_epochs=1", "supervised.samples_per_epoch=2000"]
+
+
+def bench_rss_probe(workdir: Path, timeout: float) -> dict:
+    """Peak RSS of a paper-scale run: the paper suite's data, all six methods, the full S1+S2+S3
+    grid on one fold, one repeat (training budgets cut: memory does not grow with epochs)."""
+    args = ["run", "--suite", "paper", "--out", str(workdir / "paper-probe")]
+    for s in PROBE_SETTINGS:
+        args += ["--set", s]
+    code = ("import resource, subprocess, sys; p = subprocess.run(sys.argv[1:], capture_output=True, text=True);"
+            "sys.stderr.write(p.stderr[-2000:]);"
+            "print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss); sys.exit(p.returncode)")
+    start = time.perf_counter()
+    proc = subprocess.run([sys.executable, "-c", code, sys.executable, "-m", "fewshotgait.cli", *args],
+                          capture_output=True, text=True, timeout=timeout)
+    if proc.returncode != 0:
+        raise RuntimeError(f"paper-scale probe failed: {proc.stderr.strip()[-2000:]}")
+    from .results import RunFolder
+
+    records = RunFolder(workdir / "paper-probe").read_records()
+    adapt_eval = {}
+    for r in records:
+        adapt_eval.setdefault(r["method"], 0)
+        adapt_eval[r["method"]] += 1
+    return {"peak_rss_mb": round(int(proc.stdout.strip().splitlines()[-1]) / 1024, 1),
+            "probe_s": round(time.perf_counter() - start, 1), "probe_records": len(records),
+            "probe": "fewshotgait run --suite paper --set " + " --set ".join(PROBE_SETTINGS)}
+
+
+# ---------------------------------------------------------------------------------------------
+# The paper suite estimate
+# ---------------------------------------------------------------------------------------------
+
+
+def paper_counts() -> dict:
+    """What the paper suite does, counted from its configuration and data (no training)."""
+    from .harness import Harness
+    from .registry import discover
+    from .results import RunFolder
+    from .run import dataset_for, resolve_run
+
+    registry = discover()
+    config = resolve_run("paper", [], None, None, registry)
+    dataset = dataset_for(config)
+    with tempfile.TemporaryDirectory() as tmp:
+        harness = Harness(config, registry, dataset, RunFolder(tmp))
+        steps = sorted(config["grid"]["steps"])
+        folds = []
+        for fold in harness.folds:
+            tasks = harness.data.tasks_of(fold.train_subjects)
+            cal = ev = points = 0
+            for repeat in range(config["run"]["repeats"]):
+                pts, _ = harness.points(fold, repeat)
+                points += len(pts)
+                cal += sum(len(p.calibration) for p in pts)
+                ev += sum(len(p.evaluation) for p in pts)
+            folds.append({"train_tasks": len(tasks), "points": points, "calibration_windows": cal,
+                          "evaluation_windows": ev})
+    return {"folds": folds, "methods": config["run"]["methods"], "steps": steps, "max_steps": max(steps),
+            "meta_epochs": {m: config[m]["meta_epochs"] for m in ("maml", "fomaml")},
+            "supervised": {k: config["supervised"][k] for k in ("max_epochs", "samples_per_epoch",
+                                                               "validation_windows", "bn_stat_windows")},
+            "eval_stride": config["run"]["eval_stride"], "frames": dataset.frames, "trials": len(dataset.trials)}
+
+
+def paper_estimate(counts: dict, rates: dict) -> dict:
+    """Seconds = counts / measured rates, per component (supervised epochs at their maximum)."""
+    folds = counts["folds"]
+    sup = counts["supervised"]
+    so = sum(f["train_tasks"] * counts["meta_epochs"]["maml"] for f in folds) / rates["meta_so"]
+    fo = sum(f["train_tasks"] * counts["meta_epochs"]["fomaml"] for f in folds) / rates["meta_fo"]
+    per_epoch_eval = sup["validation_windows"] + sup["bn_stat_windows"]
+    supervised = len(folds) * sup["max_epochs"] * (sup["samples_per_epoch"] / rates["supervised"]
+                                                    + per_epoch_eval / rates["eval_single"])
+    kinds = {"maml": "calibration", "fomaml": "calibration", "ri": "calibration", "sft": "running", "tl": "frozen"}
+    cal_steps = sum(f["calibration_windows"] for f in folds) * counts["max_steps"]
+    finetune = sum(cal_steps / rates[f"finetune_{kinds[m]}"] for m in counts["methods"] if m in kinds)
+    ev = sum(f["evaluation_windows"] for f in folds)
+    n_steps = len(counts["steps"])
+    evaluation = sum(ev * (1 if m == "de" else n_steps) for m in counts["methods"]) / rates["eval_predictions"]
+    parts = {"meta_train_second_order_s": so, "meta_train_first_order_s": fo, "supervised_pretrain_s": supervised,
+             "finetune_s": finetune, "evaluation_s": evaluation}
+    return {"total_s": sum(parts.values()), **{k: round(v, 1) for k, v in parts.items()}}
+
+
+# ---------------------------------------------------------------------------------------------
+# Driver
+# ---------------------------------------------------------------------------------------------
+
+
+def run_bench(smoke: bool = False, suites: bool | None = None, probe: bool | None = None,
+              log: Callable[[str], None] = lambda message: None, timeout: float = 1800) -> dict:
+    """Every measurement; `suites` (quick suite + stride) and `probe` (paper-scale RSS) default to
+    not smoke."""
+    suites = (not smoke) if suites is None else suites
+    probe = (not smoke) if probe is None else probe
+    started = time.perf_counter()
+    result: dict = {"date": time.strftime("%Y-%m-%d"), "smoke": smoke, "torch": torch.__version__,
+                    "threads": torch.get_num_threads(), "cpu": cpu_model(), "cpu_count": os.cpu_count(),
+                    "python": platform.python_version(), "load_avg_start": load_avg()}
+    if smoke:
+        cfg = ModelConfig(window=16, conv_filters=5, kernel_size=5, feature_dim=10, head_hidden=8)
+        meta = dict(B=4, n=10, m=12, repeats=2)
+        test = dict(sets=2, n_cal=30, n_eval=50, steps=[0, 1, 2], repeats=1)
+        units = {"batch": 50, "sets": 2, "n_cal": 30, "n_eval": 200, "steps": 2}
+        gemm_n, reps = 256, 2
+    else:
+        cfg = ModelConfig()
+        meta = dict(B=32, n=80, m=120, repeats=5)
+        test = dict(sets=8, n_cal=350, n_eval=2000, steps=[0, 1, 2, 3, 4], repeats=2)
+        units = {"batch": 200, "sets": 8, "n_cal": 350, "n_eval": 5000, "steps": 4}
+        gemm_n, reps = 1024, 5
+    log("GEMM throughput")
+    gemm = gemm_gflops(gemm_n, reps)
+    result["gemm_gflops"] = round(gemm, 1)
+    result["gemm_gflops_model_shape"] = round(gemm_gflops(shape=(2560, 3072, 128) if not smoke else (64, 64, 64),
+                                                          repeats=reps), 1)
+    log("meta-training: engine vs per-task loop")
+    result.update(bench_meta_train(cfg, meta["B"], meta["n"], meta["m"], meta["repeats"], gemm))
+    log("meta-training steps as training runs them")
+    result["meta_train"]["training_step_tasks_per_s"] = bench_meta_step(reps, smoke)
+    log("meta-testing: engine vs naive")
+    result["meta_test"] = bench_meta_test(cfg, test["sets"], test["n_cal"], test["n_eval"], test["steps"],
+                                          test["repeats"])
+    log("unit costs")
+    units_out = bench_unit_costs(cfg, units, reps)
+    result["pretrain_samples_per_s"] = units_out.pop("pretrain_samples_per_s")
+    result["pretrain_reference_samples_per_s"] = units_out.pop("pretrain_reference_samples_per_s")
+    result["unit_costs"] = units_out
+    with tempfile.TemporaryDirectory(prefix="fewshotgait-bench-") as tmp:
+        work = Path(tmp)
+        if suites:
+            log("quick suite end to end, then eval_stride 1 vs 5")
+            result.update(bench_suites(smoke, work, timeout))
+        else:
+            log("suites skipped")
+            result.update(quick_suite_s=None, eval_stride=None)
+        if probe:
+            log("paper-scale peak RSS probe")
+            result["peak_rss"] = bench_rss_probe(work, timeout)
+            result["peak_rss_mb"] = result["peak_rss"]["peak_rss_mb"]
+        else:
+            result["peak_rss_mb"] = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)
+            result["peak_rss"] = {"peak_rss_mb": result["peak_rss_mb"], "probe": "this bench process (no probe)"}
+    log("paper suite estimate")
+    counts = paper_counts()
+    mt = result["meta_train"]["training_step_tasks_per_s"]
+    rates = {"meta_so": mt["second_order"], "meta_fo": mt["first_order"], "supervised": result["pretrain_samples_per_s"],
+             "eval_single": units_out["evaluation_windows_per_s_single"],
+             "eval_predictions": units_out["evaluation_window_predictions_per_s"],
+             **{f"finetune_{k}": units_out[f"finetune_window_steps_per_s_{k}"] for k in ("calibration", "running", "frozen")}}
+    estimate = paper_estimate(counts, rates)
+    result["paper_suite_estimate_s"] = round(estimate["total_s"], 1)
+    result["paper_suite"] = {"estimate": estimate, "counts": {k: v for k, v in counts.items() if k != "folds"},
+                             "per_fold": counts["folds"][0], "folds": len(counts["folds"])}
+    result["load_avg_end"] = load_avg()
+    result["bench_s"] = round(time.perf_counter() - started, 1)
+    result["targets"] = targets(result)
+    return result
+
+
+def targets(r: dict) -> dict:
+    out = {}
+    for order in ("second_order", "first_order"):
+        v = r["meta_train"][order]["fraction_of_gemm"]
+        out[f"meta_train_{order}_fraction_of_gemm"] = {"value": v, "target": f">= {TARGETS['fraction_of_gemm']}",
+                                                        "met": v >= TARGETS["fraction_of_gemm"]}
+    v = r["meta_test"]["speedup"]
+    out["meta_test_speedup"] = {"value": v, "target": f">= {TARGETS['meta_test_speedup']}",
+                                "met": v >= TARGETS["meta_test_speedup"]}
+    if r.get("eval_stride"):
+        e = r["eval_stride"]
+        out["eval_stride_accuracy_pp"] = {"value": e["max_accuracy_change_pp"], "target": f"<= {TARGETS['eval_stride_pp']}",
+                                          "met": e["max_accuracy_change_pp"] <= TARGETS["eval_stride_pp"]}
+        out["eval_stride_incline_deg"] = {"value": e["max_incline_rmse_change_deg"],
+                                          "target": f"<= {TARGETS['eval_stride_deg']}",
+                                          "met": e["max_incline_rmse_change_deg"] <= TARGETS["eval_stride_deg"]}
+    out["peak_rss_mb"] = {"value": r["peak_rss_mb"], "target": f"<= {TARGETS['peak_rss_mb']:.0f}",
+                          "met": r["peak_rss_mb"] <= TARGETS["peak_rss_mb"]}
+    out["paper_suite_estimate_s"] = {"value": r["paper_suite_estimate_s"], "target": f"<= {TARGETS['paper_suite_s']:.0f}",
+                                     "met": r["paper_suite_estimate_s"] <= TARGETS["paper_suite_s"]}
+    if r.get("quick_suite_s") is not None:
+        out["quick_suite_s"] = {"value": r["quick_suite_s"], "target": f"<= {TARGETS['quick_suite_s']:.0f}",
+                                "met": r["quick_suite_s"] <= TARGETS["quick_suite_s"]}
+    return out
+
+
+def print_bench(console, r: dict) -> None:
+    from rich.table import Table
+
+    title = (f"fewshotgait bench{' --smoke (tiny sizes: figures not meaningful)' if r['smoke'] else ''} - {r['date']},"
+             f" {r['cpu']}, {r['threads']} threads, torch {r['torch']}, load {r['load_avg_start']} -> {r['load_avg_end']}")
+    t = Table(title=title)
+    for column in ("measure", "engine", "reference", "speedup", "note"):
+        t.add_column(column)
+    t.add_row("fp32 GEMM", f"{r['gemm_gflops']} GFLOP/s", f"{r['gemm_gflops_model_shape']} (model shape)", "", "1024^2")
+    fl = r["flops_per_task"]
+    for order in ("second_order", "first_order"):
+        m = r["meta_train"][order]
+        t.add_row(f"meta-train {order.replace('_', ' ')} (tasks/s)", str(m["engine_tasks_per_s"]), str(m["loop_tasks_per_s"]),
+                  f"x{m['speedup']}", f"{m['fraction_of_gemm']:.0%} of GEMM at {fl[order] / 1e9:.2f} GFLOP/task;"
+                  f" grad diff {m['max_rel_grad_diff']:.1e}")
+    step = r["meta_train"]["training_step_tasks_per_s"]
+    t.add_row("meta-train step incl. sampling + Adam", f"SO {step['second_order']} / FO {step['first_order']} tasks/s",
+              "", "", f"meta-batch {r['meta_train']['meta_batch']}")
+    mt = r["meta_test"]
+    t.add_row("meta-test (fine-tunes/s)", str(mt["engine_finetunes_per_s"]), str(mt["naive_finetunes_per_s"]),
+              f"x{mt['speedup']}", f"{mt['sets']} sets x {mt['calibration_windows']} cal / {mt['evaluation_windows']}"
+              f" eval windows, steps {mt['steps']}; metric diff {mt['max_metric_diff']:.1e}")
+    t.add_row("supervised pre-training (samples/s)", str(r["pretrain_samples_per_s"]),
+              str(r["pretrain_reference_samples_per_s"]),
+              f"x{r['pretrain_samples_per_s'] / r['pretrain_reference_samples_per_s']:.2f}", "batch 200 + Adam")
+    u = r["unit_costs"]
+    t.add_row("evaluation (windows/s)", str(u["evaluation_windows_per_s_single"]),
+              str(u["evaluation_windows_per_s_reference"]),
+              f"x{u['evaluation_windows_per_s_single'] / u['evaluation_windows_per_s_reference']:.2f}",
+              f"{u['evaluation_window_predictions_per_s']} window-predictions/s scoring 5 step counts at once")
+    if r.get("eval_stride"):
+        e = r["eval_stride"]
+        t.add_row("eval_stride 5 vs 1", f"{e['adapt_and_evaluate_s_stride5']} s", f"{e['adapt_and_evaluate_s_stride1']} s",
+                  f"saves {e['saved_s']} s", f"max change {e['max_accuracy_change_pp']} pp, "
+                  f"{e['max_incline_rmse_change_deg']} deg ({e['cells_compared']} cells)")
+        t.add_row("quick suite end to end", f"{r['quick_suite_s']} s", "", "", "fewshotgait run --suite quick")
+    t.add_row("peak RSS", f"{r['peak_rss_mb']} MB", "", "", r["peak_rss"]["probe"][:90])
+    est = r["paper_suite"]["estimate"]
+    t.add_row("paper suite estimate", f"{r['paper_suite_estimate_s'] / 3600:.2f} h", "", "",
+              ", ".join(f"{k.removesuffix('_s')} {v / 60:.0f} min" for k, v in est.items() if k != "total_s"))
+    console.print(t)
+    tt = Table(title="Targets (issue 6)")
+    for column in ("target", "value", "required", "met"):
+        tt.add_column(column)
+    for name, v in r["targets"].items():
+        tt.add_row(name, str(v["value"]), v["target"], "[green]yes[/green]" if v["met"] else "[red]no[/red]")
+    console.print(tt)
+    load = max(r["load_avg_start"] + r["load_avg_end"] or [0])
+    if load > 0.5 * (r["cpu_count"] or 1):
+        console.print(f"[yellow]note[/yellow]: load average up to {load} on {r['cpu_count']} cores: other processes"
+                      " shared the CPU, absolute figures are low; ratios were measured side by side.")
+
+
+def command(console, smoke: bool = False, json_path: str | None = None, threads: int | None = None,
+            suites: bool | None = None, probe: bool | None = None) -> dict:
+    """`fewshotgait bench`: run, print the tables, write --json."""
+    if threads is not None:
+        torch.set_num_threads(threads)
+    r = run_bench(smoke, suites=suites, probe=probe,
+                  log=lambda message: print(f"bench: {message}", file=sys.stderr, flush=True))
+    print_bench(console, r)
+    if json_path:
+        from .atomic import atomic_write_text
+
+        atomic_write_text(Path(json_path), json.dumps(r, indent=2) + "\n")
+        console.print(f"wrote {json_path}")
+    return r
+
+
+def main(argv=None) -> int:  # pragma: no cover - `python -m fewshotgait.bench`
+    import argparse
+
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--smoke", action="store_true")
+    parser.add_argument("--json")
+    args = parser.parse_args(argv)
+    r = run_bench(args.smoke, log=lambda m: print(m, file=sys.stderr))
+    if args.json:
+        Path(args.json).write_text(json.dumps(r, indent=2) + "\n")
+    print(json.dumps(r, indent=2))
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,87 @@
+"""`fewshotgait bench`: its reference implementations agree with the engine, and --smoke runs.
+
+The timings themselves are not tested (benchmarks are not timed tests); the figures are in the
+README's Performance section."""
+import json
+import subprocess
+import sys
+
+import pytest
+import torch
+
+from fewshotgait import bench, engine, model
+from fewshotgait.engine import MetaConfig, TaskBatch
+from fewshotgait.model import FEATURE_EXTRACTOR_FROZEN, ModelConfig
+
+SMALL = ModelConfig(window=16, conv_filters=5, kernel_size=5, feature_dim=10, head_hidden=8)
+
+
+@pytest.mark.parametrize("first_order", [False, True])
+@pytest.mark.parametrize("dtype,rel", [(torch.float64, 1e-10), (torch.float32, 1e-5)])
+def test_loop_reference_and_engine_compute_the_same_meta_gradient(first_order, dtype, rel):
+    g = torch.Generator().manual_seed(3)
+    params = model.init_params(SMALL, g, dtype=dtype)
+    buffers = model.init_buffers(SMALL, dtype=dtype)
+    B, n, m = 3, 8, 10
+    tasks = TaskBatch(bench.random_windows((B, n), g, SMALL, dtype), bench.random_labels((B, n), g, SMALL, dtype),
+                      bench.random_windows((B, m), g, SMALL, dtype), bench.random_labels((B, m), g, SMALL, dtype))
+    want_value, want = bench.loop_meta_grad(params, buffers, tasks, 0.1, first_order)
+    # The reference loop is also what engine's own per-task path computes.
+    _, per_task = engine.meta_loss_and_grad(params, buffers, tasks, MetaConfig(inner_lr=0.1, first_order=first_order))
+    assert bench.grad_diff(per_task, want) < rel
+    value, got = engine.meta_loss_and_grad(params, buffers, tasks,
+                                           MetaConfig(inner_lr=0.1, first_order=first_order, fused=True))
+    torch.testing.assert_close(value, want_value, rtol=rel, atol=0)
+    assert bench.grad_diff(got, want) < rel
+
+
+@pytest.mark.parametrize("bn,frozen", [("calibration", False), ("running", False), ("running", True)])
+def test_naive_and_engine_meta_test_give_the_same_metrics(bn, frozen):
+    cfg = ModelConfig(window=16, conv_filters=5, kernel_size=5, feature_dim=10, head_hidden=8)
+    pretrained, calibrations, evaluations = bench.meta_test_sets(cfg, 3, 12, 40)
+    pretrained.params = {k: v.double() for k, v in pretrained.params.items()}
+    pretrained.buffers = {k: v.double() for k, v in pretrained.buffers.items()}
+    calibrations = [type(c)(c.x.double(), type(c.y)(c.y.mode, c.y.phase, c.y.incline.double())) for c in calibrations]
+    evaluations = [(x.double(), type(y)(y.mode, y.phase, y.incline.double())) for x, y in evaluations]
+    trainable = [k for k in pretrained.params if k not in FEATURE_EXTRACTOR_FROZEN] if frozen else None
+    args = (pretrained, calibrations, evaluations, [0, 1, 3], 0.05, bn, trainable)
+    naive = bench.naive_meta_test(*args)
+    fast = bench.engine_meta_test(*args)
+    assert bench.max_metric_diff(fast, naive) < 1e-9
+    assert all(set(r) == {0, 1, 3} for r in fast)
+    # Fine-tuning changes something: the step counts are really different models.
+    assert any(r[3]["incline_rmse"] != r[0]["incline_rmse"] for r in fast)
+
+
+def test_paper_estimate_adds_up():
+    counts = {"folds": [{"train_tasks": 10, "points": 2, "calibration_windows": 100, "evaluation_windows": 1000}] * 2,
+              "methods": ["maml", "de"], "steps": [0, 4], "max_steps": 4, "meta_epochs": {"maml": 3, "fomaml": 3},
+              "supervised": {"max_epochs": 2, "samples_per_epoch": 50, "validation_windows": 5, "bn_stat_windows": 5}}
+    rates = {"meta_so": 10.0, "meta_fo": 20.0, "supervised": 100.0, "eval_single": 10.0, "eval_predictions": 1000.0,
+             "finetune_calibration": 40.0, "finetune_running": 40.0, "finetune_frozen": 40.0}
+    est = bench.paper_estimate(counts, rates)
+    assert est["meta_train_second_order_s"] == 2 * 10 * 3 / 10
+    assert est["supervised_pretrain_s"] == 2 * 2 * (50 / 100 + 10 / 10)
+    assert est["finetune_s"] == 2 * 100 * 4 / 40  # maml only: DE never fine-tunes
+    assert est["evaluation_s"] == 2 * 1000 * (2 + 1) / 1000  # DE's one model is scored once
+    assert est["total_s"] == pytest.approx(sum(v for k, v in est.items() if k != "total_s"))
+
+
+def test_bench_smoke_writes_its_figures(tmp_path):
+    out = tmp_path / "bench.json"
+    proc = subprocess.run([sys.executable, "-m", "fewshotgait.cli", "bench", "--smoke", "--json", str(out)],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    r = json.loads(out.read_text())
+    for key in ("gemm_gflops", "flops_per_task", "meta_train", "meta_test", "pretrain_samples_per_s", "eval_stride",
+                "peak_rss_mb", "paper_suite_estimate_s", "quick_suite_s", "torch", "threads", "cpu", "targets"):
+        assert key in r, key
+    assert set(r["flops_per_task"]) >= {"second_order", "first_order"}
+    for order in ("second_order", "first_order"):
+        assert set(r["meta_train"][order]) >= {"engine_tasks_per_s", "loop_tasks_per_s", "speedup", "fraction_of_gemm"}
+        assert r["meta_train"][order]["max_rel_grad_diff"] < 1e-5
+        assert r["flops_per_task"][order] > 0
+    assert set(r["meta_test"]) >= {"engine_finetunes_per_s", "naive_finetunes_per_s", "speedup"}
+    assert r["meta_test"]["max_metric_diff"] < 1e-4
+    assert r["smoke"] is True and r["paper_suite_estimate_s"] > 0 and r["peak_rss_mb"] > 0
+    assert "Targets" in proc.stdout
