@@ -43,6 +43,12 @@ class Group(click.Group):
                 traceback.print_exc()
             fail(str(exc))
             sys.exit(2)
+        except OSError as exc:  # a read-only results folder, a full disk: the environment, not a bug
+            if debug:
+                traceback.print_exc()
+            where = f"{exc.filename}: " if exc.filename else ""
+            fail(f"{where}{exc.strerror or exc}")
+            sys.exit(2)
 
 
 @click.group(cls=Group, context_settings={"help_option_names": ["-h", "--help"]})
@@ -146,7 +152,12 @@ def show(data_dir: str | None, subject: str, trial: str, out_png: str, seed: int
 @click.option("--force", is_flag=True, help="Reuse --out even if it holds a run with another configuration.")
 @click.option("--tuned-dir", default=None, type=click.Path(file_okay=False),
               help="Where tune-lr registers tuned learning rates (default $FEWSHOTGAIT_TUNED_DIR or results/tuned).")
-def run(suite, overrides, data_dir, seed, out_dir, force, tuned_dir) -> None:
+@click.option("--executor", type=click.Choice(["local", "processes", "ray"]), default="local", show_default=True,
+              help="Where cells run: in this process, a local process pool, or Ray.")
+@click.option("--workers", type=click.IntRange(min=1), default=None,
+              help="Workers for --executor processes/ray (default: the CPU count).")
+@click.option("--address", default=None, help="Ray cluster address for --executor ray ('auto' joins a running one).")
+def run(suite, overrides, data_dir, seed, out_dir, force, tuned_dir, executor, workers, address) -> None:
     """Run a suite: pre-train, adapt and score every fold x method x repeat; print the tables."""
     from pathlib import Path
 
@@ -155,14 +166,23 @@ def run(suite, overrides, data_dir, seed, out_dir, force, tuned_dir) -> None:
     from .run import default_out, report, resolve_run, run_suite, write_outputs
     from .tuning import pinned_methods
 
+    from .executors import make_executor
+
     registry = discover()
     config = resolve_run(suite, list(overrides), data_dir, seed, registry)
+    pool = make_executor(executor, workers, address)
     out = Path(out_dir) if out_dir else default_out(config)
-    folder = run_suite(config, registry, out, force=force, pinned_lr=pinned_methods(overrides), tuned_dir=tuned_dir)
+    folder, failures = run_suite(config, registry, out, force=force, pinned_lr=pinned_methods(overrides),
+                                 tuned_dir=tuned_dir, executor=pool)
     built = report(folder)
     write_outputs(folder, built)
     print_result_tables(stdout, built, config["run"]["protocol"])
     stdout.print(f"results in {out}")
+    if failures:
+        for failure in failures:
+            print(f"fewshotgait: failed: cell {failure['cell']}: {failure['error']}", file=sys.stderr)
+        print(f"fewshotgait: {len(failures)} cell(s) failed; the others are complete in {out}", file=sys.stderr)
+        sys.exit(1)
 
 
 @main.command("tune-lr")

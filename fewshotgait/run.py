@@ -43,9 +43,10 @@ def default_out(config: dict) -> Path:
     return Path("results") / f"{config['suite']['name']}-{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}"
 
 
-def run_suite(config: dict, registry: dict, out: Path, force: bool = False, progress: Progress | None = None,
-              pinned_lr: Collection[str] = (), tuned_dir: str | Path | None = None) -> RunFolder:
-    """Run every cell not yet done in `out`.
+def run_suite(config: dict, registry: dict, out: Path, force: bool = False,
+              progress: Progress | None = None, pinned_lr: Collection[str] = (),
+              tuned_dir: str | Path | None = None, executor=None) -> tuple[RunFolder, list[dict]]:
+    """Run every cell not yet done in `out`; returns the folder and the cells that failed.
 
     A registered tune-lr value (tuning.resolve_lrs) replaces the configured lr of each method not in
     `pinned_lr` (the methods whose lr a --set gives: tuning.pinned_methods).
@@ -64,8 +65,8 @@ def run_suite(config: dict, registry: dict, out: Path, force: bool = False, prog
     folder.prepare({**harness.manifest(plan), "lr": lrs}, force=force)
     folder.compact()
     with progress:
-        harness.run()
-    return folder
+        failures = harness.run(executor)
+    return folder, failures
 
 
 def report(folder: RunFolder) -> dict:
@@ -76,6 +77,7 @@ def report(folder: RunFolder) -> dict:
     records = folder.read_records()
     if not records:
         raise FewShotGaitError(f"{folder.path}: no complete records yet")
+    # Points that failed or diverged are listed as such by the reports, never averaged in.
     return build(records, manifest["config"]["report"])
 
 
