@@ -193,38 +193,87 @@ def _moment_index(C: int, k: int, K: int, device) -> Tensor:
     return _MOMENT_INDEX[key]
 
 
+BAND_BLOCK = 20  # output positions per block of the band operator
+
+
+def _block_geometry(k: int, K: int) -> tuple[int, int, int]:
+    """(T, nb, W): block length, number of blocks, input positions one block reads."""
+    T = min(BAND_BLOCK, k)
+    return T, -(-k // T), T + 2 * (K - 1)
+
+
 _SHIFTS: dict = {}
 
 
-def _tap_shifts(k: int, K: int, like: Tensor) -> Tensor:
-    """S (K*K, k*k): S[(t,t'),(tau,tau')] = 1 when tau = l + t and tau' = l + t' for an l in [0, L)."""
+def _block_shifts(k: int, K: int, like: Tensor) -> Tensor:
+    """S (K*K, nb*W*T): S[(t,t'),(q,w,s)] = 1 when the input position q*T + w - (K-1) equals l + t and
+    the output position q*T + s equals l + t' for an l in [0, L) (and the output exists)."""
     key = (k, K, like.dtype, like.device)
     if key not in _SHIFTS:
         L = k - K + 1
-        S = torch.zeros(K, K, k, k, dtype=like.dtype, device=like.device)
-        l = torch.arange(L, device=like.device)
+        T, nb, W = _block_geometry(k, K)
+        S = torch.zeros(K, K, nb, W, T, dtype=like.dtype)
         for t in range(K):
             for t2 in range(K):
-                S[t, t2, l + t, l + t2] = 1
-        _SHIFTS[key] = S.reshape(K * K, k * k)
+                for l in range(L):
+                    tau, tau2 = l + t, l + t2
+                    q, s_ = divmod(tau2, T)
+                    S[t, t2, q, tau - q * T + K - 1, s_] = 1
+        _SHIFTS[key] = S.reshape(K * K, nb * W * T).to(like.device)
     return _SHIFTS[key]
 
 
 def band_operator(E_a: Tensor, E_b: Tensor, d: Dims) -> Tensor:
-    """Kop (B, C, C*k, k), blocks by output channel: for y (C*k), convT(corr(y, E_a), E_b)[c', :] =
-    y @ Kop[c'] (exactly, with the conv's boundaries). In matrix form Kop[c'][(c,tau), tau'] =
-    sum over l in [0, L) of P[c, tau - l, c', tau' - l], P[c,t,c',t'] = sum_f E_a[f,c,t] E_b[f,c',t']."""
+    """The linear map y -> convT(corr(y, E_a), E_b) on (C*k)-vectors (exactly, with the conv's
+    boundaries), as blocks Kop (B, nb, C*W, C*T): output positions [q*T, q*T + T) of every channel
+    read input positions [q*T - (K-1), q*T + T + K - 1) of every channel (the map is banded: an
+    output depends on inputs at most K-1 positions away). Entry values: sum over l in [0, L) of
+    P[c, tau - l, c', tau' - l], P[c,t,c',t'] = sum_f E_a[f,c,t] E_b[f,c',t']."""
     B, C, k, K = E_a.shape[0], d.C, d.k, d.K
+    T, nb, W = _block_geometry(k, K)
     P = torch.bmm(E_a.reshape(B, d.F, -1).transpose(1, 2), E_b.reshape(B, d.F, -1))  # [(c,t),(c',t')]
     P = P.view(B, C, K, C, K).permute(0, 3, 1, 2, 4).reshape(B * C * C, K * K)  # [(b,c',c),(t,t')]
-    return (P @ _tap_shifts(k, K, P)).view(B, C, C * k, k)  # [(b,c'), (c,tau), tau']
+    blocks = (P @ _block_shifts(k, K, P)).view(B, C, C, nb, W, T)  # [b, c', c, q, w, s]
+    return blocks.permute(0, 3, 2, 4, 1, 5).reshape(B, nb, C * W, C * T)
+
+
+class _ApplyBand(torch.autograd.Function):
+    """out = rows of Y through the blocked band operator; one bmm per direction, explicit fold."""
+
+    @staticmethod
+    def forward(ctx, Y, Kop, C, k, K):
+        B, H = Y.shape[:2]
+        T, nb, W = _block_geometry(k, K)
+        Yp = F.pad(Y.view(B, H, C, k), (K - 1, nb * T - k + K - 1))
+        Yb = Yp.unfold(-1, W, T).permute(0, 3, 1, 2, 4).reshape(B * nb, H, C * W)  # input window of block q
+        out = torch.bmm(Yb, Kop.reshape(B * nb, C * W, C * T)).view(B, nb, H, C, T)
+        ctx.save_for_backward(Yb, Kop)
+        ctx.dims = (B, H, C, k, K)
+        return out.permute(0, 2, 3, 1, 4).reshape(B, H, C, nb * T)[..., :k].reshape(B, H, C * k)
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, grad):
+        Yb, Kop = ctx.saved_tensors
+        B, H, C, k, K = ctx.dims
+        T, nb, W = _block_geometry(k, K)
+        g = F.pad(grad.reshape(B, H, C, k), (0, nb * T - k)).view(B, H, C, nb, T)
+        g = g.permute(0, 3, 1, 2, 4).reshape(B * nb, H, C * T)
+        dY = dK = None
+        if ctx.needs_input_grad[1]:
+            dK = torch.bmm(Yb.transpose(1, 2), g).view_as(Kop)
+        if ctx.needs_input_grad[0]:
+            dYb = torch.bmm(g, Kop.reshape(B * nb, C * W, C * T).transpose(1, 2)).view(B, nb, H, C, W)
+            dYp = grad.new_zeros(B, H, C, nb * T + 2 * (K - 1))
+            for q in range(nb):
+                dYp[..., q * T:q * T + W] += dYb[:, q]
+            dY = dYp[..., K - 1:K - 1 + k].reshape(B, H, C * k)
+        return dY, dK, None, None, None
 
 
 def apply_band(Y: Tensor, Kop: Tensor, d: Dims) -> Tensor:
     """Rows of Y (B, H, C*k) through band_operator's map: (B, H, C*k)."""
-    B = Y.shape[0]
-    out = torch.matmul(Y.unsqueeze(1), Kop)  # (B, C', H, k)
-    return out.transpose(1, 2).reshape(B, Y.shape[1], d.D)
+    return _ApplyBand.apply(Y, Kop, d.C, d.k, d.K)
 
 
 def corr_dense(dM: Tensor, E: Tensor, d: Dims) -> Tensor:
