@@ -226,7 +226,6 @@ def bench_meta_train(cfg: ModelConfig, B: int, n: int, m: int, repeats: int, gem
         meta = engine.MetaConfig(inner_lr=lr, first_order=first_order, fused=True)
         reference = lambda: loop_meta_grad(params, buffers, tasks, lr, first_order)  # noqa: E731
         fast = lambda: engine.meta_loss_and_grad(params, buffers, tasks, meta)  # noqa: E731
-        diff = grad_diff(fast()[1], reference()[1])
         t = alternate({"loop": reference, "engine": fast}, repeats)
         ref_flops = count_flops(lambda: loop_meta_grad(params, buffers, one, lr, first_order))
         engine_flops = count_flops(fast) / B
@@ -241,9 +240,21 @@ def bench_meta_train(cfg: ModelConfig, B: int, n: int, m: int, repeats: int, gem
             "loop_fraction_of_gemm": round(loop_rate * ref_flops / 1e9 / gemm, 3),
             # What the engine itself executes (fewer FLOPs: the folded first layer).
             "engine_own_flops_fraction_of_gemm": round(engine_rate * engine_flops / 1e9 / gemm, 3),
-            "max_rel_grad_diff": float(f"{diff:.3g}"),
+            "max_rel_grad_diff": check_meta_grad(params, buffers, tasks, lr, first_order),
         }
     return {"flops_per_task": flops, "meta_train": out}
+
+
+def check_meta_grad(params, buffers, tasks, lr: float, first_order: bool, n_tasks: int = 8) -> float:
+    """Engine vs loop on the first tasks in float64, max |diff| / max |grad|. (In float32 two correct
+    implementations can differ where a ReLU input is within rounding of 0 - the gradient jumps
+    there - so exactness is checked in float64.)"""
+    d64 = lambda t: t.double() if t.is_floating_point() else t  # noqa: E731
+    p = {k: d64(v) for k, v in params.items()}
+    b = {k: d64(v) for k, v in buffers.items()}
+    sub = engine.TaskBatch(*(torch.utils._pytree.tree_map(lambda t: d64(t[:n_tasks]), f) for f in tasks))
+    got = engine.meta_loss_and_grad(p, b, sub, engine.MetaConfig(inner_lr=lr, first_order=first_order, fused=True))[1]
+    return float(f"{grad_diff(got, loop_meta_grad(p, b, sub, lr, first_order)[1]):.3g}")
 
 
 def meta_test_sets(cfg: ModelConfig, sets: int, n_cal: int, n_eval: int, seed: int = 1):
@@ -437,30 +448,49 @@ PROBE_SETTINGS = ["run.folds=['S01']", "run.repeats=1", "maml.meta_epochs=1", "f
                   "supervised.max_epochs=1", "supervised.samples_per_epoch=2000"]
 
 
+def probe_main(out: str) -> dict:
+    """The probe process (`python -m fewshotgait.bench --probe OUT`): the paper suite's data and
+    grid on one fold and one repeat, every method pre-trained (budgets cut) and its cell evaluated
+    through the harness; pre-training and cells timed separately."""
+    from .harness import Harness
+    from .registry import discover
+    from .results import RunFolder
+    from .run import dataset_for, resolve_run
+
+    started = time.perf_counter()
+    registry = discover()
+    config = resolve_run("paper", PROBE_SETTINGS, None, None, registry)
+    dataset = dataset_for(config)
+    folder = RunFolder(out)
+    harness = Harness(config, registry, dataset, folder)
+    folder.prepare(harness.manifest(harness.plan()), force=True)
+    fold = harness.folds[0]
+    pretrain_s, cells_s, records = 0.0, {}, 0
+    for name in config["run"]["methods"]:
+        method = registry[name].method
+        t0 = time.perf_counter()
+        pretrained = harness.pretrained(method, fold)
+        t1 = time.perf_counter()
+        records += len(harness.evaluate_cell(method, name, pretrained, fold, 0))
+        pretrain_s += t1 - t0
+        cells_s[name] = round(time.perf_counter() - t1, 2)
+    return {"peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
+            "probe_s": round(time.perf_counter() - started, 1), "pretrain_s": round(pretrain_s, 1),
+            "cells_s": cells_s, "cells_total_s": round(sum(cells_s.values()), 1), "records": records}
+
+
 def bench_rss_probe(workdir: Path, timeout: float) -> dict:
-    """Peak RSS of a paper-scale run: the paper suite's data, all six methods, the full S1+S2+S3
-    grid on one fold, one repeat (training budgets cut: memory does not grow with epochs)."""
-    args = ["run", "--suite", "paper", "--out", str(workdir / "paper-probe")]
-    for s in PROBE_SETTINGS:
-        args += ["--set", s]
-    code = ("import resource, subprocess, sys; p = subprocess.run(sys.argv[1:], capture_output=True, text=True);"
-            "sys.stderr.write(p.stderr[-2000:]);"
-            "print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss); sys.exit(p.returncode)")
-    start = time.perf_counter()
-    proc = subprocess.run([sys.executable, "-c", code, sys.executable, "-m", "fewshotgait.cli", *args],
+    """Peak RSS of a paper-scale run, in a fresh process: the paper suite's data, all six methods,
+    the full S1+S2+S3 grid of one fold and one repeat (training budgets cut: memory does not grow
+    with epochs). Its cells' wall time (adaptation + evaluation through the harness, records
+    included) is one fold-repeat of the paper suite."""
+    proc = subprocess.run([sys.executable, "-m", "fewshotgait.bench", "--probe", str(workdir / "paper-probe")],
                           capture_output=True, text=True, timeout=timeout)
     if proc.returncode != 0:
         raise RuntimeError(f"paper-scale probe failed: {proc.stderr.strip()[-2000:]}")
-    from .results import RunFolder
-
-    records = RunFolder(workdir / "paper-probe").read_records()
-    adapt_eval = {}
-    for r in records:
-        adapt_eval.setdefault(r["method"], 0)
-        adapt_eval[r["method"]] += 1
-    return {"peak_rss_mb": round(int(proc.stdout.strip().splitlines()[-1]) / 1024, 1),
-            "probe_s": round(time.perf_counter() - start, 1), "probe_records": len(records),
-            "probe": "fewshotgait run --suite paper --set " + " --set ".join(PROBE_SETTINGS)}
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    out["probe"] = "paper suite, " + ", ".join(PROBE_SETTINGS) + " (harness in a fresh process)"
+    return out
 
 
 # ---------------------------------------------------------------------------------------------
@@ -497,6 +527,13 @@ def paper_counts() -> dict:
             "supervised": {k: config["supervised"][k] for k in ("max_epochs", "samples_per_epoch",
                                                                "validation_windows", "bn_stat_windows")},
             "eval_stride": config["run"]["eval_stride"], "frames": dataset.frames, "trials": len(dataset.trials)}
+
+
+def resolve_repeats() -> int:
+    from .registry import discover
+    from .run import resolve_run
+
+    return resolve_run("paper", [], None, None, discover())["run"]["repeats"]
 
 
 def paper_estimate(counts: dict, rates: dict) -> dict:
@@ -586,9 +623,19 @@ def run_bench(smoke: bool = False, suites: bool | None = None, probe: bool | Non
              "eval_predictions": units_out["evaluation_window_predictions_per_s"],
              **{f"finetune_{k}": units_out[f"finetune_window_steps_per_s_{k}"] for k in ("calibration", "running", "frozen")}}
     estimate = paper_estimate(counts, rates)
-    result["paper_suite_estimate_s"] = round(estimate["total_s"], 1)
     result["paper_suite"] = {"estimate": estimate, "counts": {k: v for k, v in counts.items() if k != "folds"},
                              "per_fold": counts["folds"][0], "folds": len(counts["folds"])}
+    total = estimate["total_s"]
+    if "cells_total_s" in result["peak_rss"]:
+        # Cross-check with the harness itself: the probe's cells are one fold-repeat of the paper
+        # suite's adaptation and evaluation, overheads (windows, metrics, records) included.
+        repeats = resolve_repeats()
+        measured = result["peak_rss"]["cells_total_s"] * len(counts["folds"]) * repeats
+        training = total - estimate["finetune_s"] - estimate["evaluation_s"]
+        result["paper_suite"]["estimate_with_measured_cells_s"] = round(training + measured, 1)
+        result["paper_suite"]["measured_cells_s"] = round(measured, 1)
+        total = max(total, training + measured)  # the stated estimate is the larger one
+    result["paper_suite_estimate_s"] = round(total, 1)
     result["load_avg_end"] = load_avg()
     result["bench_s"] = round(time.perf_counter() - started, 1)
     result["targets"] = targets(result)
@@ -659,8 +706,10 @@ def print_bench(console, r: dict) -> None:
         t.add_row("quick suite end to end", f"{r['quick_suite_s']} s", "", "", "fewshotgait run --suite quick")
     t.add_row("peak RSS", f"{r['peak_rss_mb']} MB", "", "", r["peak_rss"]["probe"][:90])
     est = r["paper_suite"]["estimate"]
-    t.add_row("paper suite estimate", f"{r['paper_suite_estimate_s'] / 3600:.2f} h", "", "",
-              ", ".join(f"{k.removesuffix('_s')} {v / 60:.0f} min" for k, v in est.items() if k != "total_s"))
+    note = ", ".join(f"{k.removesuffix('_s')} {v / 60:.0f} min" for k, v in est.items() if k != "total_s")
+    if "measured_cells_s" in r["paper_suite"]:
+        note += f"; adaptation + evaluation through the harness (probe x folds x repeats) {r['paper_suite']['measured_cells_s'] / 60:.0f} min"
+    t.add_row("paper suite estimate", f"{r['paper_suite_estimate_s'] / 3600:.2f} h", "", "", note)
     console.print(t)
     tt = Table(title="Targets (issue 6)")
     for column in ("target", "value", "required", "met"):
@@ -696,7 +745,11 @@ def main(argv=None) -> int:  # pragma: no cover - `python -m fewshotgait.bench`
     parser = argparse.ArgumentParser()
     parser.add_argument("--smoke", action="store_true")
     parser.add_argument("--json")
+    parser.add_argument("--probe", metavar="OUT", help="run the paper-scale probe into OUT, print its JSON")
     args = parser.parse_args(argv)
+    if args.probe:
+        print(json.dumps(probe_main(args.probe)))
+        return 0
     r = run_bench(args.smoke, log=lambda m: print(m, file=sys.stderr))
     if args.json:
         Path(args.json).write_text(json.dumps(r, indent=2) + "\n")
