@@ -414,7 +414,6 @@ def bench_suites(smoke: bool, workdir: Path, timeout: float) -> dict:
         suite_arg = "quick"
     first = workdir / "stride5"
     quick_s, _ = run_cli(["run", "--suite", suite_arg, "--out", str(first)], timeout)
-    rss_children = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
     stride = {}
     for s in (1, 5):
         folder = workdir / f"cached-stride{s}"
@@ -430,7 +429,6 @@ def bench_suites(smoke: bool, workdir: Path, timeout: float) -> dict:
     deg = [abs(a[k]["incline_rmse"] - b[k]["incline_rmse"]) for k in keys]
     return {
         "quick_suite_s": round(quick_s, 1),
-        "quick_suite_rss_mb": round(rss_children, 1),
         "eval_stride": {
             "suite": "quick" if not smoke else "smoke", "stride": 5, "cells_compared": len(keys),
             "max_accuracy_change_pp": round(max(acc), 3), "mean_accuracy_change_pp": round(float(np.mean(acc)), 3),
@@ -446,6 +444,18 @@ def bench_suites(smoke: bool, workdir: Path, timeout: float) -> dict:
 
 PROBE_SETTINGS = ["run.folds=['S01']", "run.repeats=1", "maml.meta_epochs=1", "fomaml.meta_epochs=1",
                   "supervised.max_epochs=1", "supervised.samples_per_epoch=2000"]
+
+
+def peak_rss_mb() -> float:
+    """This process's peak RSS: VmHWM (Linux), else ru_maxrss. (ru_maxrss of a child started by
+    fork + exec also counts the parent's pages before the exec; VmHWM starts afresh at exec.)"""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return round(int(line.split()[1]) / 1024, 1)
+    except OSError:  # pragma: no cover
+        pass
+    return round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)
 
 
 def probe_main(out: str) -> dict:
@@ -474,7 +484,7 @@ def probe_main(out: str) -> dict:
         records += len(harness.evaluate_cell(method, name, pretrained, fold, 0))
         pretrain_s += t1 - t0
         cells_s[name] = round(time.perf_counter() - t1, 2)
-    return {"peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
+    return {"peak_rss_mb": peak_rss_mb(),
             "probe_s": round(time.perf_counter() - started, 1), "pretrain_s": round(pretrain_s, 1),
             "cells_s": cells_s, "cells_total_s": round(sum(cells_s.values()), 1), "records": records}
 
@@ -613,7 +623,7 @@ def run_bench(smoke: bool = False, suites: bool | None = None, probe: bool | Non
             result["peak_rss"] = bench_rss_probe(work, timeout)
             result["peak_rss_mb"] = result["peak_rss"]["peak_rss_mb"]
         else:
-            result["peak_rss_mb"] = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)
+            result["peak_rss_mb"] = peak_rss_mb()
             result["peak_rss"] = {"peak_rss_mb": result["peak_rss_mb"], "probe": "this bench process (no probe)"}
     log("paper suite estimate")
     counts = paper_counts()
@@ -717,10 +727,11 @@ def print_bench(console, r: dict) -> None:
     for name, v in r["targets"].items():
         tt.add_row(name, str(v["value"]), v["target"], "[green]yes[/green]" if v["met"] else "[red]no[/red]")
     console.print(tt)
-    load = max(r["load_avg_start"] + r["load_avg_end"] or [0])
+    load = (r["load_avg_start"] or [0])[0]  # 1-minute load before the bench added its own
     if load > 0.5 * (r["cpu_count"] or 1):
-        console.print(f"[yellow]note[/yellow]: load average up to {load} on {r['cpu_count']} cores: other processes"
-                      " shared the CPU, absolute figures are low; ratios were measured side by side.")
+        console.print(f"[yellow]note[/yellow]: 1-minute load average {load} on {r['cpu_count']} cores when the bench"
+                      " started: other processes shared the CPU, so absolute figures are low (the per-task loop"
+                      " suffers most: its many small parallel regions stall when a core is taken).")
 
 
 def command(console, smoke: bool = False, json_path: str | None = None, threads: int | None = None,
