@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from . import engine, fused, model
+from . import engine, fused, model, precision
 from .method import Calibration, Predictor, Pretrained, predict_many
 from .metrics import point_metrics
 from .model import FEATURE_EXTRACTOR_FROZEN, Labels, LossWeights, ModelConfig
@@ -342,6 +342,51 @@ def bench_unit_costs(cfg: ModelConfig, sizes: dict, repeats: int) -> dict:
     return out
 
 
+def in_bf16(fn: Callable[[], object]) -> Callable[[], object]:
+    def run():
+        with precision.scope("bf16"):
+            return fn()
+    return run
+
+
+def bench_precision(cfg: ModelConfig, meta: dict, test: dict, units: dict, repeats: int) -> dict:
+    """--precision bf16 against fp32, the same engine calls side by side: speed, and how far the
+    meta-gradient and the meta-test metrics move (the end-to-end metric change is measured on the
+    quick suite by bench_suites)."""
+    g = torch.Generator().manual_seed(0)
+    params, buffers = model.init_params(cfg, g), model.init_buffers(cfg)
+    B, n, m = meta["B"], meta["n"], meta["m"]
+    tasks = engine.TaskBatch(random_windows((B, n), g, cfg), random_labels((B, n), g, cfg),
+                             random_windows((B, m), g, cfg), random_labels((B, m), g, cfg))
+    out: dict = {"native_bf16": precision.native_bf16()}
+    for name, first_order in (("second_order", False), ("first_order", True)):
+        cfg_meta = engine.MetaConfig(inner_lr=0.01, first_order=first_order, fused=True)
+        fn = lambda: engine.meta_loss_and_grad(params, buffers, tasks, cfg_meta)  # noqa: E731
+        t = alternate({"fp32": fn, "bf16": in_bf16(fn)}, meta["repeats"])
+        out[f"meta_train_{name}"] = {"fp32_tasks_per_s": round(B / t["fp32"], 1),
+                                     "bf16_tasks_per_s": round(B / t["bf16"], 1),
+                                     "speedup": round(t["fp32"] / t["bf16"], 2),
+                                     "max_rel_grad_diff": float(f"{grad_diff(in_bf16(fn)()[1], fn()[1]):.3g}")}
+    x, y = random_windows((units["batch"],), g, cfg), random_labels((units["batch"],), g, cfg)
+    sup = lambda: fused.loss_and_grad(params, buffers, x, y, LossWeights(), "batch")  # noqa: E731
+    t = alternate({"fp32": sup, "bf16": in_bf16(sup)}, repeats * 4)
+    out["pretrain"] = {"fp32_samples_per_s": round(units["batch"] / t["fp32"], 1),
+                       "bf16_samples_per_s": round(units["batch"] / t["bf16"], 1),
+                       "speedup": round(t["fp32"] / t["bf16"], 2)}
+    pretrained, calibrations, evaluations = meta_test_sets(cfg, test["sets"], test["n_cal"], test["n_eval"])
+    args = (pretrained, calibrations, evaluations, test["steps"], 1e-3, "calibration", None)
+    fn = lambda: engine_meta_test(*args)  # noqa: E731
+    t = alternate({"fp32": fn, "bf16": in_bf16(fn)}, test["repeats"], warmup=1)
+    finetunes = test["sets"] * len(test["steps"])
+    out["meta_test"] = {"fp32_finetunes_per_s": round(finetunes / t["fp32"], 2),
+                        "bf16_finetunes_per_s": round(finetunes / t["bf16"], 2),
+                        "speedup": round(t["fp32"] / t["bf16"], 2),
+                        "max_metric_diff": float(f"{max_metric_diff(in_bf16(fn)(), fn()):.3g}"),
+                        "note": "random windows and an untrained model: metric moves of a model near its"
+                                " decision boundaries; the quick-suite row is the realistic effect"}
+    return out
+
+
 def bench_meta_step(repeats: int, smoke: bool) -> dict:
     """Real meta-training steps (sampling from a recording, fused meta-gradient, Adam) on the
     quick suite's data: tasks/s as training runs them."""
@@ -401,6 +446,17 @@ def suite_summary(records: list[dict]) -> dict:
     return out
 
 
+def summary_change(a: dict, b: dict) -> dict:
+    """How far two suite_summary results differ, over the cells both have."""
+    keys = sorted(set(a) & set(b))
+    acc = [abs(a[k][m] - b[k][m]) * 100 for k in keys for m in ("phase_accuracy", "mode_accuracy")]
+    deg = [abs(a[k]["incline_rmse"] - b[k]["incline_rmse"]) for k in keys]
+    return {"cells_compared": len(keys),
+            "max_accuracy_change_pp": round(max(acc), 3), "mean_accuracy_change_pp": round(float(np.mean(acc)), 3),
+            "max_incline_rmse_change_deg": round(max(deg), 4),
+            "mean_incline_rmse_change_deg": round(float(np.mean(deg)), 4)}
+
+
 def bench_suites(smoke: bool, workdir: Path, timeout: float) -> dict:
     """The quick suite end to end (timed), then its adaptation and evaluation again at stride 1 and
     5 with the pre-training cached: the metric change of the stride and the time it saves."""
@@ -423,17 +479,17 @@ def bench_suites(smoke: bool, workdir: Path, timeout: float) -> dict:
         seconds, _ = run_cli(["run", "--suite", suite_arg, "--set", f"run.eval_stride={s}", "--out", str(folder)],
                              timeout)
         stride[s] = (seconds, suite_summary(RunFolder(folder).read_records()))
-    a, b = stride[5][1], stride[1][1]
-    keys = sorted(set(a) & set(b))
-    acc = [abs(a[k][m] - b[k][m]) * 100 for k in keys for m in ("phase_accuracy", "mode_accuracy")]
-    deg = [abs(a[k]["incline_rmse"] - b[k]["incline_rmse"]) for k in keys]
+    # bf16 end to end, pre-training included: its speed and its whole effect on the metrics.
+    bf16_s, _ = run_cli(["run", "--suite", suite_arg, "--precision", "bf16", "--out", str(workdir / "bf16")], timeout)
+    fp32_summary = suite_summary(RunFolder(first).read_records())
     return {
         "quick_suite_s": round(quick_s, 1),
+        "bf16_quick_suite": {"fp32_s": round(quick_s, 1), "bf16_s": round(bf16_s, 1),
+                             "speedup": round(quick_s / bf16_s, 2),
+                             **summary_change(suite_summary(RunFolder(workdir / "bf16").read_records()), fp32_summary)},
         "eval_stride": {
-            "suite": "quick" if not smoke else "smoke", "stride": 5, "cells_compared": len(keys),
-            "max_accuracy_change_pp": round(max(acc), 3), "mean_accuracy_change_pp": round(float(np.mean(acc)), 3),
-            "max_incline_rmse_change_deg": round(max(deg), 4),
-            "mean_incline_rmse_change_deg": round(float(np.mean(deg)), 4),
+            "suite": "quick" if not smoke else "smoke", "stride": 5,
+            **summary_change(stride[5][1], stride[1][1]),
             "adapt_and_evaluate_s_stride1": round(stride[1][0], 1),
             "adapt_and_evaluate_s_stride5": round(stride[5][0], 1),
             "saved_s": round(stride[1][0] - stride[5][0], 1),
@@ -605,6 +661,8 @@ def run_bench(smoke: bool = False, suites: bool | None = None, probe: bool | Non
     log("meta-testing: engine vs naive")
     result["meta_test"] = bench_meta_test(cfg, test["sets"], test["n_cal"], test["n_eval"], test["steps"],
                                           test["repeats"])
+    log("bf16 autocast vs fp32")
+    result["bf16"] = bench_precision(cfg, meta, test, units, reps)
     log("unit costs")
     units_out = bench_unit_costs(cfg, units, reps)
     result["pretrain_samples_per_s"] = units_out.pop("pretrain_samples_per_s")
@@ -617,7 +675,7 @@ def run_bench(smoke: bool = False, suites: bool | None = None, probe: bool | Non
             result.update(bench_suites(smoke, work, timeout))
         else:
             log("suites skipped")
-            result.update(quick_suite_s=None, eval_stride=None)
+            result.update(quick_suite_s=None, eval_stride=None, bf16_quick_suite=None)
         if probe:
             log("paper-scale peak RSS probe")
             result["peak_rss"] = bench_rss_probe(work, timeout)
@@ -714,6 +772,23 @@ def print_bench(console, r: dict) -> None:
                   f"saves {e['saved_s']} s", f"max change {e['max_accuracy_change_pp']} pp, "
                   f"{e['max_incline_rmse_change_deg']} deg ({e['cells_compared']} cells)")
         t.add_row("quick suite end to end", f"{r['quick_suite_s']} s", "", "", "fewshotgait run --suite quick")
+    p = r["bf16"]
+    native = "native bf16 (AVX512-BF16/AMX)" if p["native_bf16"] else "bf16 emulated here: expect no gain"
+    for order in ("second_order", "first_order"):
+        m = p[f"meta_train_{order}"]
+        t.add_row(f"bf16 meta-train {order.replace('_', ' ')} (tasks/s)", str(m["bf16_tasks_per_s"]),
+                  f"{m['fp32_tasks_per_s']} (fp32)", f"x{m['speedup']}",
+                  f"grad diff {m['max_rel_grad_diff']:.1e}; {native}")
+    t.add_row("bf16 supervised step (samples/s)", str(p["pretrain"]["bf16_samples_per_s"]),
+              f"{p['pretrain']['fp32_samples_per_s']} (fp32)", f"x{p['pretrain']['speedup']}", "gradient only")
+    t.add_row("bf16 meta-test (fine-tunes/s)", str(p["meta_test"]["bf16_finetunes_per_s"]),
+              f"{p['meta_test']['fp32_finetunes_per_s']} (fp32)", f"x{p['meta_test']['speedup']}",
+              f"metric diff {p['meta_test']['max_metric_diff']:.1e} (random model and windows)")
+    if r.get("bf16_quick_suite"):
+        q = r["bf16_quick_suite"]
+        t.add_row("bf16 quick suite end to end", f"{q['bf16_s']} s", f"{q['fp32_s']} s (fp32)", f"x{q['speedup']}",
+                  f"metric change max {q['max_accuracy_change_pp']} pp (mean {q['mean_accuracy_change_pp']}),"
+                  f" {q['max_incline_rmse_change_deg']} deg ({q['cells_compared']} cells)")
     t.add_row("peak RSS", f"{r['peak_rss_mb']} MB", "", "", r["peak_rss"]["probe"][:90])
     est = r["paper_suite"]["estimate"]
     note = ", ".join(f"{k.removesuffix('_s')} {v / 60:.0f} min" for k, v in est.items() if k != "total_s")

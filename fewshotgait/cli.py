@@ -140,6 +140,17 @@ def show(data_dir: str | None, subject: str, trial: str, out_png: str, seed: int
 
 
 # ------------------------------------------------------------------------------------ run, report
+def precision_option(command):
+    # Choices spelled out (not imported) so `--help` does not load torch; config validates too.
+    return click.option("--precision", type=click.Choice(["fp32", "bf16"]), default=None,
+                        help="Shorthand for --set run.precision=...: bf16 runs matrix products under CPU"
+                             " autocast (faster with AMX/AVX512-BF16; README Performance).")(command)
+
+
+def with_precision(overrides, precision) -> list[str]:
+    return list(overrides) + ([f"run.precision={precision}"] if precision else [])
+
+
 @main.command()
 @click.option("--suite", default="quick", show_default=True, help="A suite name (see `fewshotgait suites`) or a .toml path.")
 @click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",
@@ -157,7 +168,8 @@ def show(data_dir: str | None, subject: str, trial: str, out_png: str, seed: int
 @click.option("--workers", type=click.IntRange(min=1), default=None,
               help="Workers for --executor processes/ray (default: the CPU count).")
 @click.option("--address", default=None, help="Ray cluster address for --executor ray ('auto' joins a running one).")
-def run(suite, overrides, data_dir, seed, out_dir, force, tuned_dir, executor, workers, address) -> None:
+@precision_option
+def run(suite, overrides, data_dir, seed, out_dir, force, tuned_dir, executor, workers, address, precision) -> None:
     """Run a suite: pre-train, adapt and score every fold x method x repeat; print the tables."""
     from pathlib import Path
 
@@ -169,7 +181,7 @@ def run(suite, overrides, data_dir, seed, out_dir, force, tuned_dir, executor, w
     from .executors import make_executor
 
     registry = discover()
-    config = resolve_run(suite, list(overrides), data_dir, seed, registry)
+    config = resolve_run(suite, with_precision(overrides, precision), data_dir, seed, registry)
     pool = make_executor(executor, workers, address)
     out = Path(out_dir) if out_dir else default_out(config)
     folder, failures = run_suite(config, registry, out, force=force, pinned_lr=pinned_methods(overrides),
@@ -201,7 +213,8 @@ def run(suite, overrides, data_dir, seed, out_dir, force, tuned_dir, executor, w
 @click.option("--force", is_flag=True, help="Discard a probe log in --out made with another configuration.")
 @click.option("--tuned-dir", default=None, type=click.Path(file_okay=False),
               help="Where to register the result for `run` (default $FEWSHOTGAIT_TUNED_DIR or results/tuned).")
-def tune_lr(method, suite, budget, overrides, data_dir, seed, out_dir, force, tuned_dir) -> None:
+@precision_option
+def tune_lr(method, suite, budget, overrides, data_dir, seed, out_dir, force, tuned_dir, precision) -> None:
     """Select a method's fine-tuning learning rate by Bayesian optimisation on inner validation subjects."""
     from pathlib import Path
 
@@ -210,7 +223,7 @@ def tune_lr(method, suite, budget, overrides, data_dir, seed, out_dir, force, tu
     from .tuning import default_out, probe_table, tune
 
     registry = discover()
-    extra = list(overrides) + ([f"tune.budget={budget}"] if budget is not None else [])
+    extra = with_precision(overrides, precision) + ([f"tune.budget={budget}"] if budget is not None else [])
     config = resolve_run(suite, extra, data_dir, seed, registry)
     out = Path(out_dir) if out_dir else default_out(config, method)
     for result in tune(config, registry, method, out, tuned=tuned_dir, force=force):

@@ -13,6 +13,7 @@ from pathlib import Path
 
 from .errors import ConfigError
 from .model import ModelConfig
+from .precision import PRECISIONS
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -41,6 +42,7 @@ def core_defaults() -> dict:
             "eval_stride": 1,  # score every s-th evaluation window
             "min_evaluation_seconds": 1.0,  # a trial must keep this much to evaluate on
             "calibration_offset": "random",  # or "start": the first seconds of every trial
+            "precision": "fp32",  # or "bf16": matrix products under CPU autocast (fewshotgait/precision.py)
         },
         "grid": {"calibration_seconds": [3.5], "steps": [0, 1, 2, 3, 4]},
         "report": {"s1_steps": 4, "s2_calibration_seconds": 3.5, "s3_calibration_seconds": 3.5, "s3_steps": 4,
@@ -181,6 +183,8 @@ def validate(config: dict, registry: dict) -> None:
         raise ConfigError(f"run.protocol: expected one of {', '.join(PROTOCOLS)}, got {run['protocol']!r}")
     if run["calibration_offset"] not in ("random", "start"):
         raise ConfigError(f"run.calibration_offset: expected 'random' or 'start', got {run['calibration_offset']!r}")
+    if run["precision"] not in PRECISIONS:
+        raise ConfigError(f"run.precision: expected one of {', '.join(PRECISIONS)}, got {run['precision']!r}")
     if run["repeats"] < 1:
         raise ConfigError(f"run.repeats: must be at least 1, got {run['repeats']}")
     if run["eval_stride"] < 1:

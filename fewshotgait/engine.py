@@ -38,6 +38,7 @@ from torch.func import grad, grad_and_value, vmap
 
 from fewshotgait import fused, model
 from fewshotgait.model import Buffers, BNStats, Labels, LossWeights, Params
+from fewshotgait.precision import like_param
 
 LossFn = Callable[[Params, Any], Tensor]
 
@@ -265,7 +266,7 @@ class MetaLearner:
         """One meta-update; returns the summed query loss before it."""
         value, grads = meta_loss_and_grad(self.params, self.buffers, tasks, self.cfg, self.weights)
         for k, p in self.params.items():
-            p.grad = grads[k]
+            p.grad = like_param(grads[k], p)
         self.optimizer.step()
         return float(value)
 

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from . import model
+from . import model, precision
 from .errors import ConfigError, FewShotGaitError
 from .method import Calibration, Pretrained, PretrainContext, predict_many
 from .metrics import point_metrics
@@ -157,8 +157,13 @@ class Harness:
         key = stable_hash({"pretraining": method.pretraining, "settings": self.config.get(method.settings_section, {}),
                            "model": self.config["model"], "loss": self.config["loss"], "window": self.window,
                            "train": fold.train_subjects, "data": self.fingerprint, "seed": seed,
-                           "schema": SCHEMA_VERSION})
+                           "schema": SCHEMA_VERSION, **self._precision_key()})
         return f"{method.pretraining}-{fold.held_out}-{key}", seed
+
+    def _precision_key(self) -> dict:
+        # fp32 adds nothing, so artifacts cached before run.precision existed still match.
+        precision = self.config["run"]["precision"]
+        return {} if precision == "fp32" else {"precision": precision}
 
     def compute_pretrained(self, method, fold: Fold) -> Pretrained:
         """Pre-train `method` on the fold's training subjects (no cache; workers call this)."""
@@ -170,7 +175,8 @@ class Harness:
                                   dict(self.config.get(method.settings_section, {})), seed,
                                   self.progress.callback(f"{fold.held_out} {method.pretraining}"))
         started = time.perf_counter()
-        artifact = method.pretrain(context)
+        with precision.scope(self.config["run"]["precision"]):
+            artifact = method.pretrain(context)
         artifact.info["pretrain_seconds"] = time.perf_counter() - started
         return artifact
 
@@ -293,15 +299,17 @@ class Harness:
             else:
                 calibrations = [self.calibration(np.concatenate([p.calibration for p in group]))]
             started = time.perf_counter()
-            trajectories = method.adapt_many(pretrained, calibrations, max(steps), lr,
-                                             derive_seed(seed, group_index))
+            with precision.scope(self.config["run"]["precision"]):
+                trajectories = method.adapt_many(pretrained, calibrations, max(steps), lr,
+                                                 derive_seed(seed, group_index))
             per_step = (time.perf_counter() - started) / len(calibrations) / max(1, max(steps))
             for index, point in enumerate(group):
                 which = index if protocol == "task" else 0
                 trajectory = trajectories[which]
                 x = self.data.inputs(point.evaluation)
                 y = Labels(*self.data.labels(point.evaluation))
-                scored = predict_many([trajectory[step] for step in steps], x)  # every step count in one pass
+                with precision.scope(self.config["run"]["precision"]):
+                    scored = predict_many([trajectory[step] for step in steps], x)  # every step count in one pass
                 for step, outputs in zip(steps, scored):
                     status = check_outputs(outputs, trajectory, step, x)
                     metrics = point_metrics(outputs, y) if status == "ok" else None

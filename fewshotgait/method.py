@@ -107,7 +107,8 @@ def predict_many(predictors, x: Tensor, chunk: int = 8192) -> list[Outputs]:
     for key, p in unique.items():
         if key not in results:
             results[key] = p(x)
-    return [results[id(p)] for p in predictors]
+    # float32 for the metrics whatever precision computed them (run.precision = "bf16").
+    return [Outputs(*(t.float() for t in results[id(p)])) for p in predictors]
 
 
 class Method:

@@ -13,6 +13,7 @@ import torch
 from . import engine, fused, model
 from .method import Calibration, Predictor, Pretrained, PretrainContext
 from .model import Labels, LossWeights
+from .precision import like_param
 from .windows import Task, WindowedData, sample_support_query
 
 SUPERVISED_DEFAULTS = {
@@ -91,7 +92,7 @@ def supervised_pretrain(ctx: PretrainContext, weights: LossWeights = LossWeights
             if use_fused:  # the same gradient as autograd on model.loss, ~2.5x faster (fused.py)
                 _, grads = fused.loss_and_grad(params, ctx.buffers, x, y, weights, "batch")
                 for k, p in params.items():
-                    p.grad = grads[k]
+                    p.grad = like_param(grads[k], p)
             else:
                 model.loss(params, ctx.buffers, x, y, weights, "batch").backward()
             optimizer.step()
@@ -127,7 +128,9 @@ def meta_pretrain(ctx: PretrainContext, first_order: bool, weights: LossWeights 
         for b in range(batches_per_epoch):
             chosen = [ctx.tasks[i] for i in order[b * s["meta_batch"]:(b + 1) * s["meta_batch"]]]
             losses.append(learner.step(task_batch(data, chosen, s["n_support"], s["n_query"], rng)) / len(chosen))
-            ctx.progress("meta-epoch", epoch * batches_per_epoch + b + 1, s["meta_epochs"] * batches_per_epoch)
+            # Counted in meta-batches so the bar moves; an epoch is `batches_per_epoch` of them.
+            ctx.progress(f"meta-batch (epoch {epoch + 1}/{s['meta_epochs']})",
+                         epoch * batches_per_epoch + b + 1, s["meta_epochs"] * batches_per_epoch)
         history.append(float(np.mean(losses)))
     params = learner.state()
     buffers = population_stats(params, ctx.buffers, data, ctx.tasks, s["bn_stat_windows"], rng)

@@ -83,5 +83,10 @@ def test_bench_smoke_writes_its_figures(tmp_path):
         assert r["flops_per_task"][order] > 0
     assert set(r["meta_test"]) >= {"engine_finetunes_per_s", "naive_finetunes_per_s", "speedup"}
     assert r["meta_test"]["max_metric_diff"] < 1e-4
+    p = r["bf16"]
+    for order in ("second_order", "first_order"):  # bf16 moves the gradient, a little
+        assert 0 < p[f"meta_train_{order}"]["max_rel_grad_diff"] < 0.1
+        assert p[f"meta_train_{order}"]["speedup"] > 0
+    assert p["meta_test"]["bf16_finetunes_per_s"] > 0 and isinstance(p["native_bf16"], bool)
     assert r["smoke"] is True and r["paper_suite_estimate_s"] > 0 and r["peak_rss_mb"] > 0
     assert "Targets" in proc.stdout

@@ -1,0 +1,40 @@
+"""Numeric precision of a run: "fp32" (the default) or "bf16" (CPU autocast).
+
+bf16 runs the matrix products (mm, bmm, baddbmm, linear, conv: PyTorch's CPU autocast list) in
+bfloat16, which on CPUs with AMX or AVX512-BF16 run several times faster than float32; the other
+operations run in the dtype of their inputs. What stays float32: the parameters, the optimiser
+state and every update (gradients are cast back to the parameter's dtype before Adam or SGD),
+and the predictions handed to the metrics. Autocast is used, not a bf16 copy of the model,
+because the same code then serves every method, plugins included.
+
+bf16 keeps about 3 significant digits: meta-gradients move by about 1% (relative), predictions by
+about 1e-2 in logits. `fewshotgait bench` measures the speed and the metric effect on this machine
+(README "Performance"); results of an fp32 and a bf16 run are not interchangeable, so the
+precision is part of a run's configuration and of its artifacts' keys.
+"""
+from __future__ import annotations
+
+import torch
+
+PRECISIONS = ("fp32", "bf16")
+
+
+def scope(precision: str):
+    """The context a run's pre-training, adaptation and evaluation execute in."""
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
+    return torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16")
+
+
+def native_bf16() -> bool:
+    """True when oneDNN runs bf16 natively here (AVX512-BF16 or AMX); otherwise bf16 is emulated
+    and slower than fp32."""
+    try:
+        return bool(torch.backends.mkldnn.is_available() and torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    except (AttributeError, RuntimeError):  # pragma: no cover - builds without oneDNN
+        return False
+
+
+def like_param(grad: torch.Tensor, param: torch.Tensor) -> torch.Tensor:
+    """A gradient in its parameter's dtype (hand-written gradients under bf16 autocast are bf16)."""
+    return grad if grad.dtype == param.dtype else grad.to(param.dtype)
