@@ -20,7 +20,16 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
-SUITES_DIR = Path(__file__).resolve().parent.parent / "suites"
+def _suites_dir() -> Path:
+    try:  # installed (wheel or editable): the package fewshotgait_suites is the folder suites/
+        import fewshotgait_suites
+
+        return Path(fewshotgait_suites.__file__).resolve().parent
+    except ImportError:  # a source checkout on sys.path without an install
+        return Path(__file__).resolve().parent.parent / "suites"
+
+
+SUITES_DIR = _suites_dir()
 PROTOCOLS = ("task", "subject")
 ALL_METHODS = ["maml", "fomaml", "ri", "de", "tl", "sft"]
 
