@@ -480,13 +480,17 @@ def bench_suites(smoke: bool, workdir: Path, timeout: float) -> dict:
                              timeout)
         stride[s] = (seconds, suite_summary(RunFolder(folder).read_records()))
     # bf16 end to end, pre-training included: its speed and its whole effect on the metrics.
-    bf16_s, _ = run_cli(["run", "--suite", suite_arg, "--precision", "bf16", "--out", str(workdir / "bf16")], timeout)
-    fp32_summary = suite_summary(RunFolder(first).read_records())
+    try:
+        bf16_s, _ = run_cli(["run", "--suite", suite_arg, "--precision", "bf16", "--out", str(workdir / "bf16")],
+                            timeout)
+        bf16 = {"fp32_s": round(quick_s, 1), "bf16_s": round(bf16_s, 1), "speedup": round(quick_s / bf16_s, 2),
+                **summary_change(suite_summary(RunFolder(workdir / "bf16").read_records()),
+                                 suite_summary(RunFolder(first).read_records()))}
+    except RuntimeError as exc:  # a failed bf16 cell is a finding to report, not a reason to lose the bench
+        bf16 = {"error": str(exc)[-500:]}
     return {
         "quick_suite_s": round(quick_s, 1),
-        "bf16_quick_suite": {"fp32_s": round(quick_s, 1), "bf16_s": round(bf16_s, 1),
-                             "speedup": round(quick_s / bf16_s, 2),
-                             **summary_change(suite_summary(RunFolder(workdir / "bf16").read_records()), fp32_summary)},
+        "bf16_quick_suite": bf16,
         "eval_stride": {
             "suite": "quick" if not smoke else "smoke", "stride": 5,
             **summary_change(stride[5][1], stride[1][1]),
@@ -784,7 +788,9 @@ def print_bench(console, r: dict) -> None:
     t.add_row("bf16 meta-test (fine-tunes/s)", str(p["meta_test"]["bf16_finetunes_per_s"]),
               f"{p['meta_test']['fp32_finetunes_per_s']} (fp32)", f"x{p['meta_test']['speedup']}",
               f"metric diff {p['meta_test']['max_metric_diff']:.1e} (random model and windows)")
-    if r.get("bf16_quick_suite"):
+    if r.get("bf16_quick_suite") and "error" in r["bf16_quick_suite"]:
+        t.add_row("bf16 quick suite end to end", "[red]failed[/red]", "", "", r["bf16_quick_suite"]["error"][-200:])
+    elif r.get("bf16_quick_suite"):
         q = r["bf16_quick_suite"]
         t.add_row("bf16 quick suite end to end", f"{q['bf16_s']} s", f"{q['fp32_s']} s (fp32)", f"x{q['speedup']}",
                   f"metric change max {q['max_accuracy_change_pp']} pp (mean {q['mean_accuracy_change_pp']}),"

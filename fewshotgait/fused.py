@@ -39,6 +39,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from .model import FEATURE_EXTRACTOR_FROZEN, Buffers, Labels, LossWeights, Outputs, Params
+from .precision import full
 
 HEAD_LAYERS = ("mode.0", "mode.2", "phase.0", "phase.2", "incline.0", "incline.2")
 HEAD_NAMES = tuple(f"{layer}.{kind}" for layer in HEAD_LAYERS for kind in ("weight", "bias"))
@@ -90,6 +91,14 @@ def _valid_taps(k: int, K: int, like: Tensor) -> Tensor:
 # ---------------------------------------------------------------------------------------------
 
 
+def float32_statistics():
+    """BatchNorm statistics stay float32 under bf16 autocast (run.precision = "bf16"): a variance
+    made of bf16 products (Gram minus squared mean) can come out negative, and sqrt(var + eps)
+    NaN."""
+    return torch.autocast("cpu", enabled=False)
+
+
+@float32_statistics()
 def patch_moments(xt: Tensor, w: Tensor, d: Dims) -> tuple[Tensor, Tensor]:
     """Weighted mean (B, C*K) and covariance (B, C*K, C*K) of the conv input patches.
 
@@ -99,6 +108,7 @@ def patch_moments(xt: Tensor, w: Tensor, d: Dims) -> tuple[Tensor, Tensor]:
     shift keeps the second moment free of cancellation).
     """
     B, N, _ = xt.shape
+    xt, w = full(xt), full(w)
     shift = (w[:, :, None] * xt).sum(1).view(B, d.C, d.k).mean(-1)  # per-task channel mean
     xs = (xt.view(B, N, d.C, d.k) - shift[:, None, :, None]).reshape(B, N, d.D)
     mean_window = (w[:, :, None] * xs).sum(1).view(B, d.C, d.k)  # (B, C, k)
@@ -112,6 +122,7 @@ def patch_moments(xt: Tensor, w: Tensor, d: Dims) -> tuple[Tensor, Tensor]:
     return pbar + shift.repeat_interleave(d.K, dim=1), sigma
 
 
+@float32_statistics()
 def batch_stats(wc: Tensor, bc: Tensor, pbar: Tensor, sigma: Tensor) -> tuple[Tensor, Tensor]:
     """BatchNorm input mean and biased variance per filter, (B, F) each, from patch moments."""
     wf = wc.reshape(*wc.shape[:-2], -1)  # (B?, F, C*K)
@@ -143,9 +154,10 @@ def effective(p: Params, B: int, eps: Tensor, stats, moments=None) -> FirstLayer
         if stats != "batch":
             raise ValueError(f"stats must be 'batch' or (mean, var), got {stats!r}")
         pbar, sigma = moments
-        wf = wc.reshape(*wc.shape[:-2], -1)
-        var = (torch.matmul(wf, sigma) * wf).sum(-1)  # (B, F)
-        mean_term = -(wf * pbar[:, None, :]).sum(-1)  # bc - mean, with bc cancelled exactly
+        with float32_statistics():
+            wf = full(wc.reshape(*wc.shape[:-2], -1))
+            var = (torch.matmul(wf, sigma) * wf).sum(-1)  # (B, F)
+            mean_term = -(wf * pbar[:, None, :]).sum(-1)  # bc - mean, with bc cancelled exactly
         batch = True
     else:
         mean, var = stats

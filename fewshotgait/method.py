@@ -24,6 +24,7 @@ from torch import Tensor
 
 from . import fused, model
 from .model import Buffers, BNStats, Labels, ModelConfig, Outputs, Params
+from .precision import full
 from .windows import Task, WindowedData
 
 
@@ -108,7 +109,7 @@ def predict_many(predictors, x: Tensor, chunk: int = 8192) -> list[Outputs]:
         if key not in results:
             results[key] = p(x)
     # float32 for the metrics whatever precision computed them (run.precision = "bf16").
-    return [Outputs(*(t.float() for t in results[id(p)])) for p in predictors]
+    return [Outputs(*(full(t) for t in results[id(p)])) for p in predictors]
 
 
 class Method:

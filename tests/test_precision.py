@@ -112,3 +112,28 @@ def test_unknown_precision_is_refused(cli, tmp_path):
     result = cli("run", "--suite", "quick", "--precision", "fp16", "--out", tmp_path / "out")
     assert result.exit_code == 2 and "--precision" in result.output
     assert not (tmp_path / "out").exists()
+
+
+def test_batchnorm_statistics_stay_float32_under_bf16():
+    # Regression: bf16 Gram products made a calibration-set variance negative (NaN predictions
+    # of a meta-trained MAML model on the quick suite). The statistics must be the fp32 ones.
+    from fewshotgait import fused
+
+    g = torch.Generator().manual_seed(6)
+    params, buffers = model.init_params(CFG, g), model.init_buffers(CFG)
+    d = fused.Dims(params)
+    x = fused.normalize(3.0 + 0.05 * random_windows((2, 64), g, CFG), buffers)
+    w = fused.uniform_weights(2, 64, x)
+
+    def statistics():
+        pbar, sigma = fused.patch_moments(x, w, d)
+        mean, var = fused.batch_stats(params["conv.weight"], params["conv.bias"], pbar, sigma)
+        fl = fused.effective(params, 2, buffers["bn_eps"], "batch", (pbar, sigma))
+        return pbar, sigma, mean, var, fl.var
+
+    fp32 = statistics()
+    with precision.scope("bf16"):
+        bf16 = statistics()
+    for a, b in zip(fp32, bf16):
+        assert b.dtype == torch.float32 and torch.equal(a, b)
+    assert bool((bf16[3] >= 0).all())
