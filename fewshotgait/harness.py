@@ -154,7 +154,12 @@ class Harness:
     # ------------------------------------------------------------------------------- pre-training
     def pretrain_key(self, method, fold: Fold) -> tuple[str, int]:
         seed = derive_seed(self.seed, fold.held_out, method.pretraining)
-        key = stable_hash({"pretraining": method.pretraining, "settings": self.config.get(method.settings_section, {}),
+        settings = dict(self.config.get(method.settings_section, {}))
+        if "lr" not in method.settings_defaults:
+            # The section's "lr" is then the method's fine-tuning lr (maml.lr): pre-training never
+            # reads it, so `--set maml.lr=...` or tune-lr reuse the meta-trained model.
+            settings.pop("lr", None)
+        key = stable_hash({"pretraining": method.pretraining, "settings": settings,
                            "model": self.config["model"], "loss": self.config["loss"], "window": self.window,
                            "train": fold.train_subjects, "data": self.fingerprint, "seed": seed,
                            "schema": SCHEMA_VERSION, **self._precision_key()})

@@ -165,3 +165,16 @@ def test_torn_last_line_is_ignored(tmp_path):
     folder.compact()
     folder.append_cell("b", [{"x": 3}, {"x": 4}])
     assert [r["x"] for r in folder.read_records()] == [1, 2, 3, 4]
+
+
+def test_pretraining_is_keyed_by_what_it_reads(tmp_path, harness_dataset):
+    def key(method, *overrides):
+        harness, _ = harness_for(tmp_path, harness_dataset, list(overrides), name=f"k{len(list(tmp_path.iterdir()))}")
+        return harness.pretrain_key(harness.method_of(method), harness.folds[0])[0]
+
+    base = key("maml")
+    assert key("maml", "maml.lr=0.01") == base  # the fine-tuning lr: the same meta-trained model
+    assert key("maml", "maml.meta_epochs=3") != base
+    assert key("maml", "maml.inner_lr=0.02") != base
+    assert key("tl", "supervised.lr=0.01") != key("tl")  # Adam's lr of supervised pre-training
+    assert key("tl", "tl.lr=0.5") == key("tl")
