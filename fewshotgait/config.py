@@ -72,6 +72,21 @@ def core_defaults() -> dict:
     }
 
 
+# Keys added after run folders and tuned files already existed, with the value that behaves as
+# their absence: a configuration hashes without them when they hold it, so those folders still
+# resume and those tuned lrs still match.
+LATER_KEYS = {("run", "precision"): "fp32"}
+
+
+def for_hashing(config: dict) -> dict:
+    """A copy of `config` without the LATER_KEYS that hold their neutral value."""
+    hashed = copy.deepcopy(config)
+    for (section, key), neutral in LATER_KEYS.items():
+        if hashed.get(section, {}).get(key, neutral) == neutral:
+            hashed.get(section, {}).pop(key, None)
+    return hashed
+
+
 def defaults(registry: dict) -> dict:
     """Core defaults plus each usable method's settings block and fine-tuning lr."""
     resolved = core_defaults()

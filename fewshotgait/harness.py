@@ -20,6 +20,7 @@ import numpy as np
 import torch
 
 from . import model, precision
+from .config import for_hashing
 from .errors import ConfigError, FewShotGaitError
 from .method import Calibration, Pretrained, PretrainContext, predict_many
 from .metrics import point_metrics
@@ -112,6 +113,7 @@ class Harness:
         self.window = config["data"]["window"]
         self.data = WindowedData(dataset, self.window)
         self.seed = run["seed"]
+        self.precision = run.get("precision", "fp32")  # absent from manifests written before it existed
         self.model_config = ModelConfig(channels=len(dataset.channels), window=self.window, **config["model"])
         self.weights = model.LossWeights(**config["loss"])
         held_out = None if run["folds"] == "all" else list(run["folds"])
@@ -167,8 +169,7 @@ class Harness:
 
     def _precision_key(self) -> dict:
         # fp32 adds nothing, so artifacts cached before run.precision existed still match.
-        precision = self.config["run"]["precision"]
-        return {} if precision == "fp32" else {"precision": precision}
+        return {} if self.precision == "fp32" else {"precision": self.precision}
 
     def compute_pretrained(self, method, fold: Fold) -> Pretrained:
         """Pre-train `method` on the fold's training subjects (no cache; workers call this)."""
@@ -180,7 +181,7 @@ class Harness:
                                   dict(self.config.get(method.settings_section, {})), seed,
                                   self.progress.callback(f"{fold.held_out} {method.pretraining}"))
         started = time.perf_counter()
-        with precision.scope(self.config["run"]["precision"]):
+        with precision.scope(self.precision):
             artifact = method.pretrain(context)
         artifact.info["pretrain_seconds"] = time.perf_counter() - started
         return artifact
@@ -304,7 +305,7 @@ class Harness:
             else:
                 calibrations = [self.calibration(np.concatenate([p.calibration for p in group]))]
             started = time.perf_counter()
-            with precision.scope(self.config["run"]["precision"]):
+            with precision.scope(self.precision):
                 trajectories = method.adapt_many(pretrained, calibrations, max(steps), lr,
                                                  derive_seed(seed, group_index))
             per_step = (time.perf_counter() - started) / len(calibrations) / max(1, max(steps))
@@ -313,7 +314,7 @@ class Harness:
                 trajectory = trajectories[which]
                 x = self.data.inputs(point.evaluation)
                 y = Labels(*self.data.labels(point.evaluation))
-                with precision.scope(self.config["run"]["precision"]):
+                with precision.scope(self.precision):
                     scored = predict_many([trajectory[step] for step in steps], x)  # every step count in one pass
                 for step, outputs in zip(steps, scored):
                     status = check_outputs(outputs, trajectory, step, x)
@@ -342,7 +343,8 @@ class Harness:
                        "target": self.registry[n].target} for n in self.config["run"]["methods"]}
         return {
             "schema_version": SCHEMA_VERSION, "fewshotgait_version": __version__,
-            "config": self.config, "config_hash": stable_hash({"config": self.config, "data": self.fingerprint}),
+            "config": self.config,
+            "config_hash": stable_hash({"config": for_hashing(self.config), "data": self.fingerprint}),
             "data": {"name": self.dataset.name, "fingerprint": self.fingerprint, "subjects": self.dataset.subjects,
                      "trials": len(self.dataset.trials), "frames": self.dataset.frames, "fs_hz": self.dataset.fs_hz,
                      "channels": list(self.dataset.channels)},

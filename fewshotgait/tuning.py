@@ -49,7 +49,7 @@ from pathlib import Path
 import numpy as np
 
 from .atomic import atomic_write_text
-from .config import parse_assignment
+from .config import for_hashing, parse_assignment
 from .errors import ConfigError, FewShotGaitError
 from .harness import Harness, derive_seed
 from .metrics import METRICS
@@ -305,7 +305,7 @@ def default_out(config: dict, method: str) -> Path:
 
 def probe_key(config: dict, fingerprint: str, name: str, entry) -> str:
     """What a probe's value depends on: everything but the budget (so a larger budget resumes)."""
-    hashed = copy.deepcopy(config)
+    hashed = for_hashing(config)
     for key in ("budget", "use_tuned"):
         hashed["tune"].pop(key, None)
     for section, key in (("run", "methods"), ("suite", "description")):

@@ -178,3 +178,15 @@ def test_pretraining_is_keyed_by_what_it_reads(tmp_path, harness_dataset):
     assert key("maml", "maml.inner_lr=0.02") != base
     assert key("tl", "supervised.lr=0.01") != key("tl")  # Adam's lr of supervised pre-training
     assert key("tl", "tl.lr=0.5") == key("tl")
+
+
+def test_a_run_folder_from_before_run_precision_still_resumes(tmp_path, harness_dataset):
+    harness, _ = harness_for(tmp_path, harness_dataset, ["run.folds=['S01']"], "new")
+    manifest = harness.manifest(harness.plan())
+    old = Harness(json.loads(json.dumps(harness.config)), harness.registry, harness_dataset, RunFolder(tmp_path / "old"))
+    del old.config["run"]["precision"]  # as manifests were written before the key existed
+    assert old.manifest(old.plan())["config_hash"] == manifest["config_hash"]
+    assert old.pretrain_key(old.method_of("maml"), old.folds[0]) == harness.pretrain_key(harness.method_of("maml"),
+                                                                                          harness.folds[0])
+    bf16, _ = harness_for(tmp_path, harness_dataset, ["run.folds=['S01']", "run.precision=bf16"], "bf16")
+    assert bf16.manifest(bf16.plan())["config_hash"] != manifest["config_hash"]
