@@ -38,7 +38,6 @@ from torch.func import grad, grad_and_value, vmap
 
 from fewshotgait import fused, model
 from fewshotgait.model import Buffers, BNStats, Labels, LossWeights, Params
-from fewshotgait.precision import like_param
 
 LossFn = Callable[[Params, Any], Tensor]
 
@@ -266,7 +265,7 @@ class MetaLearner:
         """One meta-update; returns the summed query loss before it."""
         value, grads = meta_loss_and_grad(self.params, self.buffers, tasks, self.cfg, self.weights)
         for k, p in self.params.items():
-            p.grad = like_param(grads[k], p)
+            p.grad = grads[k].to(p.dtype)  # bf16 under autocast (run.precision); Adam keeps fp32
         self.optimizer.step()
         return float(value)
 

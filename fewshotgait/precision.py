@@ -38,8 +38,3 @@ def native_bf16() -> bool:
 def full(t: torch.Tensor) -> torch.Tensor:
     """t in float32 when autocast left it in a low precision; float32 and float64 unchanged."""
     return t.float() if t.dtype in (torch.bfloat16, torch.float16) else t
-
-
-def like_param(grad: torch.Tensor, param: torch.Tensor) -> torch.Tensor:
-    """A gradient in its parameter's dtype (hand-written gradients under bf16 autocast are bf16)."""
-    return grad if grad.dtype == param.dtype else grad.to(param.dtype)

@@ -13,7 +13,6 @@ import torch
 from . import engine, fused, model
 from .method import Calibration, Predictor, Pretrained, PretrainContext
 from .model import Labels, LossWeights
-from .precision import like_param
 from .windows import Task, WindowedData, sample_support_query
 
 SUPERVISED_DEFAULTS = {
@@ -92,7 +91,7 @@ def supervised_pretrain(ctx: PretrainContext, weights: LossWeights = LossWeights
             if use_fused:  # the same gradient as autograd on model.loss, ~2.5x faster (fused.py)
                 _, grads = fused.loss_and_grad(params, ctx.buffers, x, y, weights, "batch")
                 for k, p in params.items():
-                    p.grad = like_param(grads[k], p)
+                    p.grad = grads[k].to(p.dtype)  # bf16 under autocast (run.precision)
             else:
                 model.loss(params, ctx.buffers, x, y, weights, "batch").backward()
             optimizer.step()
