@@ -525,7 +525,8 @@ def probe_main(out: str) -> dict:
     from .harness import Harness
     from .registry import discover
     from .results import RunFolder
-    from .run import dataset_for, resolve_run
+    from .config import resolve_run
+    from .datasets import dataset_for
 
     started = time.perf_counter()
     registry = discover()
@@ -573,7 +574,8 @@ def paper_counts() -> dict:
     from .harness import Harness
     from .registry import discover
     from .results import RunFolder
-    from .run import dataset_for, resolve_run
+    from .config import resolve_run
+    from .datasets import dataset_for
 
     registry = discover()
     config = resolve_run("paper", [], None, None, registry)
@@ -601,7 +603,7 @@ def paper_counts() -> dict:
 
 def resolve_repeats() -> int:
     from .registry import discover
-    from .run import resolve_run
+    from .config import resolve_run
 
     return resolve_run("paper", [], None, None, discover())["run"]["repeats"]
 

@@ -175,8 +175,9 @@ def run(suite, overrides, data_dir, seed, out_dir, force, tuned_dir, executor, w
 
     from .registry import discover
     from .reporting import print_result_tables
-    from .run import default_out, report, resolve_run, run_suite, write_outputs
-    from .tuning import pinned_methods
+    from .config import resolve_run
+    from .run import default_out, report, run_suite, write_outputs
+    from .tuned import pinned_methods
 
     from .executors import make_executor
 
@@ -219,7 +220,7 @@ def tune_lr(method, suite, budget, overrides, data_dir, seed, out_dir, force, tu
     from pathlib import Path
 
     from .registry import discover
-    from .run import resolve_run
+    from .config import resolve_run
     from .tuning import default_out, probe_table, tune
 
     registry = discover()

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import json
 import sys
 from pathlib import Path
 
@@ -198,6 +199,20 @@ def resolve(suite: dict, overrides: list[str], registry: dict, source: str = "su
         path, value = parse_assignment(text)
         config = merge(config, nest(path, value), f"--set {text}")
     validate(config, registry)
+    return config
+
+
+def resolve_run(suite: str, overrides: list[str], data_dir: str | None, seed: int | None, registry: dict) -> dict:
+    """The configuration of a `run` or `tune-lr` command: a suite (name or path) with its --set,
+    --data and --seed options, resolved and checked."""
+    suite_config, path = read_suite(suite)
+    extra = list(overrides)
+    if seed is not None:
+        extra.append(f"run.seed={seed}")
+    if data_dir is not None:
+        extra.append(f"data.source={json.dumps(str(Path(data_dir).resolve()))}")
+    config = resolve(suite_config, extra, registry, source=str(path))
+    config["suite"]["name"] = config["suite"]["name"] or path.stem
     return config
 
 

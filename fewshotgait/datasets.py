@@ -19,6 +19,13 @@ def load_data(data_dir: str | Path | None, window: int = 100, simulator_override
     return simulate(SimulatorConfig(**(simulator_overrides or {})), seed=seed)
 
 
+def dataset_for(config: dict) -> Dataset:
+    """The dataset a resolved configuration names in its [data] section."""
+    data = config["data"]
+    source = None if data["source"] == "simulator" else data["source"]
+    return load_data(source, window=data["window"], simulator_overrides=data["simulator"], seed=data["seed"])
+
+
 def summarize(dataset: Dataset) -> dict:
     """Subjects x modes: trials, seconds and phase shares; plain data for tables and --json."""
     cells: dict[str, dict[str, dict]] = {}

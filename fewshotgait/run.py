@@ -8,35 +8,16 @@ from collections.abc import Collection
 from pathlib import Path
 
 from .atomic import atomic_write_text
-from .config import read_suite, resolve
-from .datasets import load_data
+from .datasets import dataset_for
 from .errors import FewShotGaitError
 from .harness import Harness
 from .progress import Progress
 from .registry import discover
 from .results import RunFolder
 from .tables import build
-from .tuning import resolve_lrs
+from .tuned import resolve_lrs
 
 REPORT_FORMATS = ("rich", "markdown", "latex", "csv", "json")
-
-
-def resolve_run(suite: str, overrides: list[str], data_dir: str | None, seed: int | None, registry: dict) -> dict:
-    suite_config, path = read_suite(suite)
-    extra = list(overrides)
-    if seed is not None:
-        extra.append(f"run.seed={seed}")
-    if data_dir is not None:
-        extra.append(f"data.source={json.dumps(str(Path(data_dir).resolve()))}")
-    config = resolve(suite_config, extra, registry, source=str(path))
-    config["suite"]["name"] = config["suite"]["name"] or path.stem
-    return config
-
-
-def dataset_for(config: dict):
-    data = config["data"]
-    source = None if data["source"] == "simulator" else data["source"]
-    return load_data(source, window=data["window"], simulator_overrides=data["simulator"], seed=data["seed"])
 
 
 def default_out(config: dict) -> Path:
@@ -48,8 +29,8 @@ def run_suite(config: dict, registry: dict, out: Path, force: bool = False,
               tuned_dir: str | Path | None = None, executor=None) -> tuple[RunFolder, list[dict]]:
     """Run every cell not yet done in `out`; returns the folder and the cells that failed.
 
-    A registered tune-lr value (tuning.resolve_lrs) replaces the configured lr of each method not in
-    `pinned_lr` (the methods whose lr a --set gives: tuning.pinned_methods).
+    A registered tune-lr value (tuned.resolve_lrs) replaces the configured lr of each method not in
+    `pinned_lr` (the methods whose lr a --set gives: tuned.pinned_methods).
     """
     dataset = dataset_for(config)
     folder = RunFolder(out)
@@ -110,4 +91,4 @@ def as_json(built: dict) -> dict:
             "confusion_point": built["confusion_point"], "failed": len(built["failed"])}
 
 
-__all__ = ["resolve_run", "run_suite", "report", "write_outputs", "discover", "default_out", "REPORT_FORMATS"]
+__all__ = ["run_suite", "report", "write_outputs", "discover", "default_out", "REPORT_FORMATS"]

@@ -1,5 +1,4 @@
-"""Learning-rate selection by Bayesian optimisation (`fewshotgait tune-lr`), and the lookup through
-which `fewshotgait run` uses a tuned value.
+"""Learning-rate selection by Bayesian optimisation (`fewshotgait tune-lr`).
 
 The procedure (PROTOCOL.md: learning rates are tuned on validation subjects taken from the training
 subjects of the fold, never on the held-out subject):
@@ -30,10 +29,8 @@ subjects of the fold, never on the held-out subject):
   probes-<m>.jsonl (one JSON line per probe; the file is replaced atomically after each probe),
   probes-<m>.md, tuned-<m>.json, tune-<m>.png, artifacts/. Re-running on the same folder resumes:
   the logged probes are replayed into the optimiser and the budget continues.
-- Registration: tuned-<m>.json is also written to <tuned dir>/<suite>-<m>.json (tuned dir:
-  --tuned-dir, else $FEWSHOTGAIT_TUNED_DIR, else results/tuned). `run` uses that value when the
-  suite name, method, method version and data fingerprint match (precedence: --set <m>.lr= >
-  tuned > suite file > method default); `--set tune.use_tuned=false` turns the lookup off.
+- Registration: tuned-<m>.json is also written to <tuned dir>/<suite>-<m>.json, where `run` finds
+  it (fewshotgait.tuned: the tuned dir, when a registered value applies, and the precedence).
 """
 from __future__ import annotations
 
@@ -42,23 +39,23 @@ import json
 import math
 import os
 import time
-from collections.abc import Callable, Collection, Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from .atomic import atomic_write_text
-from .config import for_hashing, parse_assignment
+from .config import for_hashing
+from .datasets import dataset_for
 from .errors import ConfigError, FewShotGaitError
 from .harness import Harness, derive_seed
 from .metrics import METRICS
 from .progress import Progress
 from .results import SCHEMA_VERSION, RunFolder, git_state, machine, stable_hash
+from .tuned import tuned_path
 from .windows import Fold
 
-TUNED_ENV = "FEWSHOTGAIT_TUNED_DIR"
-DEFAULT_TUNED_DIR = Path("results") / "tuned"
 RMSE_CAP = 90.0  # degrees: the most an incline RMSE may cost (and what a NaN one costs)
 DUPLICATE_DECADES = 1e-3
 PARAM = "log10_lr"
@@ -288,16 +285,6 @@ def methods_to_tune(config: dict, registry: dict, method: str) -> list[str]:
     return [method]
 
 
-def tuned_dir(explicit: str | os.PathLike | None = None) -> Path:
-    if explicit:
-        return Path(explicit)
-    return Path(os.environ[TUNED_ENV]) if os.environ.get(TUNED_ENV) else DEFAULT_TUNED_DIR
-
-
-def tuned_path(directory: str | os.PathLike | None, suite: str, method: str) -> Path:
-    return tuned_dir(directory) / f"{suite}-{method}.json"
-
-
 def default_out(config: dict, method: str) -> Path:
     stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
     return Path("results") / f"tune-{config['suite']['name']}-{method}-{stamp}"
@@ -342,8 +329,6 @@ def write_probes(path: Path, probes: list[Probe], key: str) -> None:
 def tune(config: dict, registry: dict, method: str, out: str | os.PathLike, tuned: str | os.PathLike | None = None,
          force: bool = False, progress: Progress | None = None) -> list[TuneResult]:
     """Tune `method` ('all': every fine-tuning method of run.methods); write and register the results."""
-    from .run import dataset_for
-
     names = methods_to_tune(config, registry, method)  # refuses DE before any data is loaded
     progress = progress or Progress()
     skipped = [n for n in config["run"]["methods"] if n not in names] if method == "all" else []
@@ -483,73 +468,3 @@ def markdown_table(result: TuneResult) -> str:
     lines = ["| " + " | ".join(COLUMNS) + " |", "|" + "|".join("---" for _ in COLUMNS) + "|"]
     lines += ["| " + " | ".join(row) + " |" for row in probe_rows(result)]
     return "\n".join(lines) + "\n\n" + caption(result)
-
-
-# ----------------------------------------------------------------------- the lookup used by `run`
-def pinned_methods(overrides: Iterable[str]) -> set[str]:
-    """Methods whose lr a --set gives (`--set tl.lr=1e-3` or `--set tl={lr=1e-3}`): a tuned value never replaces it."""
-    pinned = set()
-    for text in overrides:
-        path, value = parse_assignment(text)
-        if (len(path) == 2 and path[1] == "lr") or (len(path) == 1 and isinstance(value, dict) and "lr" in value):
-            pinned.add(path[0])
-    return pinned
-
-
-def read_tuned(path: Path) -> dict | None:
-    if not path.is_file():
-        return None
-    try:
-        document = json.loads(path.read_text(encoding="utf-8"))
-        float(document["lr"])
-        return document
-    except (json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
-        raise FewShotGaitError(f"{path}: not a tuned-lr file ({type(exc).__name__}: {exc}); delete it or re-run"
-                               " tune-lr") from None
-
-
-def mismatch(document: dict, suite: str, method: str, version: str, fingerprint: str) -> str | None:
-    for what, theirs, ours in (("suite", document.get("suite"), suite), ("method", document.get("method"), method),
-                               ("method version", document.get("method_version"), version),
-                               ("data", (document.get("data") or {}).get("fingerprint"), fingerprint)):
-        if theirs != ours:
-            return f"tuned for {what} {theirs}, this run has {ours}"
-    return None
-
-
-def resolve_lrs(config: dict, registry: dict, fingerprint: str, pinned: Collection[str] = (),
-                directory: str | os.PathLike | None = None) -> tuple[dict, str | None]:
-    """Put each matching tuned lr into `config` (in place); return the manifest's "lr" block
-    ({method: {"value", "source": "set"|"tuned"|"suite"|"default", "file"}}) and a one-line note."""
-    block, used, ignored = {}, [], []
-    suite = config["suite"]["name"]
-    for name in config["run"]["methods"]:
-        entry = registry[name]
-        if entry.method is None or not entry.method.fine_tunes:
-            continue
-        value = float(config[name]["lr"])
-        if name in pinned:
-            block[name] = {"value": value, "source": "set", "file": None}
-            continue
-        item = {"value": value, "source": "default" if value == float(entry.method.default_lr) else "suite",
-                "file": None}
-        if config["tune"]["use_tuned"]:
-            path = tuned_path(directory, suite, name)
-            document = read_tuned(path)
-            if document is not None:
-                why = mismatch(document, suite, name, entry.version, fingerprint)
-                if why is None:
-                    config[name]["lr"] = float(document["lr"])
-                    item = {"value": float(document["lr"]), "source": "tuned", "file": str(path),
-                            "objective": document.get("objective")}
-                    used.append(f"{name}={document['lr']:.3g}")
-                else:
-                    item["ignored"] = {"file": str(path), "reason": why}
-                    ignored.append(f"{path} ({why})")
-        block[name] = item
-    parts = []
-    if used:
-        parts.append(f"using tuned learning rates {', '.join(used)} from {tuned_dir(directory)}")
-    if ignored:
-        parts.append(f"ignoring {'; '.join(ignored)}")
-    return block, ("; ".join(parts) if parts else None)

@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 import torch
 
-from fewshotgait import run as run_module
 from fewshotgait import tuning
 from fewshotgait.config import read_suite, resolve
 from fewshotgait.harness import Harness
@@ -83,7 +82,7 @@ def test_no_window_of_the_held_out_subject_enters_tuning(tmp_path, harness_datas
     config = resolve(suite, ["run.folds=['S01']", "run.methods=['maml','tl']", "tune.budget=2",
                              "tune.validation_subjects=1", "run.eval_stride=1"], registry)
     config["suite"]["name"] = "tiny"
-    monkeypatch.setattr(run_module, "dataset_for", lambda c: harness_dataset)
+    monkeypatch.setattr(tuning, "dataset_for", lambda c: harness_dataset)
     k = config["data"]["window"]
     # Independent truth: who owns each frame of the concatenated recording, from the trial order.
     owner = np.concatenate([np.full(t.frames, t.subject, dtype=object) for t in harness_dataset.trials])

@@ -1,0 +1,143 @@
+"""The package's shape: imports run one way (no cycle among fewshotgait's modules, lazy in-function
+imports included) and no function is defined twice.
+
+The import graph is read from the source with ast, not from sys.modules: a lazy import inside a
+function is an edge too, because calling that function needs the module it names.
+"""
+from __future__ import annotations
+
+import ast
+import hashlib
+from pathlib import Path
+
+PACKAGE = "fewshotgait"
+ROOT = Path(__file__).resolve().parent.parent / PACKAGE
+
+
+def module_name(path: Path, root: Path = ROOT) -> str:
+    parts = path.relative_to(root.parent).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def modules(root: Path = ROOT) -> dict[str, Path]:
+    return {module_name(p, root): p for p in sorted(root.rglob("*.py"))}
+
+
+def resolve_from(module: str, is_package: bool, node: ast.ImportFrom) -> str:
+    """The absolute name of `from <dots><node.module> import ...` inside `module`."""
+    if node.level == 0:
+        return node.module or ""
+    base = module.split(".") if is_package else module.split(".")[:-1]
+    base = base[:len(base) - (node.level - 1)]
+    return ".".join(base + ([node.module] if node.module else []))
+
+
+def imports_of(module: str, path: Path, known: set[str]) -> set[str]:
+    """The package's modules that `module` imports anywhere in its body."""
+    tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
+    is_package = path.name == "__init__.py"
+    found: set[str] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            for alias in node.names:
+                if alias.name in known:
+                    found.add(alias.name)
+        elif isinstance(node, ast.ImportFrom):
+            target = resolve_from(module, is_package, node)
+            for alias in node.names:
+                # `from . import model` names a submodule; `from . import __version__` the package.
+                sub = f"{target}.{alias.name}"
+                if sub in known:
+                    found.add(sub)
+                elif target in known:
+                    found.add(target)
+    found.discard(module)
+    return found
+
+
+def import_graph(root: Path = ROOT) -> dict[str, set[str]]:
+    found = modules(root)
+    return {name: imports_of(name, path, set(found)) for name, path in found.items()}
+
+
+def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
+    """One cycle as [a, b, ..., a], or None (depth-first search with colours)."""
+    colour = dict.fromkeys(graph, 0)  # 0 unvisited, 1 on the stack, 2 done
+    stack: list[str] = []
+
+    def visit(node: str) -> list[str] | None:
+        colour[node] = 1
+        stack.append(node)
+        for nxt in sorted(graph.get(node, ())):
+            if colour.get(nxt) == 1:
+                return stack[stack.index(nxt):] + [nxt]
+            if colour.get(nxt) == 0:
+                cycle = visit(nxt)
+                if cycle:
+                    return cycle
+        stack.pop()
+        colour[node] = 2
+        return None
+
+    for node in sorted(graph):
+        if colour[node] == 0:
+            cycle = visit(node)
+            if cycle:
+                return cycle
+    return None
+
+
+# ------------------------------------------------------------------------ the checker is right
+def test_the_cycle_finder_finds_a_lazy_import_cycle(tmp_path):
+    pkg = tmp_path / PACKAGE
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("")
+    (pkg / "a.py").write_text("from .b import f\n")
+    (pkg / "b.py").write_text("def f():\n    from . import c\n")
+    (pkg / "c.py").write_text("import fewshotgait.a\n")
+    (pkg / "d.py").write_text("from . import __version__\n")
+    graph = {name: imports_of(name, path, set(modules(pkg))) for name, path in modules(pkg).items()}
+    assert graph["fewshotgait.b"] == {"fewshotgait.c"}  # the lazy import is an edge
+    assert graph["fewshotgait.d"] == {"fewshotgait"}  # an attribute of the package: the package
+    assert find_cycle(graph) == ["fewshotgait.a", "fewshotgait.b", "fewshotgait.c", "fewshotgait.a"]
+    (pkg / "c.py").write_text("import os\n")
+    graph = {name: imports_of(name, path, set(modules(pkg))) for name, path in modules(pkg).items()}
+    assert find_cycle(graph) is None
+
+
+# ----------------------------------------------------------------------------- the package
+def test_no_import_cycle_among_the_package_modules():
+    graph = import_graph()
+    assert "fewshotgait.harness" in graph and "fewshotgait.results" in graph["fewshotgait.harness"]
+    cycle = find_cycle(graph)
+    assert cycle is None, "import cycle: " + " -> ".join(cycle)
+
+
+def top_level_functions(path: Path) -> list[ast.FunctionDef]:
+    tree = ast.parse(path.read_text(encoding="utf-8"))
+    return [n for n in tree.body if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef))]
+
+
+def body_digest(fn: ast.FunctionDef) -> str:
+    """The function's body without its docstring, its name or its position: equal digests are the
+    same code under two names."""
+    body = fn.body[1:] if (fn.body and isinstance(fn.body[0], ast.Expr)
+                            and isinstance(fn.body[0].value, ast.Constant)
+                            and isinstance(fn.body[0].value.value, str)) else fn.body
+    return hashlib.sha256((ast.dump(fn.args) + "".join(ast.dump(s) for s in body)).encode()).hexdigest()
+
+
+def test_no_function_is_defined_twice():
+    by_module: dict[str, list[str]] = {}
+    by_body: dict[str, list[str]] = {}
+    for name, path in modules().items():
+        for fn in top_level_functions(path):
+            by_module.setdefault(name, []).append(fn.name)
+            if len(fn.body) > 1 or not isinstance(fn.body[0], (ast.Return, ast.Pass, ast.Expr)):
+                # one-line bodies (a return of a constant, a delegation) may legitimately coincide
+                by_body.setdefault(body_digest(fn), []).append(f"{name}.{fn.name}")
+    twice_in_a_module = {m: sorted({n for n in names if names.count(n) > 1}) for m, names in by_module.items()
+                         if len(set(names)) != len(names)}
+    assert not twice_in_a_module, twice_in_a_module
+    same_body = [names for names in by_body.values() if len(names) > 1]
+    assert not same_body, f"the same function body under several names: {same_body}"
