@@ -176,7 +176,8 @@ def run(suite, overrides, data_dir, seed, out_dir, force, tuned_dir, executor, w
     from .registry import discover
     from .reporting import print_result_tables
     from .config import resolve_run
-    from .run import default_out, report, run_suite, write_outputs
+    from .results import default_out
+    from .run import report, run_suite, write_outputs
     from .tuned import pinned_methods
 
     from .executors import make_executor
@@ -184,7 +185,7 @@ def run(suite, overrides, data_dir, seed, out_dir, force, tuned_dir, executor, w
     registry = discover()
     config = resolve_run(suite, with_precision(overrides, precision), data_dir, seed, registry)
     pool = make_executor(executor, workers, address)
-    out = Path(out_dir) if out_dir else default_out(config)
+    out = Path(out_dir) if out_dir else default_out(config["suite"]["name"])
     folder, failures = run_suite(config, registry, out, force=force, pinned_lr=pinned_methods(overrides),
                                  tuned_dir=tuned_dir, executor=pool)
     built = report(folder)
@@ -221,12 +222,13 @@ def tune_lr(method, suite, budget, overrides, data_dir, seed, out_dir, force, tu
 
     from .registry import discover
     from .config import resolve_run
-    from .tuning import default_out, probe_table, tune
+    from .results import default_out
+    from .tuning import probe_table, tune
 
     registry = discover()
     extra = with_precision(overrides, precision) + ([f"tune.budget={budget}"] if budget is not None else [])
     config = resolve_run(suite, extra, data_dir, seed, registry)
-    out = Path(out_dir) if out_dir else default_out(config, method)
+    out = Path(out_dir) if out_dir else default_out(f"tune-{config['suite']['name']}-{method}")
     for result in tune(config, registry, method, out, tuned=tuned_dir, force=force):
         stdout.print(probe_table(result))
         stdout.print(f"{result.method}: best lr {result.best.lr:.4g}; wrote {result.files['json']},"

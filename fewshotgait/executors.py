@@ -21,8 +21,8 @@ from dataclasses import dataclass
 
 import torch
 
-from .errors import ConfigError
-from .harness import Harness, MethodFailure, describe
+from .errors import ConfigError, describe
+from .harness import Harness, MethodFailure
 
 EXECUTORS = ("local", "processes", "ray")
 
@@ -143,9 +143,7 @@ class _Driver:
 
             for (fold, name, repeat), result in self.map("cell", todo, cell_args):
                 if isinstance(result, Exception):  # infrastructure, after the retries
-                    result = [{"fold": fold.held_out, "subject": fold.held_out, "method": name,
-                               "protocol": harness.config["run"]["protocol"], "repeat": repeat,
-                               "status": "failed", "error": f"worker failed: {describe(result)}"}]
+                    result = [harness.failed_record(fold, name, repeat, f"worker failed: {describe(result)}")]
                 harness.progress.cell(f"{fold.held_out} {name} repeat {repeat} (done on a worker)")
                 yield folds[fold.held_out], name, repeat, result
         finally:

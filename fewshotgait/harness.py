@@ -21,12 +21,13 @@ import torch
 
 from . import model, precision
 from .config import for_hashing
-from .errors import ConfigError, FewShotGaitError
+from .errors import ConfigError, FewShotGaitError, describe
 from .method import Calibration, Pretrained, PretrainContext, predict_many
 from .metrics import point_metrics
 from .model import Labels, ModelConfig
 from .progress import Progress
-from .results import SCHEMA_VERSION, RunFolder, git_state, machine, stable_hash
+from .records import Record, failed_record, point_record
+from .results import SCHEMA_VERSION, RunFolder, provenance, stable_hash
 from .schema import Dataset
 from .windows import Fold, Task, WindowedData, calibration_split, leave_one_subject_out
 
@@ -65,10 +66,6 @@ class Plan:
 
 class MethodFailure(Exception):
     """A method (or its plugin) failed inside a cell: the cell is recorded as failed."""
-
-
-def describe(exc: BaseException) -> str:
-    return f"{type(exc).__name__}: {' '.join(str(exc).split())}"[:500]
 
 
 def _finite(tensors) -> bool:
@@ -220,7 +217,7 @@ class Harness:
             raise MethodFailure(f"method {name!r} from {entry.package} is broken: {entry.error}")
         return entry.method
 
-    def cell_records(self, fold: Fold, name: str, repeat: int, pretrained) -> list[dict]:
+    def cell_records(self, fold: Fold, name: str, repeat: int, pretrained) -> list[Record]:
         """Records of one cell, or one 'failed' record carrying the error.
 
         `pretrained` is the artifact, or a MethodFailure when pre-training (or loading the
@@ -234,9 +231,11 @@ class Harness:
             raise
         except Exception as exc:  # a method's failure is recorded; the other cells go on
             error = str(exc) if isinstance(exc, MethodFailure) else f"adapt failed: {describe(exc)}"
-            return [{"fold": fold.held_out, "subject": fold.held_out, "method": name,
-                     "protocol": self.config["run"]["protocol"], "repeat": repeat, "status": "failed",
-                     "error": error}]
+            return [self.failed_record(fold, name, repeat, error)]
+
+    def failed_record(self, fold: Fold, name: str, repeat: int, error: str) -> Record:
+        return failed_record(subject=fold.held_out, method=name, protocol=self.config["run"]["protocol"],
+                             repeat=repeat, error=error)
 
     def pretrained_or_failure(self, name: str, fold: Fold, broken: dict):
         """The artifact, or a MethodFailure (remembered in `broken`, so it is not retried this run)."""
@@ -286,7 +285,7 @@ class Harness:
             yield fold, name, repeat
 
     def evaluate_cell(self, method, name: str, pretrained: Pretrained, fold: Fold, repeat: int,
-                      lr: float | None = None) -> list[dict]:
+                      lr: float | None = None) -> list[Record]:
         """Records of one cell; `lr` (tune-lr's probe) replaces the configured learning rate."""
         steps = sorted(self.config["grid"]["steps"])
         points, _ = self.points(fold, repeat)
@@ -320,16 +319,15 @@ class Harness:
                     status = check_outputs(outputs, trajectory, step, x)
                     metrics = point_metrics(outputs, y) if status == "ok" else None
                     confusion = metrics.pop("confusion") if metrics else None
-                    records.append({
-                        "fold": fold.held_out, "subject": fold.held_out, "method": name, "protocol": protocol,
-                        "calibration_seconds": point.calibration_seconds, "steps": step, "repeat": repeat,
-                        "task": point.task.trial, "mode": point.task.mode, "lr": lr, "status": status,
-                        "calibration_windows": int(len(calibrations[which].x)), "metrics": metrics,
-                        "confusion": confusion,
-                        "timing": {"pretrain_s": round(pretrained.info.get("pretrain_seconds", math.nan), 4),
-                                   "pretrain_cached": bool(pretrained.info.get("cached")),
-                                   "finetune_s_per_step": round(per_step, 6)},
-                    })
+                    records.append(point_record(
+                        subject=fold.held_out, method=name, protocol=protocol,
+                        calibration_seconds=point.calibration_seconds, steps=step, repeat=repeat,
+                        task=point.task.trial, mode=point.task.mode, lr=lr, status=status,
+                        calibration_windows=int(len(calibrations[which].x)), metrics=metrics, confusion=confusion,
+                        timing={"pretrain_s": round(pretrained.info.get("pretrain_seconds", math.nan), 4),
+                                "pretrain_cached": bool(pretrained.info.get("cached")),
+                                "finetune_s_per_step": round(per_step, 6)},
+                    ))
         return records
 
     def calibration(self, ends: np.ndarray) -> Calibration:
@@ -337,17 +335,14 @@ class Harness:
 
     # ---------------------------------------------------------------------------------- manifest
     def manifest(self, plan: Plan) -> dict:
-        from . import __version__
-
         methods = {n: {"package": self.registry[n].package, "version": self.registry[n].version,
                        "target": self.registry[n].target} for n in self.config["run"]["methods"]}
         return {
-            "schema_version": SCHEMA_VERSION, "fewshotgait_version": __version__,
+            **provenance(),
             "config": self.config,
             "config_hash": stable_hash({"config": for_hashing(self.config), "data": self.fingerprint}),
             "data": {"name": self.dataset.name, "fingerprint": self.fingerprint, "subjects": self.dataset.subjects,
                      "trials": len(self.dataset.trials), "frames": self.dataset.frames, "fs_hz": self.dataset.fs_hz,
                      "channels": list(self.dataset.channels)},
             "folds": [f.held_out for f in self.folds], "excluded": plan.excluded, "methods": methods,
-            "git": git_state(), "machine": machine(), "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         }

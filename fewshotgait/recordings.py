@@ -24,7 +24,7 @@ import pyarrow.csv as pacsv
 import pyarrow.parquet as pq
 
 from .atomic import atomic_write_text, atomic_write_with
-from .errors import DataError
+from .errors import DataError, one_line
 from .schema import MODES, OPTIONAL_COLUMNS, PHASES, REQUIRED_COLUMNS, Dataset, Trial
 
 LABEL_COLUMNS = ("subject", "trial", "mode", "phase")
@@ -99,12 +99,12 @@ def _read_table(path: Path, channels: tuple[str, ...]) -> pa.Table:
             table = pacsv.read_csv(
                 path, convert_options=pacsv.ConvertOptions(column_types=types, null_values=[""], strings_can_be_null=False))
         except pa.ArrowInvalid as exc:
-            raise DataError(f"{path}: malformed CSV: {_one_line(exc)}") from None
+            raise DataError(f"{path}: malformed CSV: {one_line(exc)}") from None
     else:
         try:
             table = pq.read_table(path)
         except (pa.ArrowInvalid, OSError) as exc:
-            raise DataError(f"{path}: unreadable Parquet file: {_one_line(exc)}") from None
+            raise DataError(f"{path}: unreadable Parquet file: {one_line(exc)}") from None
     missing = [c for c in REQUIRED_COLUMNS if c not in table.column_names]
     if missing:
         raise DataError(f"{path}: missing required column {missing[0]!r}")
@@ -114,10 +114,6 @@ def _read_table(path: Path, channels: tuple[str, ...]) -> pa.Table:
     if table.num_rows == 0:
         raise DataError(f"{path}: no rows")
     return table
-
-
-def _one_line(exc: Exception) -> str:
-    return " ".join(str(exc).split())
 
 
 def _float_column(table: pa.Table, name: str, path: Path) -> np.ndarray:

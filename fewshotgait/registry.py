@@ -11,7 +11,7 @@ import os
 from dataclasses import dataclass
 from importlib.metadata import EntryPoint, entry_points
 
-from .errors import ConfigError
+from .errors import ConfigError, describe
 from .method import interface_problem
 
 GROUP = "fewshotgait.methods"
@@ -44,7 +44,7 @@ def _load(ep: EntryPoint, package: str, version: str) -> MethodEntry:
         if isinstance(obj, type):
             obj = obj()
     except Exception as exc:  # a plugin's failure is reported, never fatal
-        entry.error = f"failed to load: {type(exc).__name__}: {' '.join(str(exc).split())}"
+        entry.error = f"failed to load: {describe(exc)}"
         return entry
     problem = interface_problem(obj)
     if problem:

@@ -13,16 +13,19 @@ import json
 import os
 import platform
 import subprocess
+import time
 from pathlib import Path
 
 import torch
 
 from .atomic import atomic_path, atomic_write_text
 from .errors import FewShotGaitError
+from .records import Record
 
 SCHEMA_VERSION = 1
 RECORDS = "records.jsonl"
 MANIFEST = "manifest.json"
+RESULTS_DIR = Path("results")  # where output folders go unless --out says otherwise
 
 
 def stable_hash(obj) -> str:
@@ -52,6 +55,25 @@ def machine() -> dict:
         pass
     return {"platform": platform.platform(), "python": platform.python_version(), "cpu": cpu,
             "cpu_count": os.cpu_count(), "torch": torch.__version__, "torch_threads": torch.get_num_threads()}
+
+
+def utc_now() -> str:
+    """The current UTC time as ISO 8601 to the second, as manifests record it."""
+    return time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+
+
+def provenance() -> dict:
+    """What every manifest records about where and when it was made: schema and package versions,
+    the git commit and dirty flag, the machine, the start time."""
+    from .version import __version__
+
+    return {"schema_version": SCHEMA_VERSION, "fewshotgait_version": __version__, "git": git_state(),
+            "machine": machine(), "started_utc": utc_now()}
+
+
+def default_out(name: str) -> Path:
+    """results/<name>-<UTC time>: the output folder of a command given no --out."""
+    return RESULTS_DIR / f"{name}-{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}"
 
 
 class RunFolder:
@@ -89,12 +111,12 @@ class RunFolder:
         atomic_write_text(self.path / MANIFEST, json.dumps(manifest, indent=2, default=str) + "\n")
 
     # ------------------------------------------------------------------------------------ records
-    def read_records(self) -> list[dict]:
+    def read_records(self) -> list[Record]:
         """Records of complete cells only (torn or partial cells are ignored)."""
         path = self.path / RECORDS
         if not path.is_file():
             return []
-        lines: dict[str, list[dict]] = {}
+        lines: dict[str, list[Record]] = {}
         with open(path, encoding="utf-8") as handle:
             for line in handle:
                 if not line.endswith("\n"):
@@ -124,7 +146,7 @@ class RunFolder:
         if path.read_text(encoding="utf-8") != text:
             atomic_write_text(path, text)
 
-    def append_cell(self, cell: str, records: list[dict]) -> None:
+    def append_cell(self, cell: str, records: list[Record]) -> None:
         block = "".join(json.dumps({**r, "cell": cell, "cell_records": len(records)}, sort_keys=True) + "\n"
                         for r in records)
         try:

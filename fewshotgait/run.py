@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import copy
 import json
-import time
 from collections.abc import Collection
 from pathlib import Path
 
@@ -18,10 +17,6 @@ from .tables import build
 from .tuned import resolve_lrs
 
 REPORT_FORMATS = ("rich", "markdown", "latex", "csv", "json")
-
-
-def default_out(config: dict) -> Path:
-    return Path("results") / f"{config['suite']['name']}-{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}"
 
 
 def run_suite(config: dict, registry: dict, out: Path, force: bool = False,
@@ -91,4 +86,4 @@ def as_json(built: dict) -> dict:
             "confusion_point": built["confusion_point"], "failed": len(built["failed"])}
 
 
-__all__ = ["run_suite", "report", "write_outputs", "discover", "default_out", "REPORT_FORMATS"]
+__all__ = ["run_suite", "report", "write_outputs", "discover", "REPORT_FORMATS"]

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .metrics import LOWER_IS_BETTER, METRIC_TITLES, METRICS, t_interval, wilcoxon_p
+from .records import Record
 
 
 @dataclass
@@ -34,7 +35,7 @@ class Table:
                 finite.index(round(v, 12)) < 2}
 
 
-def ok(records: list[dict]) -> list[dict]:
+def ok(records: list[Record]) -> list[Record]:
     return [r for r in records if r.get("status") == "ok"]
 
 
@@ -146,7 +147,7 @@ def confusion_matrices(records, calibration_seconds, steps) -> dict[str, list[li
     return {m: c.tolist() for m, c in out.items()}
 
 
-def build(records: list[dict], report: dict) -> dict:
+def build(records: list[Record], report: dict) -> dict:
     """Every table the records support, keyed by name, plus summary and confusion matrices."""
     s1 = curve_table(records, "s1", f"S1 data efficiency ({report['s1_steps']} fine-tuning steps)",
                      "calibration_seconds", {"steps": report["s1_steps"]})

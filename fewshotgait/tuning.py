@@ -25,7 +25,7 @@ subjects of the fold, never on the held-out subject):
   outer held-out subject's windows never enter it.
 - Cost: inner pre-trainings go through Harness.pretrained, cached in <out>/artifacts by the hash of
   their inputs (Harness.pretrain_key), so a new lr only adapts and scores.
-- Output folder (default results/tune-<suite>-<method>-<UTC time>): manifest.json,
+- Output folder (default results/tune-<suite>-<method>-<UTC time>: results.default_out): manifest.json,
   probes-<m>.jsonl (one JSON line per probe; the file is replaced atomically after each probe),
   probes-<m>.md, tuned-<m>.json, tune-<m>.png, artifacts/. Re-running on the same folder resumes:
   the logged probes are replayed into the optimiser and the budget continues.
@@ -52,7 +52,7 @@ from .errors import ConfigError, FewShotGaitError
 from .harness import Harness, derive_seed
 from .metrics import METRICS
 from .progress import Progress
-from .results import SCHEMA_VERSION, RunFolder, git_state, machine, stable_hash
+from .results import SCHEMA_VERSION, RunFolder, provenance, stable_hash, utc_now
 from .tuned import tuned_path
 from .windows import Fold
 
@@ -285,11 +285,6 @@ def methods_to_tune(config: dict, registry: dict, method: str) -> list[str]:
     return [method]
 
 
-def default_out(config: dict, method: str) -> Path:
-    stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
-    return Path("results") / f"tune-{config['suite']['name']}-{method}-{stamp}"
-
-
 def probe_key(config: dict, fingerprint: str, name: str, entry) -> str:
     """What a probe's value depends on: everything but the budget (so a larger budget resumes)."""
     hashed = for_hashing(config)
@@ -348,17 +343,13 @@ def tune(config: dict, registry: dict, method: str, out: str | os.PathLike, tune
 
 
 def manifest(harness: Harness, names: list[str], folds: list[InnerFold]) -> dict:
-    from . import __version__
-
-    return {"kind": "tune-lr", "schema_version": SCHEMA_VERSION, "fewshotgait_version": __version__,
+    return {"kind": "tune-lr", **provenance(),
             "suite": harness.config["suite"]["name"], "config": harness.config,
             "methods": {n: {"package": harness.registry[n].package, "version": harness.registry[n].version}
                         for n in names},
             "data": {"name": harness.dataset.name, "fingerprint": harness.fingerprint},
             "inner_folds": [{"outer": f.outer, "validation": f.fold.held_out, "train": list(f.fold.train_subjects)}
-                            for f in folds],
-            "git": git_state(), "machine": machine(),
-            "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+                            for f in folds]}
 
 
 def tune_method(harness: Harness, registry: dict, name: str, folds: list[InnerFold], out: Path, tuned,
@@ -406,7 +397,7 @@ def tune_method(harness: Harness, registry: dict, name: str, folds: list[InnerFo
         "inner_folds": [{"outer": f.outer, "validation": f.fold.held_out, "train": list(f.fold.train_subjects)}
                         for f in folds],
         "tune": settings, "key": key, "folder": str(out),
-        "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "created_utc": utc_now(),
         "probes": [p.to_json() for p in probes],
     }
     text = json.dumps(document, indent=2) + "\n"

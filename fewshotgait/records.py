@@ -1,0 +1,72 @@
+"""The schema of records.jsonl: one record per evaluated point, or one per failed cell.
+
+The harness builds every record through `point_record` or `failed_record`, RunFolder adds the
+cell bookkeeping (`cell`, `cell_records`) when it appends a cell, and the reporters read the
+fields named here. FIELDS says what each field means; the README's table of record fields is
+checked against it (tests/test_architecture.py), so the manual and the writer cannot drift.
+
+`metrics` and `timing` are nested dicts typed loosely on purpose: methods and measurements may add
+keys to them (a new metric, a deployment timing) without a schema change.
+"""
+from __future__ import annotations
+
+from typing import TypedDict
+
+
+class Record(TypedDict, total=False):
+    fold: str
+    subject: str
+    method: str
+    protocol: str
+    calibration_seconds: float
+    steps: int
+    repeat: int
+    task: str
+    mode: str
+    lr: float
+    status: str
+    error: str
+    calibration_windows: int
+    metrics: dict[str, float] | None
+    confusion: list[list[int]] | None
+    timing: dict[str, float | bool]
+    cell: str
+    cell_records: int
+
+
+FIELDS: dict[str, str] = {
+    "fold": "the fold, named by its held-out subject",
+    "subject": "the held-out subject the point is evaluated on",
+    "method": "the method's registered name",
+    "protocol": "`task` or `subject` (run.protocol)",
+    "calibration_seconds": "labelled seconds of calibration data (absent from a failed cell's record)",
+    "steps": "fine-tuning steps taken before the point was scored (absent when failed)",
+    "repeat": "the repeat index (each repeat draws other calibration offsets)",
+    "task": "the trial evaluated (with protocol `task` also the one adapted on; absent when failed)",
+    "mode": "the trial's locomotion mode (absent when failed)",
+    "lr": "the fine-tuning learning rate used (0 for a method that does not fine-tune; absent when failed)",
+    "status": "`ok`, `diverged` (non-finite predictions after fine-tuning) or `failed` (the method raised, or its worker died)",
+    "error": "why the cell failed, on one line (only with status `failed`)",
+    "calibration_windows": "windows in the calibration set adapted on (absent when failed)",
+    "metrics": "phase_accuracy, mode_accuracy, incline_rmse (deg) and n (evaluation windows); null unless `ok`",
+    "confusion": "gait-phase confusion counts, rows true and columns predicted G1-G4; null unless `ok`",
+    "timing": "kept apart from the metrics (it differs run to run): pretrain_s, pretrain_cached, finetune_s_per_step",
+    "cell": "the cell id, `<held-out subject>/<method>/<repeat>`",
+    "cell_records": "how many lines the cell wrote (a reader keeps only complete cells)",
+}
+
+
+def point_record(*, subject: str, method: str, protocol: str, calibration_seconds: float, steps: int,
+                 repeat: int, task: str, mode: str, lr: float, status: str, calibration_windows: int,
+                 metrics: dict | None, confusion: list | None, timing: dict) -> Record:
+    """The record of one evaluated point (the fold is named by its held-out subject)."""
+    return Record(fold=subject, subject=subject, method=method, protocol=protocol,
+                  calibration_seconds=calibration_seconds, steps=steps, repeat=repeat, task=task, mode=mode, lr=lr,
+                  status=status, calibration_windows=calibration_windows, metrics=metrics, confusion=confusion,
+                  timing=timing)
+
+
+def failed_record(*, subject: str, method: str, protocol: str, repeat: int, error: str) -> Record:
+    """The one record of a cell that failed: its error instead of points."""
+    return Record(fold=subject, subject=subject, method=method, protocol=protocol, repeat=repeat, status="failed",
+                  error=error)

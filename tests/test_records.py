@@ -1,0 +1,58 @@
+"""records.jsonl has one schema (fewshotgait/records.py): the writer writes its fields, the README's
+table lists exactly them, and every field has a meaning."""
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+from fewshotgait.config import read_suite, resolve
+from fewshotgait.harness import Harness, MethodFailure
+from fewshotgait.records import FIELDS, Record
+from fewshotgait.registry import discover
+from fewshotgait.results import RunFolder
+
+ROOT = Path(__file__).resolve().parent.parent
+TINY = Path(__file__).parent / "suites" / "tiny.toml"
+
+
+def readme_fields() -> list[str]:
+    """The first column of the README's table of record fields (the table headed `| field |`)."""
+    lines = (ROOT / "README.md").read_text(encoding="utf-8").splitlines()
+    start = lines.index("| field | meaning |")
+    names = []
+    for line in lines[start + 2:]:
+        if not line.startswith("|"):
+            break
+        names.append(re.fullmatch(r"\| `([a-z_]+)` \|.*", line).group(1))
+    return names
+
+
+def test_every_field_of_the_schema_has_a_meaning():
+    assert list(Record.__annotations__) == list(FIELDS)
+    assert all(len(meaning) > 10 for meaning in FIELDS.values())
+
+
+def test_the_readme_lists_exactly_the_schema_fields():
+    assert readme_fields() == list(FIELDS)
+
+
+def test_the_harness_writes_schema_fields_only(tmp_path, harness_dataset):
+    registry = discover()
+    suite, _ = read_suite(str(TINY))
+    config = resolve(suite, ["run.methods=['de', 'tl']", "run.folds=['S01']", "run.repeats=1",
+                             "supervised.max_epochs=1"], registry)
+    folder = RunFolder(tmp_path / "run")
+    harness = Harness(config, registry, harness_dataset, folder)
+    folder.prepare(harness.manifest(harness.plan()), force=False)
+    harness.run()
+    fold = harness.folds[0]
+    failed = harness.cell_records(fold, "tl", 1, MethodFailure("pretrain failed: boom"))
+    folder.append_cell(harness.cell_id(fold, "tl", 1), failed)
+    records = folder.read_records()
+    ok = [r for r in records if r["status"] == "ok"]
+    assert ok and len(ok) == len(records) - 1
+    point_fields = set(FIELDS) - {"error"}
+    assert all(set(r) == point_fields for r in ok)
+    (bad,) = [r for r in records if r["status"] == "failed"]
+    assert set(bad) == {"fold", "subject", "method", "protocol", "repeat", "status", "error", "cell", "cell_records"}
+    assert bad["error"] == "pretrain failed: boom" and bad["cell"] == "S01/tl/1" and bad["cell_records"] == 1
