@@ -15,6 +15,8 @@ from .errors import ConfigError
 from .model import ModelConfig
 from .precision import PRECISIONS
 
+AGGREGATIONS = ("pooled", "per_task")  # report.aggregate; fewshotgait/tables.py implements them
+
 if sys.version_info >= (3, 11):
     import tomllib
 else:  # pragma: no cover
@@ -55,7 +57,10 @@ def core_defaults() -> dict:
         },
         "grid": {"calibration_seconds": [3.5], "steps": [0, 1, 2, 3, 4]},
         "report": {"s1_steps": 4, "s2_calibration_seconds": 3.5, "s3_calibration_seconds": 3.5, "s3_steps": 4,
-                   "confusion_steps": 2},
+                   "confusion_steps": 2,
+                   # Within a subject: "pooled" (the paper: correct / total over all its evaluation windows,
+                   # RMSE pooled over them) or "per_task" (mean of per-trial values). fewshotgait/tables.py.
+                   "aggregate": "pooled"},
         "model": model,
         "loss": {"gait": 0.6, "incline": 0.2, "mode": 0.2},
         # `fewshotgait tune-lr` (docs: fewshotgait/tuning.py, README "Tuning learning rates").
@@ -75,7 +80,7 @@ def core_defaults() -> dict:
 # Keys added after run folders and tuned files already existed, with the value that behaves as
 # their absence: a configuration hashes without them when they hold it, so those folders still
 # resume and those tuned lrs still match.
-LATER_KEYS = {("run", "precision"): "fp32"}
+LATER_KEYS = {("run", "precision"): "fp32", ("report", "aggregate"): "pooled"}
 
 
 def for_hashing(config: dict) -> dict:
@@ -209,6 +214,9 @@ def validate(config: dict, registry: dict) -> None:
         raise ConfigError(f"run.calibration_offset: expected 'random' or 'start', got {run['calibration_offset']!r}")
     if run["precision"] not in PRECISIONS:
         raise ConfigError(f"run.precision: expected one of {', '.join(PRECISIONS)}, got {run['precision']!r}")
+    if config["report"]["aggregate"] not in AGGREGATIONS:
+        raise ConfigError(f"report.aggregate: expected one of {', '.join(AGGREGATIONS)},"
+                          f" got {config['report']['aggregate']!r}")
     if run["repeats"] < 1:
         raise ConfigError(f"run.repeats: must be at least 1, got {run['repeats']}")
     if run["eval_stride"] < 1:

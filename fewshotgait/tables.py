@@ -1,8 +1,18 @@
 """From records to the paper's tables, as plain data (rendering lives in reporting.py).
 
-Statistics follow PROTOCOL.md: within a subject, average over its tasks and repeats; across
-subjects, a Student-t 95% interval. Per-subject cells use the spread over that subject's tasks
-and repeats. Each table marks the best and second-best method per column (incline RMSE: lower).
+Within a held-out subject the records (one per trial, step count and repeat) are aggregated by
+`report.aggregate`:
+
+- "pooled" (the default, the paper's definition): accuracy = correct / total over all of the
+  subject's evaluation windows (the records' accuracies weighted by their window counts n), and the
+  incline RMSE pooled over the same windows (sqrt of the n-weighted mean squared error). A per-mode
+  cell pools within the mode.
+- "per_task": the plain mean of the per-trial values (each trial weighs the same, so a short stair
+  trial weighs as much as a 2-minute treadmill trial; a mean of RMSEs is never above the pooled one).
+
+Across subjects: the mean and a Student-t 95% interval. Per-subject cells: the subject's aggregate,
+with the interval from the spread over its tasks and repeats. Each table marks the best and
+second-best method per column (incline RMSE: lower).
 """
 from __future__ import annotations
 
@@ -11,6 +21,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .config import AGGREGATIONS
 from .metrics import LOWER_IS_BETTER, METRIC_TITLES, METRICS, t_interval, wilcoxon_p
 
 
@@ -42,6 +53,13 @@ def methods_in(records: list[dict]) -> list[str]:
     return list(dict.fromkeys(r["method"] for r in records))
 
 
+AGGREGATION_TEXT = {
+    "pooled": "within a subject, pooled over all its evaluation windows (accuracy = correct / total,"
+              " RMSE over all windows)",
+    "per_task": "within a subject, the mean of its per-trial values",
+}
+
+
 def subject_values(records, metric) -> dict[tuple[str, str], list[float]]:
     """(method, subject) -> every value of that subject (its tasks x repeats)."""
     out = defaultdict(list)
@@ -50,15 +68,36 @@ def subject_values(records, metric) -> dict[tuple[str, str], list[float]]:
     return out
 
 
-def across_subjects(records, metric) -> dict[str, dict]:
-    """method -> t-interval across subjects of the per-subject means."""
+def aggregate(records, metric: str, how: str) -> float:
+    """One subject's value of `metric` over `records` (module docstring: "pooled" or "per_task")."""
+    values = np.array([r["metrics"][metric] for r in records], dtype=np.float64)
+    if how == "per_task":
+        return float(values.mean())
+    if how != "pooled":
+        raise ValueError(f"aggregate must be one of {AGGREGATIONS}, got {how!r}")
+    n = np.array([r["metrics"]["n"] for r in records], dtype=np.float64)
+    if metric in LOWER_IS_BETTER:  # an RMSE: pool the squared errors
+        return float(np.sqrt((n * values ** 2).sum() / n.sum()))
+    return float((n * values).sum() / n.sum())
+
+
+def subject_aggregates(records, metric, how: str = "pooled") -> dict[tuple[str, str], float]:
+    """(method, subject) -> that subject's aggregate over its records."""
+    groups = defaultdict(list)
+    for r in records:
+        groups[(r["method"], r["subject"])].append(r)
+    return {key: aggregate(group, metric, how) for key, group in sorted(groups.items())}
+
+
+def across_subjects(records, metric, how: str = "pooled") -> dict[str, dict]:
+    """method -> t-interval across subjects of the per-subject aggregates."""
     by_method = defaultdict(list)
-    for (method, _), values in sorted(subject_values(records, metric).items()):
-        by_method[method].append(float(np.mean(values)))
+    for (method, _), value in subject_aggregates(records, metric, how).items():
+        by_method[method].append(value)
     return {m: t_interval(v) for m, v in by_method.items()}
 
 
-def curve_table(records, key, title, x_field, fixed: dict) -> Table | None:
+def curve_table(records, key, title, x_field, fixed: dict, how: str = "pooled") -> Table | None:
     chosen = [r for r in ok(records) if all(r[k] == v for k, v in fixed.items())]
     xs = sorted({r[x_field] for r in chosen})
     if len(xs) < 2:
@@ -68,8 +107,9 @@ def curve_table(records, key, title, x_field, fixed: dict) -> Table | None:
     for metric in METRICS:
         table.cells[metric] = {m: {} for m in methods}
         for x in xs:
-            for method, interval in across_subjects([r for r in chosen if r[x_field] == x], metric).items():
+            for method, interval in across_subjects([r for r in chosen if r[x_field] == x], metric, how).items():
                 table.cells[metric][method][x] = interval
+    table.notes.append(f"Aggregation: {AGGREGATION_TEXT[how]}; then across subjects.")
     return table
 
 
@@ -77,7 +117,7 @@ def point_records(records, calibration_seconds, steps):
     return [r for r in ok(records) if r["calibration_seconds"] == calibration_seconds and r["steps"] == steps]
 
 
-def per_subject_table(records, calibration_seconds, steps) -> Table | None:
+def per_subject_table(records, calibration_seconds, steps, how: str = "pooled") -> Table | None:
     chosen = point_records(records, calibration_seconds, steps)
     if not chosen:
         return None
@@ -87,16 +127,23 @@ def per_subject_table(records, calibration_seconds, steps) -> Table | None:
                   "subject", subjects + ["Average"], methods)
     for metric in METRICS:
         values = subject_values(chosen, metric)
-        averages = across_subjects(chosen, metric)
-        table.cells[metric] = {m: {s: t_interval(values[(m, s)]) for s in subjects if (m, s) in values} for m in methods}
+        centres = subject_aggregates(chosen, metric, how)
+        averages = across_subjects(chosen, metric, how)
+        table.cells[metric] = {m: {} for m in methods}
+        for (m, s), spread in values.items():
+            # The subject's aggregate, with the half-width of the spread over its tasks and repeats.
+            interval = t_interval(spread)
+            shift = centres[(m, s)] - interval["mean"]
+            table.cells[metric][m][s] = {**interval, "mean": centres[(m, s)], "lo": interval["lo"] + shift,
+                                         "hi": interval["hi"] + shift}
         for m in methods:
             table.cells[metric][m]["Average"] = averages[m]
-    table.notes.append("Subject columns: mean and t-interval over that subject's tasks and repeats;"
-                       " Average: across subjects.")
+    table.notes.append(f"Aggregation: {AGGREGATION_TEXT[how]}. Subject columns: that value, with the t-interval"
+                       " half-width of the spread over its tasks and repeats; Average: across subjects.")
     return table
 
 
-def per_mode_table(records, calibration_seconds, steps) -> Table | None:
+def per_mode_table(records, calibration_seconds, steps, how: str = "pooled") -> Table | None:
     chosen = point_records(records, calibration_seconds, steps)
     if not chosen:
         return None
@@ -109,27 +156,28 @@ def per_mode_table(records, calibration_seconds, steps) -> Table | None:
     for metric in METRICS:
         table.cells[metric] = {m: {} for m in methods}
         for mode in modes:
-            for method, interval in across_subjects([r for r in chosen if r["mode"] == mode], metric).items():
+            for method, interval in across_subjects([r for r in chosen if r["mode"] == mode], metric, how).items():
                 table.cells[metric][method][mode] = interval
-        for method, interval in across_subjects(chosen, metric).items():
+        for method, interval in across_subjects(chosen, metric, how).items():
             table.cells[metric][method]["Average"] = interval
-    table.notes.append("Each mode: across subjects of the subject's mean over that mode's tasks.")
+    table.notes.append(f"Aggregation: {AGGREGATION_TEXT[how]}, within the mode for a mode column; then across"
+                       " subjects.")
     return table
 
 
-def summary(records, calibration_seconds, steps) -> dict | None:
+def summary(records, calibration_seconds, steps, how: str = "pooled") -> dict | None:
     """Per method and metric: interval across subjects, and Wilcoxon p against the best method."""
     chosen = point_records(records, calibration_seconds, steps)
     if not chosen:
         return None
-    out = {"calibration_seconds": calibration_seconds, "steps": steps, "metrics": {}}
+    out = {"calibration_seconds": calibration_seconds, "steps": steps, "aggregate": how, "metrics": {}}
     for metric in METRICS:
-        intervals = across_subjects(chosen, metric)
+        intervals = across_subjects(chosen, metric, how)
         lower = metric in LOWER_IS_BETTER
         best = min(intervals, key=lambda m: intervals[m]["mean"] * (1 if lower else -1))
-        values = subject_values(chosen, metric)
+        values = subject_aggregates(chosen, metric, how)
         subjects = sorted({s for (_, s) in values})
-        paired = {m: [float(np.mean(values[(m, s)])) for s in subjects if (m, s) in values] for m in intervals}
+        paired = {m: [values[(m, s)] for s in subjects if (m, s) in values] for m in intervals}
         out["metrics"][metric] = {
             "best": best,
             "methods": {m: {**intervals[m], "wilcoxon_p_vs_best": None if m == best else
@@ -147,21 +195,26 @@ def confusion_matrices(records, calibration_seconds, steps) -> dict[str, list[li
 
 
 def build(records: list[dict], report: dict) -> dict:
-    """Every table the records support, keyed by name, plus summary and confusion matrices."""
+    """Every table the records support, keyed by name, plus summary and confusion matrices.
+
+    report.aggregate is absent in manifests written before it existed: those get the default, "pooled"
+    (records are the same either way; only the reduction over them differs)."""
+    how = report.get("aggregate", "pooled")
     s1 = curve_table(records, "s1", f"S1 data efficiency ({report['s1_steps']} fine-tuning steps)",
-                     "calibration_seconds", {"steps": report["s1_steps"]})
+                     "calibration_seconds", {"steps": report["s1_steps"]}, how)
     s2 = curve_table(records, "s2", f"S2 computation efficiency ({report['s2_calibration_seconds']:g} s calibration)",
-                     "steps", {"calibration_seconds": report["s2_calibration_seconds"]})
-    subjects = per_subject_table(records, report["s3_calibration_seconds"], report["s3_steps"])
-    modes = per_mode_table(records, report["s3_calibration_seconds"], report["s3_steps"])
+                     "steps", {"calibration_seconds": report["s2_calibration_seconds"]}, how)
+    subjects = per_subject_table(records, report["s3_calibration_seconds"], report["s3_steps"], how)
+    modes = per_mode_table(records, report["s3_calibration_seconds"], report["s3_steps"], how)
     tables = {t.key: t for t in (s1, s2, subjects, modes) if t is not None}
     return {
         "tables": tables,
-        "summary": summary(records, report["s3_calibration_seconds"], report["s3_steps"]),
+        "aggregate": how,
+        "summary": summary(records, report["s3_calibration_seconds"], report["s3_steps"], how),
         "confusion": confusion_matrices(records, report["s2_calibration_seconds"], report["confusion_steps"]),
         "confusion_point": {"calibration_seconds": report["s2_calibration_seconds"], "steps": report["confusion_steps"]},
         "failed": [r for r in records if r.get("status") != "ok"],
     }
 
 
-__all__ = ["Table", "build", "METRICS", "METRIC_TITLES"]
+__all__ = ["Table", "build", "METRICS", "METRIC_TITLES", "AGGREGATIONS"]
