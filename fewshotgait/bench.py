@@ -1,13 +1,6 @@
 """`fewshotgait bench`: what the engine costs on this machine, measured side by side with the
-reference implementations it replaces, and what that makes the paper's protocol cost.
-
-Reference implementations live here (and tests/test_bench.py checks the engine against them):
-
-- `loop_meta_grad`: MAML as learn2learn computes it: per task a forward on the support set,
-  torch.autograd.grad(create_graph=True), adapted parameters, the query loss; one backward over
-  the summed query losses. First order: the inner gradient is taken without a graph.
-- `naive_meta_test`: one adaptation per step count (0, 1, ..., N steps from scratch each), every
-  evaluation window through model.forward.
+naive reference implementations it replaces (fewshotgait.naive, which the tests also check the
+engine against), and what that makes the paper's protocol cost.
 
 Every timing is a median over repeats, the reference and the engine alternating in one process so
 that a load change on a shared machine hits both. The load average before and after is recorded.
@@ -16,7 +9,6 @@ from __future__ import annotations
 
 import json
 import os
-import platform
 import resource
 import shutil
 import statistics
@@ -31,12 +23,14 @@ import numpy as np
 import torch
 
 from . import engine, fused, model, precision
-from .method import Calibration, Predictor, Pretrained, predict_many
-from .metrics import point_metrics
+from .method import Calibration, Pretrained, predict_many
+from .metrics import METRICS, point_metrics
 from .model import FEATURE_EXTRACTOR_FROZEN, Labels, LossWeights, ModelConfig
-from .training import finetune_many, finetune_reference
-
-METRIC_KEYS = ("phase_accuracy", "mode_accuracy", "incline_rmse")
+from .naive import grad_diff, loop_meta_grad, max_metric_diff, naive_meta_test
+from .records import Record
+from .results import machine
+from .tables import across_subjects, ok
+from .training import finetune_many
 
 # Targets of issue 6 (README "Performance").
 TARGETS = {
@@ -84,41 +78,6 @@ bn_stat_windows = 1000
 """
 
 
-# ---------------------------------------------------------------------------------------------
-# Reference implementations
-# ---------------------------------------------------------------------------------------------
-
-
-def loop_meta_grad(params, buffers, tasks: engine.TaskBatch, lr: float, first_order: bool,
-                   weights: LossWeights = LossWeights()):
-    """learn2learn-style MAML meta-gradient: a loop over tasks, one backward at the end."""
-    theta = {k: v.detach().clone().requires_grad_(True) for k, v in params.items()}
-    total = 0
-    with torch.enable_grad():
-        for i in range(tasks.x_support.shape[0]):
-            ys = Labels(*(t[i] for t in tasks.y_support))
-            yq = Labels(*(t[i] for t in tasks.y_query))
-            inner = model.loss(theta, buffers, tasks.x_support[i], ys, weights, "batch")
-            gs = torch.autograd.grad(inner, list(theta.values()), create_graph=not first_order)
-            fast = {k: v - lr * (g.detach() if first_order else g) for (k, v), g in zip(theta.items(), gs)}
-            total = total + model.loss(fast, buffers, tasks.x_query[i], yq, weights, "batch")
-        grads = torch.autograd.grad(total, list(theta.values()), allow_unused=True)
-    return total.detach(), {k: (g if g is not None else torch.zeros_like(theta[k])) for k, g in zip(theta, grads)}
-
-
-def naive_meta_test(pretrained: Pretrained, calibrations, evaluations, steps, lr, bn, trainable=None):
-    """metrics[set][step]: an adaptation from scratch for every step count, model.forward on every
-    evaluation window."""
-    out = []
-    for cal, (x, y) in zip(calibrations, evaluations):
-        per_step = {}
-        for k in steps:
-            predictor = finetune_reference(pretrained, cal, k, lr, bn=bn, trainable=trainable)[k]
-            per_step[k] = point_metrics(predictor.reference(x), y)
-        out.append(per_step)
-    return out
-
-
 def engine_meta_test(pretrained: Pretrained, calibrations, evaluations, steps, lr, bn, trainable=None):
     """The same metrics as naive_meta_test: one batched fine-tuning of all sets to max(steps) steps,
     every step count scored from it in one pass over the windows."""
@@ -128,17 +87,6 @@ def engine_meta_test(pretrained: Pretrained, calibrations, evaluations, steps, l
         outputs = predict_many([run[k] for k in steps], x)
         out.append({k: point_metrics(o, y) for k, o in zip(steps, outputs)})
     return out
-
-
-def max_metric_diff(a, b) -> float:
-    """Largest difference of accuracy or RMSE between two metrics[set][step] results."""
-    return max(abs(ra[k][m] - rb[k][m]) for ra, rb in zip(a, b) for k in ra for m in METRIC_KEYS)
-
-
-def grad_diff(got, want) -> float:
-    """max |got - want| / max |want| over all parameters (the tests' criterion)."""
-    scale = max(float(v.abs().max()) for v in want.values())
-    return max(float((got[k] - want[k]).abs().max()) for k in want) / scale
 
 
 # ---------------------------------------------------------------------------------------------
@@ -196,16 +144,6 @@ def load_avg() -> list[float]:
         return [round(v, 2) for v in os.getloadavg()]
     except OSError:  # pragma: no cover
         return []
-
-
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:  # pragma: no cover
-        pass
-    return platform.processor() or "unknown"
 
 
 # ---------------------------------------------------------------------------------------------
@@ -432,17 +370,16 @@ def run_cli(args: list[str], timeout: float) -> tuple[float, subprocess.Complete
     return time.perf_counter() - start, proc
 
 
-def suite_summary(records: list[dict]) -> dict:
-    """Mean over subjects of per-subject means, per (method, calibration seconds, steps)."""
-    per: dict = {}
-    for r in records:
-        if r.get("status") != "ok" or not r.get("metrics"):
-            continue
-        key = (r["method"], r["calibration_seconds"], r["steps"])
-        per.setdefault(key, {}).setdefault(r["subject"], []).append(r["metrics"])
-    out = {}
-    for key, subjects in per.items():
-        out[key] = {m: float(np.mean([np.mean([x[m] for x in rows]) for rows in subjects.values()])) for m in METRIC_KEYS}
+def suite_summary(records: list[Record]) -> dict:
+    """The tables' mean across subjects (tables.across_subjects), per (method, calibration seconds, steps)."""
+    points: dict = {}
+    for r in ok(records):
+        points.setdefault((r["calibration_seconds"], r["steps"]), []).append(r)
+    out: dict = {}
+    for (seconds, steps), chosen in points.items():
+        for metric in METRICS:
+            for method, interval in across_subjects(chosen, metric).items():
+                out.setdefault((method, seconds, steps), {})[metric] = interval["mean"]
     return out
 
 
@@ -640,9 +577,10 @@ def run_bench(smoke: bool = False, suites: bool | None = None, probe: bool | Non
     suites = (not smoke) if suites is None else suites
     probe = (not smoke) if probe is None else probe
     started = time.perf_counter()
-    result: dict = {"date": time.strftime("%Y-%m-%d"), "smoke": smoke, "torch": torch.__version__,
-                    "threads": torch.get_num_threads(), "cpu": cpu_model(), "cpu_count": os.cpu_count(),
-                    "python": platform.python_version(), "load_avg_start": load_avg()}
+    host = machine()
+    result: dict = {"date": time.strftime("%Y-%m-%d"), "smoke": smoke, "torch": host["torch"],
+                    "threads": host["torch_threads"], "cpu": host["cpu"] or "unknown", "cpu_count": host["cpu_count"],
+                    "python": host["python"], "load_avg_start": load_avg()}
     if smoke:
         cfg = ModelConfig(window=16, conv_filters=5, kernel_size=5, feature_dim=10, head_hidden=8)
         meta = dict(B=4, n=10, m=12, repeats=2)

@@ -1,4 +1,5 @@
-"""`fewshotgait bench`: its reference implementations agree with the engine, and --smoke runs.
+"""`fewshotgait bench`: the naive references it measures against (fewshotgait.naive) agree with the
+engine, and --smoke runs.
 
 The timings themselves are not tested (benchmarks are not timed tests); the figures are in the
 README's Performance section."""
@@ -9,7 +10,7 @@ import sys
 import pytest
 import torch
 
-from fewshotgait import bench, engine, model
+from fewshotgait import bench, engine, model, naive
 from fewshotgait.engine import MetaConfig, TaskBatch
 from fewshotgait.model import FEATURE_EXTRACTOR_FROZEN, ModelConfig
 
@@ -25,14 +26,14 @@ def test_loop_reference_and_engine_compute_the_same_meta_gradient(first_order, d
     B, n, m = 3, 8, 10
     tasks = TaskBatch(bench.random_windows((B, n), g, SMALL, dtype), bench.random_labels((B, n), g, SMALL, dtype),
                       bench.random_windows((B, m), g, SMALL, dtype), bench.random_labels((B, m), g, SMALL, dtype))
-    want_value, want = bench.loop_meta_grad(params, buffers, tasks, 0.1, first_order)
+    want_value, want = naive.loop_meta_grad(params, buffers, tasks, 0.1, first_order)
     # The reference loop is also what engine's own per-task path computes.
     _, per_task = engine.meta_loss_and_grad(params, buffers, tasks, MetaConfig(inner_lr=0.1, first_order=first_order))
-    assert bench.grad_diff(per_task, want) < rel
+    assert naive.grad_diff(per_task, want) < rel
     value, got = engine.meta_loss_and_grad(params, buffers, tasks,
                                            MetaConfig(inner_lr=0.1, first_order=first_order, fused=True))
     torch.testing.assert_close(value, want_value, rtol=rel, atol=0)
-    assert bench.grad_diff(got, want) < rel
+    assert naive.grad_diff(got, want) < rel
 
 
 @pytest.mark.parametrize("bn,frozen", [("calibration", False), ("running", False), ("running", True)])
@@ -45,9 +46,9 @@ def test_naive_and_engine_meta_test_give_the_same_metrics(bn, frozen):
     evaluations = [(x.double(), type(y)(y.mode, y.phase, y.incline.double())) for x, y in evaluations]
     trainable = [k for k in pretrained.params if k not in FEATURE_EXTRACTOR_FROZEN] if frozen else None
     args = (pretrained, calibrations, evaluations, [0, 1, 3], 0.05, bn, trainable)
-    naive = bench.naive_meta_test(*args)
+    slow = naive.naive_meta_test(*args)
     fast = bench.engine_meta_test(*args)
-    assert bench.max_metric_diff(fast, naive) < 1e-9
+    assert naive.max_metric_diff(fast, slow) < 1e-9
     assert all(set(r) == {0, 1, 3} for r in fast)
     # Fine-tuning changes something: the step counts are really different models.
     assert any(r[3]["incline_rmse"] != r[0]["incline_rmse"] for r in fast)

@@ -4,7 +4,7 @@ agreement of the batched (vmap) and per-task paths."""
 import pytest
 import torch
 
-from fewshotgait import engine, model
+from fewshotgait import engine, model, naive
 from fewshotgait.engine import MetaConfig, TaskBatch
 from fewshotgait.model import FEATURE_EXTRACTOR_FROZEN, Labels, LossWeights, ModelConfig
 
@@ -130,22 +130,6 @@ def task(tasks, i):
     return TaskBatch(*(torch.utils._pytree.tree_map(lambda t: t[i], f) for f in tasks))
 
 
-def independent_meta_grad(params, buffers, tasks, a, steps, weights=LossWeights()):
-    """A plain learn2learn-style loop with torch.autograd.grad(create_graph=True): no engine code."""
-    theta = {k: v.detach().clone().requires_grad_(True) for k, v in params.items()}
-    total = 0
-    for i in range(tasks.x_support.shape[0]):
-        t = task(tasks, i)
-        fast = dict(theta)
-        for _ in range(steps):
-            inner = model.loss(fast, buffers, t.x_support, t.y_support, weights, "batch")
-            gs = torch.autograd.grad(inner, list(fast.values()), create_graph=True)
-            fast = {k: v - a * g for (k, v), g in zip(fast.items(), gs)}
-        total = total + model.loss(fast, buffers, t.x_query, t.y_query, weights, "batch")
-    grads = torch.autograd.grad(total, list(theta.values()))
-    return total.detach(), dict(zip(theta, grads))
-
-
 def meta_objective(params, buffers, tasks, a):
     """sum_i L_q(theta - a grad L_s(theta)) as a number, for finite differences."""
     total = 0.0
@@ -186,7 +170,7 @@ def test_second_order_matches_independent_loop_and_finite_differences(batched):
     tasks = dcnn_tasks(B=2)
     a = 0.1
     value, grads = engine.meta_loss_and_grad(params, buffers, tasks, MetaConfig(inner_lr=a, batched=batched))
-    want_value, want = independent_meta_grad(params, buffers, tasks, a, steps=1)
+    want_value, want = naive.loop_meta_grad(params, buffers, tasks, a, first_order=False)  # no engine code
     torch.testing.assert_close(value, want_value, rtol=1e-12, atol=0)
     assert_grads_close(grads, want, 1e-10)
     # Central differences of the meta-objective along random directions (all parameters, and the
@@ -203,6 +187,20 @@ def test_second_order_matches_independent_loop_and_finite_differences(batched):
     # The Hessian term matters here, so the checks above discriminate the two orders.
     _, fo = engine.meta_loss_and_grad(params, buffers, tasks, MetaConfig(inner_lr=a, first_order=True))
     assert (fo["conv.weight"] - grads["conv.weight"]).abs().max() > 1e-3 * grads["conv.weight"].abs().max()
+
+
+@pytest.mark.parametrize("first_order", [False, True])
+def test_several_inner_steps_match_the_naive_loop(first_order):
+    params, buffers = dcnn()
+    tasks = dcnn_tasks(B=2)
+    cfg = MetaConfig(inner_lr=0.1, inner_steps=3, first_order=first_order)
+    value, grads = engine.meta_loss_and_grad(params, buffers, tasks, cfg)
+    want_value, want = naive.loop_meta_grad(params, buffers, tasks, 0.1, first_order, steps=3)
+    torch.testing.assert_close(value, want_value, rtol=1e-12, atol=0)
+    assert_grads_close(grads, want, 1e-10)
+    # Three steps are not one: the comparison sees the inner loop.
+    _, one = naive.loop_meta_grad(params, buffers, tasks, 0.1, first_order, steps=1)
+    assert (one["conv.weight"] - want["conv.weight"]).abs().max() > 1e-3 * want["conv.weight"].abs().max()
 
 
 def test_adapt_composes_with_plain_autograd():

@@ -10,7 +10,8 @@ import pytest
 import torch
 
 from fewshotgait import engine, model, precision
-from fewshotgait.bench import grad_diff, random_labels, random_windows
+from fewshotgait.bench import random_labels, random_windows
+from fewshotgait.naive import grad_diff
 from fewshotgait.config import resolve
 from fewshotgait.errors import ConfigError
 from fewshotgait.method import Pretrained, predict_many
