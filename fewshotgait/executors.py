@@ -102,7 +102,7 @@ class _Driver:
         return Job(stable_hash({"config": harness.config, "data": harness.fingerprint}), harness.config,
                    harness.dataset, torch.get_num_threads())
 
-    def run(self, harness: Harness, todo):
+    def execute(self, harness: Harness, todo):
         """Yield (fold, name, repeat, records) as cells complete."""
         folds = {f.held_out: f for f in harness.folds}
         # Pre-training: one job per artifact that the run folder does not hold yet.

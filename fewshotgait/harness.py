@@ -253,7 +253,7 @@ class Harness:
             broken[key] = MethodFailure(f"pretrain failed: {describe(exc)}")
             return broken[key]
 
-    def run(self, executor=None) -> list[dict]:
+    def run_cells(self, executor=None) -> list[dict]:
         """Every cell not yet done; returns the failed cells (each also recorded as failed).
 
         The driver appends each cell's records as it completes, whichever executor computed it
@@ -268,7 +268,7 @@ class Harness:
                                                                self.pretrained_or_failure(name, fold, broken)))
                         for fold, name, repeat in self._announce(todo))
         else:
-            finished = executor.run(self, todo)
+            finished = executor.execute(self, todo)
         failures = []
         for fold, name, repeat, records in finished:
             cell = self.cell_id(fold, name, repeat)

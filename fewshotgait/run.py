@@ -41,7 +41,7 @@ def run_suite(config: dict, registry: dict, out: Path, force: bool = False,
     folder.prepare({**harness.manifest(plan), "lr": lrs}, force=force)
     folder.compact()
     with progress:
-        failures = harness.run(executor)
+        failures = harness.run_cells(executor)
     return folder, failures
 
 

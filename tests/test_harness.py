@@ -100,9 +100,9 @@ def test_task_protocol_calibration_and_evaluation_share_no_frame(tmp_path, harne
 
 def test_method_records_do_not_depend_on_other_methods(tmp_path, harness_dataset):
     alone, folder_a = harness_for(tmp_path, harness_dataset, ["run.methods=['tl']", "run.folds=['S01']"], "a")
-    alone.run()
+    alone.run_cells()
     both, folder_b = harness_for(tmp_path, harness_dataset, ["run.methods=['ri','tl']", "run.folds=['S01']"], "b")
-    both.run()
+    both.run_cells()
     tl_b = [r for r in folder_b.read_records() if r["method"] == "tl"]
     assert metric_view(folder_a.read_records()) == metric_view(tl_b)
 
@@ -110,7 +110,7 @@ def test_method_records_do_not_depend_on_other_methods(tmp_path, harness_dataset
 def test_subject_protocol_runs_one_adaptation_per_subject(tmp_path, harness_dataset):
     harness, folder = harness_for(tmp_path, harness_dataset, ["run.protocol=subject", "run.methods=['tl']",
                                                            "run.folds=['S02']", "run.repeats=1"])
-    harness.run()
+    harness.run_cells()
     records = folder.read_records()
     assert {r["protocol"] for r in records} == {"subject"}
     # Pooled calibration: every trial's record reports the pooled calibration set's size.

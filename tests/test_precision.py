@@ -102,7 +102,7 @@ def test_bf16_run_records_match_fp32_records_closely(tmp_path, harness_dataset):
     for a, b in zip(r32, r16):
         assert abs(a["metrics"]["phase_accuracy"] - b["metrics"]["phase_accuracy"]) <= 0.03
         assert abs(a["metrics"]["incline_rmse"] - b["metrics"]["incline_rmse"]) <= 0.05 * a["metrics"]["incline_rmse"] + 0.05
-    bf16.run()  # end to end, pre-training included, under bf16
+    bf16.run_cells()  # end to end, pre-training included, under bf16
     assert {r["status"] for r in folder16.read_records()} == {"ok"}
     assert folder16.read_manifest()["config"]["run"]["precision"] == "bf16"
 

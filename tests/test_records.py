@@ -44,7 +44,7 @@ def test_the_harness_writes_schema_fields_only(tmp_path, harness_dataset):
     folder = RunFolder(tmp_path / "run")
     harness = Harness(config, registry, harness_dataset, folder)
     folder.prepare(harness.manifest(harness.plan()), force=False)
-    harness.run()
+    harness.run_cells()
     fold = harness.folds[0]
     failed = harness.cell_records(fold, "tl", 1, MethodFailure("pretrain failed: boom"))
     folder.append_cell(harness.cell_id(fold, "tl", 1), failed)

@@ -175,13 +175,13 @@ def test_same_seed_same_records(tmp_path, harness_dataset):
     from test_harness import harness_for, metric_view
 
     first, folder_a = harness_for(tmp_path, harness_dataset, ["run.methods=['maml','tl']", "run.folds=['S02']"], "a")
-    first.run()
+    first.run_cells()
     second, folder_b = harness_for(tmp_path, harness_dataset, ["run.methods=['maml','tl']", "run.folds=['S02']"], "b")
-    second.run()
+    second.run_cells()
     assert metric_view(folder_a.read_records()) == metric_view(folder_b.read_records())
     third, folder_c = harness_for(tmp_path, harness_dataset, ["run.methods=['maml','tl']", "run.folds=['S02']",
                                                               "run.seed=1"], "c")
-    third.run()
+    third.run_cells()
     assert metric_view(folder_a.read_records()) != metric_view(folder_c.read_records())
 
 
