@@ -63,6 +63,11 @@ def core_defaults() -> dict:
                    "aggregate": "pooled"},
         "model": model,
         "loss": {"gait": 0.6, "incline": 0.2, "mode": 0.2},
+        # What one fine-tuning step is (fewshotgait.method.FineTuning; the paper does not say):
+        # "mean" one full-batch SGD update on the mean loss, "sum" on the summed loss, "minibatch" one
+        # epoch of mini-batch SGD with `batch_size` windows per batch. Every method's <name>.bn_stats
+        # sets its BatchNorm statistics ("calibration" or "running").
+        "finetune": {"step": "mean", "batch_size": 32},
         # `fewshotgait tune-lr` (docs: fewshotgait/tuning.py, README "Tuning learning rates").
         "tune": {
             "budget": 12,  # probes in all: the first `initial_points` random, the rest guided
@@ -103,9 +108,29 @@ def defaults(registry: dict) -> dict:
             section = resolved.setdefault(method.settings_section, {})
             for key, value in method.settings_defaults.items():
                 section.setdefault(key, value)
+        section = resolved.setdefault(name, {})
         if method.fine_tunes:
-            resolved.setdefault(name, {})["lr"] = float(method.default_lr)
+            # None: the lr follows the settings key `lr_follows` (MAML: maml.inner_lr), see lr_of.
+            section["lr"] = None if getattr(method, "lr_follows", None) else float(method.default_lr)
+        section["bn_stats"] = getattr(method, "default_bn_stats", "running")
     return resolved
+
+
+def lr_of(config: dict, name: str, method) -> float:
+    """The fine-tuning lr of method `name`: `<name>.lr`, or the settings key it follows when unset."""
+    if not method.fine_tunes:
+        return 0.0
+    value = config[name].get("lr")
+    if value is None:
+        value = config[method.settings_section][method.lr_follows]
+    return float(value)
+
+
+def lr_origin(config: dict, name: str, method) -> str | None:
+    """'<section>.<key>' when the lr of `name` follows a setting (it is unset), else None."""
+    if method.fine_tunes and config[name].get("lr") is None and getattr(method, "lr_follows", None):
+        return f"{method.settings_section}.{method.lr_follows}"
+    return None
 
 
 def list_suites(directory: Path = SUITES_DIR) -> dict[str, Path]:
@@ -236,10 +261,22 @@ def validate(config: dict, registry: dict) -> None:
         raise ConfigError(f"grid.calibration_seconds: need one or more lengths > 0, got {grid['calibration_seconds']}")
     if config["data"]["window"] < 2:
         raise ConfigError(f"data.window: must be at least 2 frames, got {config['data']['window']}")
+    from .method import BN_STATS, STEP_RULES
+
     for name in run["methods"]:
         section = config.get(name, {})
-        if "lr" in section and not section["lr"] > 0:
-            raise ConfigError(f"{name}.lr: must be > 0, got {section['lr']}")
+        lr = section.get("lr")
+        if lr is not None and (isinstance(lr, bool) or not isinstance(lr, (int, float)) or not lr > 0):
+            raise ConfigError(f"{name}.lr: must be a number > 0, got {lr!r}")
+        if "bn_stats" in section and section["bn_stats"] not in BN_STATS:
+            raise ConfigError(f"{name}.bn_stats: expected one of {', '.join(BN_STATS)}, got {section['bn_stats']!r}")
+        if section.get("inner_step", "mean") not in ("mean", "sum"):
+            raise ConfigError(f"{name}.inner_step: expected 'mean' or 'sum', got {section['inner_step']!r}")
+    finetune = config["finetune"]
+    if finetune["step"] not in STEP_RULES:
+        raise ConfigError(f"finetune.step: expected one of {', '.join(STEP_RULES)}, got {finetune['step']!r}")
+    if finetune["batch_size"] < 1:
+        raise ConfigError(f"finetune.batch_size: must be at least 1, got {finetune['batch_size']}")
     tune = config["tune"]
     for key, low in (("budget", 1), ("initial_points", 1), ("outer_folds", 0), ("validation_subjects", 1),
                      ("repeats", 1)):

@@ -285,16 +285,35 @@ def finetune_trajectory(
     weights: LossWeights = LossWeights(),
     bn_stats: BNStats = "batch",
     trainable: Collection[str] | None = None,
+    step: str = "mean",
+    batches: list[list] | None = None,
 ) -> list[Params]:
-    """Parameters after 0, 1, ..., steps full-batch SGD steps on the calibration set.
+    """Parameters after 0, 1, ..., steps fine-tuning steps on the calibration set.
 
-    Index 0 is a detached copy of the input.  One run scores every step count (S2 reports 0..4).
-    No graph is kept.  Names outside `trainable` are the same tensors in every entry.
+    step (method.FineTuning): "mean" one full-batch SGD update on the mean loss; "sum" on the summed
+    loss (len(x_cal) times the mean); "minibatch" one epoch of SGD updates, on the mean loss of each
+    index array of batches[epoch]. With bn_stats="batch", BatchNorm uses the statistics of the whole
+    calibration set at the current parameters (differentiated), also for a mini-batch's loss.
+    Index 0 is a detached copy of the input. One run scores every step count (S2 reports 0..4).
+    No graph is kept. Names outside `trainable` are the same tensors in every entry.
     """
-    loss_fn = dcnn_loss_fn(buffers, weights, bn_stats)
+    def loss_fn(p: Params, data) -> Tensor:
+        x, y = data
+        stats = bn_stats
+        if isinstance(bn_stats, str) and bn_stats == "batch":
+            stats = model.batch_stats_of(p, buffers, x_cal)  # the whole set's, also for a mini-batch
+        return model.loss(p, buffers, x, y, weights, stats)
+
+    scale = float(len(x_cal)) if step == "sum" else 1.0
     current = {k: v.detach().clone() for k, v in params.items()}
     trajectory = [current]
-    for _ in range(steps):
-        current = sgd(loss_fn, current, (x_cal, y_cal), lr, 1, create_graph=False, trainable=trainable)
+    for epoch in range(steps):
+        if step == "minibatch":
+            for idx in batches[epoch]:
+                idx = torch.as_tensor(idx, dtype=torch.int64)
+                data = (x_cal[idx], Labels(*(t[idx] for t in y_cal)))
+                current = sgd(loss_fn, current, data, lr, 1, create_graph=False, trainable=trainable)
+        else:
+            current = sgd(loss_fn, current, (x_cal, y_cal), lr * scale, 1, create_graph=False, trainable=trainable)
         trajectory.append(current)
     return trajectory

@@ -572,12 +572,17 @@ def loss_and_grad(params: Params, buffers: Buffers, x: Tensor, y: Labels, weight
 @torch.no_grad()
 def finetune_many(params: Params, buffers: Buffers, xs: Sequence[Tensor], ys: Sequence[Labels], lr: float,
                   steps: int, *, bn: str = "running", trainable: Collection[str] | None = None,
-                  weights: LossWeights = LossWeights()) -> list[list[tuple[Params, object]]]:
-    """Full-batch SGD on each calibration set (x_b, y_b); for every set the (params, bn_stats) after
-    0..steps steps. bn="running": BatchNorm uses buffers' running statistics throughout;
-    "calibration": each step uses the calibration set's batch statistics at the current params,
-    and the returned statistics are those (exactly what engine.finetune_trajectory with
-    bn_stats="batch" followed by model.bn_batch_stats gives)."""
+                  weights: LossWeights = LossWeights(), step: str = "mean",
+                  batches: Sequence[Sequence[Sequence]] | None = None) -> list[list[tuple[Params, object]]]:
+    """SGD on each calibration set (x_b, y_b); for every set the (params, bn_stats) after 0..steps steps.
+
+    bn="running": BatchNorm uses buffers' running statistics throughout; "calibration": every update
+    uses the calibration set's batch statistics at the current params (differentiated), and the
+    returned statistics are those (exactly what engine.finetune_trajectory with bn_stats="batch"
+    followed by model.bn_batch_stats gives). step (method.FineTuning): "mean" one full-batch update
+    on the mean loss; "sum" on the summed loss (lr * n_b for a set of n_b windows); "minibatch" one
+    epoch of updates on the mean loss of the index arrays batches[b][epoch] (BatchNorm "calibration"
+    still normalises with the whole set's statistics)."""
     d = Dims(params)
     trainable = set(params) if trainable is None else set(trainable)
     X, Y, w = pad_batch(xs, ys)
@@ -596,11 +601,47 @@ def finetune_many(params: Params, buffers: Buffers, xs: Sequence[Tensor], ys: Se
             pb = {k: (p[k][b] if k in trainable and p[k] is not frozen[k] else params[k]) for k in params}
             out[b].append((pb, (mean[b], var[b]) if bn == "calibration" else "running"))
 
+    def per_set(v: Tensor, like: Tensor) -> Tensor:  # (B,) -> broadcastable against a (B, ...) tensor
+        return v.to(like.dtype).view(B, *([1] * (like.dim() - 1)))
+
+    def update(p, weights_now, scale=None, active=None):
+        _, g, _ = _per_task_forward_and_grads(p, buffers, xt, Y, weights_now, moments, stats, weights, d, trainable)
+        new = {}
+        for k, v in p.items():
+            if k not in trainable:
+                new[k] = v
+            elif scale is None and active is None:
+                new[k] = torch.add(v, g[k], alpha=-lr)
+            else:
+                moved = v - (lr * per_set(scale, v)) * g[k] if scale is not None else torch.add(v, g[k], alpha=-lr)
+                new[k] = moved if active is None else torch.where(per_set(active, v).bool(), moved, v)
+        return new
+
     record(current)
-    for _ in range(steps):
-        _, g, _ = _per_task_forward_and_grads(current, buffers, xt, Y, w, moments, stats, weights, d, trainable)
-        current = {k: (torch.add(v, g[k], alpha=-lr) if k in trainable else v) for k, v in current.items()}
-        record(current)
+    if step == "minibatch":
+        if batches is None or len(batches) != B:
+            raise ValueError("step='minibatch' needs the index arrays of every set's mini-batches")
+        sizes = [len(x) for x in xs]
+        for epoch in range(steps):
+            updates = max(len(batches[b][epoch]) for b in range(B))
+            for u in range(updates):
+                wu = w.clone()  # an exhausted set keeps valid weights; its update is masked off
+                active = torch.zeros(B)
+                for b in range(B):
+                    if u < len(batches[b][epoch]):
+                        idx = torch.as_tensor(batches[b][epoch][u], dtype=torch.int64)
+                        if len(idx) and int(idx.max()) >= sizes[b]:
+                            raise ValueError(f"mini-batch index {int(idx.max())} beyond set {b} of {sizes[b]} windows")
+                        wu[b] = 0
+                        wu[b, idx] = 1.0 / len(idx)
+                        active[b] = 1
+                current = update(current, wu, active=active)
+            record(current)
+    else:
+        scale = torch.tensor([float(len(x)) for x in xs]) if step == "sum" else None
+        for _ in range(steps):
+            current = update(current, w, scale=scale)
+            record(current)
     return out
 
 

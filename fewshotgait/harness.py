@@ -20,9 +20,9 @@ import numpy as np
 import torch
 
 from . import model, precision
-from .config import for_hashing
+from .config import for_hashing, lr_of
 from .errors import ConfigError, FewShotGaitError
-from .method import Calibration, Pretrained, PretrainContext, predict_many
+from .method import Calibration, FineTuning, Pretrained, PretrainContext, adapt_sets, honours_finetuning, predict_many
 from .metrics import point_metrics
 from .model import Labels, ModelConfig
 from .progress import Progress
@@ -31,6 +31,7 @@ from .schema import Dataset
 from .windows import Fold, Task, WindowedData, calibration_split, leave_one_subject_out
 
 ADAPT_BATCH = 8  # calibration sets adapted together (bounds the parameter copies held at once)
+FINETUNING_KEYS = ("lr", "bn_stats")  # keys of a method's own section that only fine-tuning reads
 
 
 def derive_seed(*parts) -> int:
@@ -157,10 +158,11 @@ class Harness:
     def pretrain_key(self, method, fold: Fold) -> tuple[str, int]:
         seed = derive_seed(self.seed, fold.held_out, method.pretraining)
         settings = dict(self.config.get(method.settings_section, {}))
-        if "lr" not in method.settings_defaults:
-            # The section's "lr" is then the method's fine-tuning lr (maml.lr): pre-training never
-            # reads it, so `--set maml.lr=...` or tune-lr reuse the meta-trained model.
-            settings.pop("lr", None)
+        for key in FINETUNING_KEYS:
+            if key not in method.settings_defaults:
+                # The section's fine-tuning keys (maml.lr, maml.bn_stats): pre-training never reads them,
+                # so `--set maml.lr=...` or tune-lr reuse the meta-trained model.
+                settings.pop(key, None)
         key = stable_hash({"pretraining": method.pretraining, "settings": settings,
                            "model": self.config["model"], "loss": self.config["loss"], "window": self.window,
                            "train": fold.train_subjects, "data": self.fingerprint, "seed": seed,
@@ -179,7 +181,7 @@ class Harness:
         buffers = {**model.init_buffers(self.model_config), "input_mean": mean, "input_std": std}
         context = PretrainContext(self.data, tasks, self.model_config, buffers,
                                   dict(self.config.get(method.settings_section, {})), seed,
-                                  self.progress.callback(f"{fold.held_out} {method.pretraining}"))
+                                  self.progress.callback(f"{fold.held_out} {method.pretraining}"), self.weights)
         started = time.perf_counter()
         with precision.scope(self.precision):
             artifact = method.pretrain(context)
@@ -206,7 +208,14 @@ class Harness:
         return f"{fold.held_out}/{method_name}/{repeat}"
 
     def lr_of(self, method_name: str, method) -> float:
-        return float(self.config[method_name]["lr"]) if method.fine_tunes else 0.0
+        return lr_of(self.config, method_name, method)
+
+    def finetuning(self, method_name: str, seed: int) -> FineTuning:
+        """The fine-tuning protocol handed to the method: [finetune], its bn_stats, the [loss] weights."""
+        section = self.config["finetune"]
+        return FineTuning(step=section["step"], batch_size=section["batch_size"],
+                          bn_stats=self.config.get(method_name, {}).get("bn_stats", "running"),
+                          weights=self.weights, seed=seed)
 
     def todo(self) -> list[tuple[Fold, str, int]]:
         """(fold, method, repeat) of every cell not yet complete in the run folder."""
@@ -305,9 +314,10 @@ class Harness:
             else:
                 calibrations = [self.calibration(np.concatenate([p.calibration for p in group]))]
             started = time.perf_counter()
+            group_seed = derive_seed(seed, group_index)
             with precision.scope(self.precision):
-                trajectories = method.adapt_many(pretrained, calibrations, max(steps), lr,
-                                                 derive_seed(seed, group_index))
+                trajectories = adapt_sets(method, pretrained, calibrations, max(steps), lr, group_seed,
+                                          self.finetuning(name, derive_seed(group_seed, "minibatch")))
             per_step = (time.perf_counter() - started) / len(calibrations) / max(1, max(steps))
             for index, point in enumerate(group):
                 which = index if protocol == "task" else 0
@@ -340,7 +350,12 @@ class Harness:
         from . import __version__
 
         methods = {n: {"package": self.registry[n].package, "version": self.registry[n].version,
-                       "target": self.registry[n].target} for n in self.config["run"]["methods"]}
+                       "target": self.registry[n].target,
+                       # Plugins written before FineTuning existed are called without it.
+                       "receives_finetuning": (honours_finetuning(self.registry[n].method)
+                                               if self.registry[n].method is not None else None),
+                       "bn_stats": self.config.get(n, {}).get("bn_stats")}
+                   for n in self.config["run"]["methods"]}
         return {
             "schema_version": SCHEMA_VERSION, "fewshotgait_version": __version__,
             "config": self.config,

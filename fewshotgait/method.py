@@ -2,12 +2,18 @@
 
 A method has two stages, as in the paper:
 
-    pretrained = method.pretrain(context)                       # once per fold, on training subjects
-    predictors = method.adapt(pretrained, calibration, steps, lr, seed)   # per calibration set
+    pretrained = method.pretrain(context)            # once per fold, on training subjects
+    runs = method.adapt_many(pretrained, calibrations, steps, lr, seed, finetuning)   # calibration sets
 
-`adapt` returns one Predictor per step count 0..steps, all from ONE adaptation run, so a 0-4
-step sweep costs one 4-step run. It must not change `pretrained` (work on copies: the engine's
-functions never write to their inputs).
+`adapt_many` is the one entry point the harness calls. For each calibration set it returns one
+Predictor per step count 0..steps, all from ONE adaptation run, so a 0-4 step sweep costs one
+4-step run. It must not change `pretrained` (work on copies: the engine's functions never write to
+their inputs). `finetuning` (a FineTuning) is the suite's fine-tuning protocol: what one step is,
+which BatchNorm statistics the method uses, the loss weights; a method should honour it.
+A method may implement `adapt` (one set) instead: the base class derives either from the other,
+and plugins written against the older `adapt(pretrained, calibration, steps, lr, seed)` /
+`adapt_many(pretrained, calibrations, steps, lr, seed)` signatures keep working (they are called
+without `finetuning`, and the manifest records that they did not receive it).
 
 Methods whose `pretraining` key and settings agree share one pre-training artifact per fold
 (DE, TL and SFT share the supervised model); the harness computes it once and caches it by a
@@ -15,6 +21,7 @@ hash of its inputs. Settings live in the suite's block named by `settings_sectio
 """
 from __future__ import annotations
 
+import inspect
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -23,7 +30,7 @@ import torch
 from torch import Tensor
 
 from . import fused, model
-from .model import Buffers, BNStats, Labels, ModelConfig, Outputs, Params
+from .model import Buffers, BNStats, Labels, LossWeights, ModelConfig, Outputs, Params
 from .precision import full
 from .windows import Task, WindowedData
 
@@ -39,6 +46,7 @@ class PretrainContext:
     settings: dict  # the method's resolved settings block
     seed: int
     progress: Callable[[str, int, int], None] = lambda label, done, total: None
+    weights: LossWeights = LossWeights()  # the suite's [loss] weights, for every training loss
 
     def generator(self) -> torch.Generator:
         return torch.Generator().manual_seed(self.seed)
@@ -54,6 +62,42 @@ class Pretrained:
     params: Params
     buffers: Buffers
     info: dict = field(default_factory=dict)
+
+
+STEP_RULES = ("mean", "sum", "minibatch")
+BN_STATS = ("calibration", "running")
+
+
+@dataclass(frozen=True)
+class FineTuning:
+    """The fine-tuning protocol of a run (the suite's [finetune] and [loss] sections, and the method's
+    own `bn_stats`): the choices the paper leaves open, made explicit.
+
+    step: what one fine-tuning step is.
+      "mean"      one full-batch SGD update on the mean loss over the calibration set;
+      "sum"       one full-batch SGD update on the summed loss (n times the mean loss: the per-window
+                  cross-entropies summed, the RMSE term scaled alike), i.e. an n times larger step;
+      "minibatch" one epoch of mini-batch SGD on the mean loss, batches of `batch_size` windows in a
+                  seeded random order (the last batch may be smaller).
+    bn_stats: BatchNorm statistics during fine-tuning and at deployment.
+      "calibration" the calibration set's, recomputed for the current parameters;
+      "running"     the pre-training population's (fixed).
+    The evaluation windows' own statistics are never used (transductive).
+    """
+
+    step: str = "mean"
+    batch_size: int = 32
+    bn_stats: str = "running"
+    weights: LossWeights = LossWeights()
+    seed: int = 0  # the mini-batch order
+
+    def __post_init__(self):
+        if self.step not in STEP_RULES:
+            raise ValueError(f"step must be one of {STEP_RULES}, got {self.step!r}")
+        if self.bn_stats not in BN_STATS:
+            raise ValueError(f"bn_stats must be one of {BN_STATS}, got {self.bn_stats!r}")
+        if self.batch_size < 1:
+            raise ValueError(f"batch_size must be >= 1, got {self.batch_size}")
 
 
 @dataclass(frozen=True)
@@ -126,6 +170,12 @@ class Method:
     #: The settings block this method reads, and its defaults.
     settings_section: str = ""
     settings_defaults: dict = {}
+    #: BatchNorm statistics it fine-tunes and deploys with (FineTuning.bn_stats), the default of the
+    #: suite key `<name>.bn_stats`.
+    default_bn_stats: str = "running"
+    #: A key of the settings block whose value is the fine-tuning lr unless `<name>.lr` is set or tuned
+    #: (MAML: "inner_lr", adaptation at the step size it was meta-trained for).
+    lr_follows: str | None = None
 
     @property
     def fine_tunes(self) -> bool:
@@ -134,19 +184,57 @@ class Method:
     def pretrain(self, context: PretrainContext) -> Pretrained:
         raise NotImplementedError
 
-    def adapt(self, pretrained: Pretrained, calibration: Calibration, steps: int, lr: float,
-              seed: int) -> list[Predictor]:
-        raise NotImplementedError
-
     def adapt_many(self, pretrained: Pretrained, calibrations: list[Calibration], steps: int, lr: float,
-                   seed: int) -> list[list[Predictor]]:
-        """Adapt to many calibration sets; override to batch them."""
-        return [self.adapt(pretrained, c, steps, lr, seed + i) for i, c in enumerate(calibrations)]
+                   seed: int, finetuning: FineTuning = FineTuning()) -> list[list[Predictor]]:
+        """Adapt to each calibration set; override this one (it can batch the sets)."""
+        if type(self).adapt is Method.adapt:
+            raise NotImplementedError(f"{type(self).__name__} implements neither adapt_many nor adapt")
+        return [call_adapt(self.adapt, pretrained, c, steps, lr, seed + i, finetuning)
+                for i, c in enumerate(calibrations)]
+
+    def adapt(self, pretrained: Pretrained, calibration: Calibration, steps: int, lr: float, seed: int,
+              finetuning: FineTuning = FineTuning()) -> list[Predictor]:
+        """One calibration set: adapt_many of one."""
+        if type(self).adapt_many is Method.adapt_many:
+            raise NotImplementedError(f"{type(self).__name__} implements neither adapt_many nor adapt")
+        return call_adapt(self.adapt_many, pretrained, [calibration], steps, lr, seed, finetuning)[0]
+
+
+def takes_finetuning(function) -> bool:
+    """Whether a method's adapt/adapt_many accepts the `finetuning` argument (plugins written before it
+    existed do not)."""
+    try:
+        parameters = inspect.signature(function).parameters.values()
+    except (TypeError, ValueError):
+        return False
+    return any(p.name == "finetuning" or p.kind is inspect.Parameter.VAR_KEYWORD for p in parameters)
+
+
+def call_adapt(function, pretrained, calibrations, steps, lr, seed, finetuning):
+    if takes_finetuning(function):
+        return function(pretrained, calibrations, steps, lr, seed, finetuning=finetuning)
+    return function(pretrained, calibrations, steps, lr, seed)
+
+
+def adapt_sets(method, pretrained: Pretrained, calibrations: list[Calibration], steps: int, lr: float, seed: int,
+               finetuning: FineTuning) -> list[list[Predictor]]:
+    """What the harness calls: the method's adapt_many (or, for an object without one, adapt per set)."""
+    if callable(getattr(method, "adapt_many", None)):
+        return call_adapt(method.adapt_many, pretrained, calibrations, steps, lr, seed, finetuning)
+    return [call_adapt(method.adapt, pretrained, c, steps, lr, seed + i, finetuning)
+            for i, c in enumerate(calibrations)]
+
+
+def honours_finetuning(method) -> bool:
+    """Whether the harness can hand `finetuning` to this method (recorded in the manifest)."""
+    if isinstance(method, Method):
+        own = type(method).adapt_many is not Method.adapt_many
+        return takes_finetuning(method.adapt_many if own else method.adapt)
+    return takes_finetuning(getattr(method, "adapt_many", None) or method.adapt)
 
 
 REQUIRED_ATTRIBUTES = ("name", "description", "pretraining", "settings_section", "settings_defaults",
                        "default_lr", "tunable")
-REQUIRED_METHODS = ("pretrain", "adapt", "adapt_many")
 
 
 def interface_problem(obj) -> str | None:
@@ -154,9 +242,13 @@ def interface_problem(obj) -> str | None:
     for attribute in REQUIRED_ATTRIBUTES:
         if not hasattr(obj, attribute):
             return f"missing attribute {attribute!r}"
-    for name in REQUIRED_METHODS:
-        if not callable(getattr(obj, name, None)):
-            return f"missing method {name}()"
+    if not callable(getattr(obj, "pretrain", None)):
+        return "missing method pretrain()"
+    if isinstance(obj, Method):
+        if type(obj).adapt is Method.adapt and type(obj).adapt_many is Method.adapt_many:
+            return "implements neither adapt_many() nor adapt()"
+    elif not (callable(getattr(obj, "adapt_many", None)) or callable(getattr(obj, "adapt", None))):
+        return "missing method adapt_many() (or adapt())"
     lo, hi = obj.tunable
     if not (0 < lo < hi):
         return f"tunable range {obj.tunable!r} is not 0 < low < high"

@@ -207,6 +207,12 @@ def loss(
     return weights.gait * ce_phase + weights.incline * rmse + weights.mode * ce_mode
 
 
+def batch_stats_of(params: Params, buffers: Buffers, x: Tensor) -> tuple[Tensor, Tensor]:
+    """BatchNorm input statistics over windows x, differentiable in params (for a loss whose BatchNorm
+    uses a fixed set's statistics, e.g. a mini-batch normalised with the whole calibration set's)."""
+    return _stats(_conv(params, buffers, x))
+
+
 @torch.no_grad()
 def bn_batch_stats(params: Params, buffers: Buffers, x: Tensor) -> tuple[Tensor, Tensor]:
     """BatchNorm input statistics (mean, biased var) over windows x, e.g. a calibration set.

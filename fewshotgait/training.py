@@ -5,13 +5,14 @@ Methods stay a few lines each by composing these; a plugin may use them too.
 """
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Collection
 
 import numpy as np
 import torch
 
 from . import engine, fused, model
-from .method import Calibration, Predictor, Pretrained, PretrainContext
+from .method import Calibration, FineTuning, Predictor, Pretrained, PretrainContext
 from .model import Labels, LossWeights
 from .windows import Task, WindowedData, sample_support_query
 
@@ -41,6 +42,9 @@ MAML_DEFAULTS = {
     "n_query": 120,
     "inner_lr": 0.01,  # alpha
     "inner_steps": 1,
+    # What the inner step is, as FineTuning.step: "mean" (the mean support loss) or "sum" (the summed
+    # loss, n_support times larger). Fine-tuning at test time has its own [finetune] step.
+    "inner_step": "mean",
     "meta_lr": 1e-3,  # beta (Adam)
     "batched": False,  # vmap over the meta-batch; no faster on CPU (ENGINE_NOTES.md)
     # The folded first-layer engine (fewshotgait.fused): same meta-gradient, several times
@@ -65,8 +69,10 @@ def population_stats(params, buffers, data: WindowedData, tasks: list[Task], cou
     return {**buffers, "bn_mean": mean, "bn_var": var}
 
 
-def supervised_pretrain(ctx: PretrainContext, weights: LossWeights = LossWeights()) -> Pretrained:
-    """Adam on all training windows (batch 200) until the validation loss plateaus."""
+def supervised_pretrain(ctx: PretrainContext, weights: LossWeights | None = None) -> Pretrained:
+    """Adam on all training windows (batch 200) until the validation loss plateaus; the loss weights are
+    the suite's (ctx.weights) unless given."""
+    weights = ctx.weights if weights is None else weights
     s, data, rng = ctx.settings, ctx.data, ctx.rng()
     train_ends, val_ends = [], []
     for task in ctx.tasks:
@@ -112,10 +118,15 @@ def supervised_pretrain(ctx: PretrainContext, weights: LossWeights = LossWeights
                                       "best_validation_loss": best_loss})
 
 
-def meta_pretrain(ctx: PretrainContext, first_order: bool, weights: LossWeights = LossWeights()) -> Pretrained:
-    """MAML (or first-order MAML) meta-training: every meta-epoch visits every training task once."""
+def meta_pretrain(ctx: PretrainContext, first_order: bool, weights: LossWeights | None = None) -> Pretrained:
+    """MAML (or first-order MAML) meta-training: every meta-epoch visits every training task once.
+
+    The inner step is alpha times the gradient of the mean support loss, or of the summed loss
+    (settings inner_step = "sum": n_support times the mean, so alpha * n_support on the mean)."""
+    weights = ctx.weights if weights is None else weights
     s, data, rng = ctx.settings, ctx.data, ctx.rng()
-    cfg = engine.MetaConfig(inner_lr=s["inner_lr"], inner_steps=s["inner_steps"], first_order=first_order,
+    inner_lr = s["inner_lr"] * (s["n_support"] if s.get("inner_step", "mean") == "sum" else 1)
+    cfg = engine.MetaConfig(inner_lr=inner_lr, inner_steps=s["inner_steps"], first_order=first_order,
                             batched=s["batched"], fused=s.get("fused", False) and not s["batched"])
     learner = engine.MetaLearner(model.init_params(ctx.model, ctx.generator()), ctx.buffers, cfg,
                                  meta_lr=s["meta_lr"], weights=weights)
@@ -152,45 +163,82 @@ def random_init(ctx: PretrainContext) -> Pretrained:
     return Pretrained(model.init_params(ctx.model, ctx.generator()), dict(ctx.buffers), {})
 
 
-def finetune(pretrained: Pretrained, calibration: Calibration, steps: int, lr: float, *,
-             bn: str = "running", trainable: Collection[str] | None = None,
-             weights: LossWeights = LossWeights()) -> list[Predictor]:
-    """Full-batch SGD on the calibration set; a Predictor after each of 0..steps steps.
+def _protocol(finetuning: FineTuning | None, bn: str | None, weights: LossWeights | None) -> FineTuning:
+    """The FineTuning to use; `bn=` and `weights=` (the keywords of plugins written before FineTuning)
+    override its fields."""
+    finetuning = FineTuning() if finetuning is None else finetuning
+    changes = {}
+    if bn is not None:
+        changes["bn_stats"] = bn
+    if weights is not None:
+        changes["weights"] = weights
+    return dataclasses.replace(finetuning, **changes) if changes else finetuning
 
-    bn="running": BatchNorm uses the pre-training statistics throughout (fine-tuning and
-    deployment). bn="calibration": it uses the calibration set's statistics, recomputed for the
-    parameters of each step (fine-tuning on the full calibration batch is exactly that, and the
-    predictor keeps them fixed): what a MAML inner step and a from-scratch model see. Never the
-    evaluation windows' own statistics.
+
+def finetune(pretrained: Pretrained, calibration: Calibration, steps: int, lr: float,
+             finetuning: FineTuning | None = None, *, bn: str | None = None,
+             trainable: Collection[str] | None = None, weights: LossWeights | None = None) -> list[Predictor]:
+    """SGD on the calibration set as `finetuning` says (method.FineTuning: the step definition, the
+    BatchNorm statistics, the loss weights); a Predictor after each of 0..steps steps.
+
+    BatchNorm "running": the pre-training statistics throughout (fine-tuning and deployment).
+    "calibration": the calibration set's statistics, recomputed for the parameters of each update
+    (and differentiated through, as a full-batch train-mode BatchNorm is); the predictor keeps the
+    final ones fixed: what a MAML inner step and a from-scratch model see. Never the evaluation
+    windows' own statistics.
     """
-    return finetune_many(pretrained, [calibration], steps, lr, bn=bn, trainable=trainable, weights=weights)[0]
+    return finetune_many(pretrained, [calibration], steps, lr, finetuning, bn=bn, trainable=trainable,
+                         weights=weights)[0]
 
 
-def finetune_many(pretrained: Pretrained, calibrations: list[Calibration], steps: int, lr: float, *,
-                  bn: str = "running", trainable: Collection[str] | None = None,
-                  weights: LossWeights = LossWeights()) -> list[list[Predictor]]:
+def finetune_many(pretrained: Pretrained, calibrations: list[Calibration], steps: int, lr: float,
+                  finetuning: FineTuning | None = None, *, bn: str | None = None,
+                  trainable: Collection[str] | None = None,
+                  weights: LossWeights | None = None) -> list[list[Predictor]]:
     """`finetune` of every calibration set, all sets at once (fewshotgait.fused, sets of different
-    sizes padded and weighted); the same Predictors as one `finetune` each, to float precision."""
-    if bn not in ("running", "calibration"):
-        raise ValueError(f"bn must be 'running' or 'calibration', got {bn!r}")
+    sizes padded and weighted); the same Predictors as one `finetune_reference` each, to float precision."""
+    ft = _protocol(finetuning, bn, weights)
     if not calibrations:
         return []
     if fused.supports(pretrained.params):
         runs = fused.finetune_many(pretrained.params, pretrained.buffers, [c.x for c in calibrations],
-                                   [c.y for c in calibrations], lr, steps, bn=bn, trainable=trainable, weights=weights)
+                                   [c.y for c in calibrations], lr, steps, bn=ft.bn_stats, trainable=trainable,
+                                   weights=ft.weights, step=ft.step,
+                                   batches=minibatch_plan(calibrations, steps, ft) if ft.step == "minibatch" else None)
         return [[Predictor(p, pretrained.buffers, stats) for p, stats in run] for run in runs]
-    return [finetune_reference(pretrained, c, steps, lr, bn=bn, trainable=trainable, weights=weights)
-            for c in calibrations]
+    return [finetune_reference(pretrained, c, steps, lr, ft, trainable=trainable, batches=batches)
+            for c, batches in zip(calibrations, minibatch_plan(calibrations, steps, ft) if ft.step == "minibatch"
+                                  else [None] * len(calibrations))]
 
 
-def finetune_reference(pretrained: Pretrained, calibration: Calibration, steps: int, lr: float, *,
-                       bn: str = "running", trainable: Collection[str] | None = None,
-                       weights: LossWeights = LossWeights()) -> list[Predictor]:
+def minibatch_plan(calibrations: list[Calibration], steps: int, ft: FineTuning) -> list[list[list[np.ndarray]]]:
+    """For each set, for each of `steps` epochs, the index arrays of its mini-batches (seeded by ft.seed
+    and the set's position, so a set's batches do not depend on the other sets)."""
+    plans = []
+    for index, c in enumerate(calibrations):
+        rng = np.random.default_rng([ft.seed, index])
+        n = len(c.x)
+        epochs = []
+        for _ in range(steps):
+            order = rng.permutation(n)
+            epochs.append([order[i:i + ft.batch_size] for i in range(0, n, ft.batch_size)])
+        plans.append(epochs)
+    return plans
+
+
+def finetune_reference(pretrained: Pretrained, calibration: Calibration, steps: int, lr: float,
+                       finetuning: FineTuning | None = None, *, bn: str | None = None,
+                       trainable: Collection[str] | None = None, weights: LossWeights | None = None,
+                       batches: list[list[np.ndarray]] | None = None) -> list[Predictor]:
     """`finetune` through plain autograd on model.loss, one calibration set (the reference)."""
+    ft = _protocol(finetuning, bn, weights)
+    if ft.step == "minibatch" and batches is None:
+        batches = minibatch_plan([calibration], steps, ft)[0]
     trajectory = engine.finetune_trajectory(
-        pretrained.params, pretrained.buffers, calibration.x, calibration.y, lr, steps, weights=weights,
-        bn_stats="running" if bn == "running" else "batch", trainable=trainable)
-    if bn == "running":
+        pretrained.params, pretrained.buffers, calibration.x, calibration.y, lr, steps, weights=ft.weights,
+        bn_stats="running" if ft.bn_stats == "running" else "batch", trainable=trainable, step=ft.step,
+        batches=batches)
+    if ft.bn_stats == "running":
         return [Predictor(p, pretrained.buffers, "running") for p in trajectory]
     return [Predictor(p, pretrained.buffers, model.bn_batch_stats(p, pretrained.buffers, calibration.x))
             for p in trajectory]

@@ -49,7 +49,7 @@ from pathlib import Path
 import numpy as np
 
 from .atomic import atomic_write_text
-from .config import for_hashing, parse_assignment
+from .config import for_hashing, lr_of, lr_origin, parse_assignment
 from .errors import ConfigError, FewShotGaitError
 from .harness import Harness, derive_seed
 from .metrics import METRICS
@@ -527,12 +527,16 @@ def resolve_lrs(config: dict, registry: dict, fingerprint: str, pinned: Collecti
         entry = registry[name]
         if entry.method is None or not entry.method.fine_tunes:
             continue
-        value = float(config[name]["lr"])
+        value = lr_of(config, name, entry.method)
         if name in pinned:
             block[name] = {"value": value, "source": "set", "file": None}
             continue
-        item = {"value": value, "source": "default" if value == float(entry.method.default_lr) else "suite",
-                "file": None}
+        follows = lr_origin(config, name, entry.method)
+        if follows:  # unset: it is the inner step size (MAML), itself from the defaults or the suite
+            item = {"value": value, "source": f"follows {follows}", "file": None}
+        else:
+            item = {"value": value, "source": "default" if value == float(entry.method.default_lr) else "suite",
+                    "file": None}
         if config["tune"]["use_tuned"]:
             path = tuned_path(directory, suite, name)
             document = read_tuned(path)

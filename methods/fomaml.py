@@ -7,7 +7,6 @@ from .maml import MAML
 class FOMAML(MAML):
     name = "fomaml"
     description = "First-order MAML (no second derivatives), then SGD fine-tuning"
-    default_lr = 3e-4
     pretraining = "fomaml"
     settings_section = "fomaml"
     settings_defaults = MAML_DEFAULTS

@@ -1,23 +1,24 @@
 """MAML (the paper's method): second-order meta-training, then SGD on the calibration set."""
 from fewshotgait.method import Method
-from fewshotgait.training import MAML_DEFAULTS, finetune, finetune_many, meta_pretrain
+from fewshotgait.training import MAML_DEFAULTS, finetune_many, meta_pretrain
 
 
 class MAML(Method):
     name = "maml"
     description = "Model-agnostic meta-learning (second order), then SGD fine-tuning"
-    default_lr = 3e-4  # the paper's tuned value
+    # Fine-tuning at the inner step size alpha it was meta-trained for (maml.inner_lr), unless maml.lr is
+    # set or tuned; the paper's reported 3e-4 is `--set maml.lr=3e-4`.
+    default_lr = MAML_DEFAULTS["inner_lr"]
+    lr_follows = "inner_lr"
     pretraining = "maml"
     settings_section = "maml"
     settings_defaults = MAML_DEFAULTS
+    # The calibration set's BatchNorm statistics: what the inner step saw in meta-training.
+    default_bn_stats = "calibration"
     first_order = False
 
     def pretrain(self, context):
         return meta_pretrain(context, first_order=self.first_order)
 
-    def adapt(self, pretrained, calibration, steps, lr, seed):
-        # BatchNorm uses the calibration set's statistics, as the inner step did in meta-training.
-        return finetune(pretrained, calibration, steps, lr, bn="calibration")
-
-    def adapt_many(self, pretrained, calibrations, steps, lr, seed):
-        return finetune_many(pretrained, calibrations, steps, lr, bn="calibration")  # all sets at once
+    def adapt_many(self, pretrained, calibrations, steps, lr, seed, finetuning):
+        return finetune_many(pretrained, calibrations, steps, lr, finetuning)  # all sets at once

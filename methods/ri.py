@@ -1,6 +1,6 @@
 """RI: no pre-training; the calibration set is all the model ever sees."""
 from fewshotgait.method import Method
-from fewshotgait.training import finetune, finetune_many, random_init
+from fewshotgait.training import finetune_many, random_init
 
 
 class RandomInit(Method):
@@ -10,13 +10,11 @@ class RandomInit(Method):
     pretraining = "ri"
     settings_section = "ri"
     settings_defaults = {}
+    # No pre-training statistics exist: BatchNorm uses the calibration set's.
+    default_bn_stats = "calibration"
 
     def pretrain(self, context):
         return random_init(context)
 
-    def adapt(self, pretrained, calibration, steps, lr, seed):
-        # No pre-training statistics exist: BatchNorm uses the calibration set's.
-        return finetune(pretrained, calibration, steps, lr, bn="calibration")
-
-    def adapt_many(self, pretrained, calibrations, steps, lr, seed):
-        return finetune_many(pretrained, calibrations, steps, lr, bn="calibration")  # all sets at once
+    def adapt_many(self, pretrained, calibrations, steps, lr, seed, finetuning):
+        return finetune_many(pretrained, calibrations, steps, lr, finetuning)  # all sets at once

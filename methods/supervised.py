@@ -1,7 +1,7 @@
 """DE, TL and SFT: one supervised pre-trained model (shared), three ways to adapt it."""
 from fewshotgait.method import Method
 from fewshotgait.model import FEATURE_EXTRACTOR_FROZEN
-from fewshotgait.training import SUPERVISED_DEFAULTS, finetune, finetune_many, supervised_pretrain
+from fewshotgait.training import SUPERVISED_DEFAULTS, finetune_many, supervised_pretrain
 
 
 class Supervised(Method):
@@ -10,6 +10,8 @@ class Supervised(Method):
     pretraining = "supervised"
     settings_section = "supervised"
     settings_defaults = SUPERVISED_DEFAULTS
+    # The training population's BatchNorm statistics: they exist before the new subject is seen.
+    default_bn_stats = "running"
 
     def pretrain(self, context):
         return supervised_pretrain(context)
@@ -20,12 +22,12 @@ class DirectEvaluation(Supervised):
     description = "Direct evaluation of the supervised model (no fine-tuning)"
     default_lr = None  # never fine-tunes
 
-    def adapt(self, pretrained, calibration, steps, lr, seed):
-        return finetune(pretrained, calibration, 0, 0.0) * (steps + 1)
-
-    def adapt_many(self, pretrained, calibrations, steps, lr, seed):
-        only = finetune(pretrained, calibrations[0], 0, 0.0)[0] if calibrations else None
-        return [[only] * (steps + 1) for _ in calibrations]  # the same model for every set
+    def adapt_many(self, pretrained, calibrations, steps, lr, seed, finetuning):
+        if finetuning.bn_stats == "running":  # one model for every set
+            only = finetune_many(pretrained, calibrations[:1], 0, 0.0, finetuning)[0][0] if calibrations else None
+            return [[only] * (steps + 1) for _ in calibrations]
+        # de.bn_stats = "calibration": the parameters stay, the statistics are each set's own.
+        return [run * (steps + 1) for run in finetune_many(pretrained, calibrations, 0, 0.0, finetuning)]
 
 
 class TransferLearning(Supervised):
@@ -33,12 +35,9 @@ class TransferLearning(Supervised):
     description = "Supervised model fine-tuned with the convolution and BatchNorm frozen"
     default_lr = 8e-4
 
-    def adapt(self, pretrained, calibration, steps, lr, seed):
-        return self.adapt_many(pretrained, [calibration], steps, lr, seed)[0]
-
-    def adapt_many(self, pretrained, calibrations, steps, lr, seed):
+    def adapt_many(self, pretrained, calibrations, steps, lr, seed, finetuning):
         trainable = [k for k in pretrained.params if k not in FEATURE_EXTRACTOR_FROZEN]
-        return finetune_many(pretrained, calibrations, steps, lr, bn="running", trainable=trainable)
+        return finetune_many(pretrained, calibrations, steps, lr, finetuning, trainable=trainable)
 
 
 class StandardFineTuning(Supervised):
@@ -46,8 +45,5 @@ class StandardFineTuning(Supervised):
     description = "Supervised model fine-tuned on all layers"
     default_lr = 1e-6
 
-    def adapt(self, pretrained, calibration, steps, lr, seed):
-        return finetune(pretrained, calibration, steps, lr, bn="running")
-
-    def adapt_many(self, pretrained, calibrations, steps, lr, seed):
-        return finetune_many(pretrained, calibrations, steps, lr, bn="running")  # all sets at once
+    def adapt_many(self, pretrained, calibrations, steps, lr, seed, finetuning):
+        return finetune_many(pretrained, calibrations, steps, lr, finetuning)  # all sets at once
