@@ -12,7 +12,7 @@ import os
 from collections.abc import Collection, Iterable
 from pathlib import Path
 
-from .config import parse_assignment
+from .config import lr_of, lr_origin, parse_assignment
 from .errors import FewShotGaitError
 
 TUNED_ENV = "FEWSHOTGAIT_TUNED_DIR"
@@ -70,12 +70,16 @@ def resolve_lrs(config: dict, registry: dict, fingerprint: str, pinned: Collecti
         entry = registry[name]
         if entry.method is None or not entry.method.fine_tunes:
             continue
-        value = float(config[name]["lr"])
+        value = lr_of(config, name, entry.method)
         if name in pinned:
             block[name] = {"value": value, "source": "set", "file": None}
             continue
-        item = {"value": value, "source": "default" if value == float(entry.method.default_lr) else "suite",
-                "file": None}
+        follows = lr_origin(config, name, entry.method)
+        if follows:  # unset: it is the inner step size (MAML), itself from the defaults or the suite
+            item = {"value": value, "source": f"follows {follows}", "file": None}
+        else:
+            item = {"value": value, "source": "default" if value == float(entry.method.default_lr) else "suite",
+                    "file": None}
         if config["tune"]["use_tuned"]:
             path = tuned_path(directory, suite, name)
             document = read_tuned(path)
