@@ -7,7 +7,7 @@ mode(h) -> 5 logits; phase(h ++ softmax(mode)) -> 4 logits; incline(h ++ softmax
 Why functional: MAML needs the loss at adapted parameters theta' = theta - a*grad, second-order
 gradients through that step, and torch.func.vmap over tasks.  A dict of tensors in, outputs out,
 no module state, serves all three.  BatchNorm is written from basic tensor ops because
-torch.nn's batch_norm gives a slightly wrong second-order gradient under vmap (ENGINE_NOTES.md).
+torch.nn's batch_norm gives a slightly wrong second-order gradient under vmap (docs/ENGINE_NOTES.md).
 
 Parameter names follow what an nn.Module with the same layers would use ("mode.0.weight" is the
 first Linear of an nn.Sequential(Linear, ReLU, Linear)), so a state_dict maps one to one.

@@ -46,7 +46,7 @@ MAML_DEFAULTS = {
     # loss, n_support times larger). Fine-tuning at test time has its own [finetune] step.
     "inner_step": "mean",
     "meta_lr": 1e-3,  # beta (Adam)
-    "batched": False,  # vmap over the meta-batch; no faster on CPU (ENGINE_NOTES.md)
+    "batched": False,  # vmap over the meta-batch; no faster on CPU (docs/ENGINE_NOTES.md)
     # The folded first-layer engine (fewshotgait.fused): same meta-gradient, several times
     # faster; false runs the per-task autograd loop (or vmap with batched = true).
     "fused": True,

@@ -1,6 +1,6 @@
 """Learning-rate selection by Bayesian optimisation (`fewshotgait tune-lr`).
 
-The procedure (PROTOCOL.md: learning rates are tuned on validation subjects taken from the training
+The procedure (docs/PROTOCOL.md: learning rates are tuned on validation subjects taken from the training
 subjects of the fold, never on the held-out subject):
 
 - Search space: x = log10(lr) over the method's declared `tunable` range (default 1e-7 .. 1e-1).

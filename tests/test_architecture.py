@@ -7,6 +7,7 @@ function is an edge too, because calling that function needs the module it names
 from __future__ import annotations
 
 import ast
+import re
 import hashlib
 from pathlib import Path
 
@@ -141,3 +142,65 @@ def test_no_function_is_defined_twice():
     assert not twice_in_a_module, twice_in_a_module
     same_body = [names for names in by_body.values() if len(names) > 1]
     assert not same_body, f"the same function body under several names: {same_body}"
+
+
+# ------------------------------------------------------------------ what the docs point to
+REPO = ROOT.parent
+TOP = ("docs", "fewshotgait", "methods", "suites", "tests", "examples", ".ci")
+# A path that starts at one of the repository's top folders, in a README, a doc or the code.
+REPO_PATH = re.compile(r"(?<![\w/.-])((?:%s)/[\w./*-]*[\w*])" % "|".join(re.escape(t) for t in TOP))
+MD_NAME = re.compile(r"(?<![\w/.-])([\w-]+\.md)\b")  # a bare document name: PROTOCOL.md
+MD_LINK = re.compile(r"\]\(([^)#\s]+)(?:#[^)]*)?\)")  # [text](target) in markdown
+SHARED = re.compile(r"(?:\.\./)?\bshared/")
+
+
+def cited_files() -> list[Path]:
+    return [REPO / "README.md", *sorted((REPO / "docs").glob("*.md")), *sorted(ROOT.rglob("*.py"))]
+
+
+def pointers(path: Path) -> list[tuple[str, Path]]:
+    """(as written, the file it names) for every repository path that `path` points to."""
+    text = path.read_text(encoding="utf-8")
+    found = []
+    for match in REPO_PATH.finditer(text):
+        found.append((match.group(1), REPO / match.group(1).rstrip(".")))
+    if path.suffix == ".md":
+        for match in MD_LINK.finditer(text):
+            target = match.group(1)
+            if not re.match(r"[a-z]+:", target):
+                found.append((target, path.parent / target))
+    for match in MD_NAME.finditer(text):
+        name = match.group(1)
+        if not any(written.endswith(name) for written, _ in found):
+            found.append((name, next((d / name for d in (path.parent, REPO, REPO / "docs") if (d / name).exists()),
+                                     REPO / name)))
+    return found
+
+
+def exists(target: Path) -> bool:
+    if any(c in str(target) for c in "*?["):
+        return bool(list(REPO.glob(str(target.relative_to(REPO)))))
+    return target.exists()
+
+
+def test_every_file_the_readme_the_docs_and_the_code_point_to_exists():
+    missing = [f"{path.relative_to(REPO)}: {written}" for path in cited_files()
+               for written, target in pointers(path) if not exists(target)]
+    assert not missing, missing
+
+
+def test_the_checker_sees_pointers_of_every_kind(tmp_path):
+    doc = REPO / "docs" / "PROTOCOL.md"
+    written = [w for w, _ in pointers(doc)]
+    assert "ENGINE_NOTES.md" in written and "SIMULATOR.md" in written  # markdown links
+    readme = [w for w, _ in pointers(REPO / "README.md")]
+    assert "fewshotgait/records.py" in readme and "docs/img/quick_s2.png" in readme
+    fake = tmp_path / "x.md"
+    fake.write_text("see `docs/NOWHERE.md`, [a](gone.png) and MISSING.md\n")
+    assert [exists(t) for _, t in pointers(fake)] == [False, False, False]
+
+
+def test_nothing_cites_the_shared_folder_users_do_not_have():
+    cites = [f"{path.relative_to(REPO)}:{number}" for path in cited_files()
+             for number, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1) if SHARED.search(line)]
+    assert not cites, cites
