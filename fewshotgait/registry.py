@@ -29,10 +29,6 @@ class MethodEntry:
     error: str | None = None
 
     @property
-    def builtin(self) -> bool:
-        return self.package == BUILTIN_DISTRIBUTION
-
-    @property
     def description(self) -> str:
         return self.method.description if self.method is not None else ""
 

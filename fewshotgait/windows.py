@@ -131,8 +131,3 @@ def calibration_split(task: Task, window: int, calibration_frames: int, first_la
         raise DataError(f"trial {task.subject}/{task.trial}: {len(evaluation)} evaluation windows left after"
                         f" {calibration_frames} calibration frames")
     return calibration, evaluation
-
-
-def calibration_offsets(task: Task, window: int, calibration_frames: int) -> tuple[int, int]:
-    """The range [lo, hi] of valid first calibration labels in a trial."""
-    return task.start + window - 1, task.stop - calibration_frames
