@@ -13,7 +13,7 @@ from collections.abc import Collection, Iterable
 from pathlib import Path
 
 from .config import lr_of, lr_origin, parse_assignment
-from .errors import FewShotGaitError
+from .errors import FewShotGaitError, describe
 
 TUNED_ENV = "FEWSHOTGAIT_TUNED_DIR"
 DEFAULT_TUNED_DIR = Path("results") / "tuned"
@@ -47,7 +47,7 @@ def read_tuned(path: Path) -> dict | None:
         float(document["lr"])
         return document
     except (json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
-        raise FewShotGaitError(f"{path}: not a tuned-lr file ({type(exc).__name__}: {exc}); delete it or re-run"
+        raise FewShotGaitError(f"{path}: not a tuned-lr file ({describe(exc)}); delete it or re-run"
                                " tune-lr") from None
 
 
