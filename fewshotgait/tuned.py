@@ -14,9 +14,10 @@ from pathlib import Path
 
 from .config import lr_of, lr_origin, parse_assignment
 from .errors import FewShotGaitError, describe
+from .results import RESULTS_DIR
 
 TUNED_ENV = "FEWSHOTGAIT_TUNED_DIR"
-DEFAULT_TUNED_DIR = Path("results") / "tuned"
+DEFAULT_TUNED_DIR = RESULTS_DIR / "tuned"
 
 
 def tuned_dir(explicit: str | os.PathLike | None = None) -> Path:
