@@ -78,6 +78,10 @@ def core_defaults() -> dict:
             "validation_subjects": 1,  # inner validation subjects per outer fold
             "repeats": 1,  # calibration draws per validation subject and probe
             "use_tuned": True,  # `run` uses a matching registered tuned lr (results/tuned/)
+            # What tune-lr searches: "lr" (the fine-tuning lr) or "inner_lr" (MAML/FOMAML's alpha,
+            # meta-training at every probe; the fine-tuning lr follows it unless <method>.lr is set).
+            "parameter": "lr",
+            "meta_epochs": 0,  # > 0: meta-epochs inside tuning for parameter = "inner_lr" (cheaper probes)
         },
     }
 
@@ -282,6 +286,10 @@ def validate(config: dict, registry: dict) -> None:
                      ("repeats", 1)):
         if tune[key] < low:
             raise ConfigError(f"tune.{key}: must be at least {low}, got {tune[key]}")
+    if tune["parameter"] not in ("lr", "inner_lr"):
+        raise ConfigError(f"tune.parameter: expected 'lr' or 'inner_lr', got {tune['parameter']!r}")
+    if tune["meta_epochs"] < 0:
+        raise ConfigError(f"tune.meta_epochs: must be >= 0, got {tune['meta_epochs']}")
     for key in ("xi", "incline_weight"):
         if not tune[key] >= 0:
             raise ConfigError(f"tune.{key}: must be >= 0, got {tune[key]}")

@@ -37,6 +37,7 @@ subjects of the fold, never on the held-out subject):
 """
 from __future__ import annotations
 
+import contextlib
 import copy
 import json
 import math
@@ -243,18 +244,56 @@ def point_values(record: dict) -> dict:
 
 
 def score(harness: Harness, method, name: str, folds: list[InnerFold], lr: float) -> tuple[float, dict]:
-    """The objective of one lr: adapt and score on every inner fold's validation subject."""
+    """The objective of one value: adapt and score on every inner fold's validation subject.
+
+    tune.parameter = "lr": `lr` is the fine-tuning lr. "inner_lr" (MAML, FOMAML): `lr` is alpha, the
+    method is meta-trained at it on each inner fold (tune.meta_epochs, if > 0, replaces the suite's
+    meta-epochs inside tuning), and it fine-tunes at alpha unless `<name>.lr` is set. A validation
+    subject's metrics are aggregated as report.aggregate says (pooled by default)."""
+    tune = harness.config["tune"]
     per_fold = []
-    for item in folds:
-        pretrained = harness.pretrained(method, item.fold)
-        records = [r for repeat in range(harness.config["tune"]["repeats"])
-                   for r in harness.evaluate_cell(method, name, pretrained, item.fold, repeat, lr=lr)]
-        values = [point_values(r) for r in records]
-        metrics = {m: float(np.mean([v[m] for v in values])) for m in METRICS}
-        per_fold.append({"outer": item.outer, "validation": item.fold.held_out, "points": len(records),
-                         "diverged": sum(r.get("status", "ok") != "ok" for r in records), **metrics})
+    with tuned_setting(harness, method, tune, lr):
+        for item in folds:
+            pretrained = harness.pretrained(method, item.fold)
+            records = [r for repeat in range(tune["repeats"])
+                       for r in harness.evaluate_cell(method, name, pretrained, item.fold, repeat,
+                                                      lr=lr if tune["parameter"] == "lr" else None)]
+            metrics = fold_metrics(records, harness.config["report"]["aggregate"])
+            per_fold.append({"outer": item.outer, "validation": item.fold.held_out, "points": len(records),
+                             "diverged": sum(r.get("status", "ok") != "ok" for r in records), **metrics})
     metrics = {m: float(np.mean([f[m] for f in per_fold])) for m in METRICS}
-    return objective_value(metrics, harness.config["tune"]["incline_weight"]), {"metrics": metrics, "folds": per_fold}
+    return objective_value(metrics, tune["incline_weight"]), {"metrics": metrics, "folds": per_fold}
+
+
+def fold_metrics(records: list[dict], how: str) -> dict:
+    """One validation subject's metrics over its records (a diverged point counts as accuracy 0 and RMSE
+    90, with the mean window count of the others)."""
+    from .tables import aggregate
+
+    counts = [r["metrics"]["n"] for r in records if r.get("metrics")]
+    fill = float(np.mean(counts)) if counts else 1.0
+    filled = [{"metrics": {**point_values(r), "n": (r.get("metrics") or {}).get("n", fill)}} for r in records]
+    return {m: aggregate(filled, m, how) for m in METRICS}
+
+
+@contextlib.contextmanager
+def tuned_setting(harness: Harness, method, tune: dict, value: float):
+    """For tune.parameter = "inner_lr": the harness's config holds the probe's alpha (and the tuning
+    meta-epochs) while the probe runs; pre-training artifacts are keyed by them, so each probe
+    meta-trains once per inner fold and a resumed tuning reuses it."""
+    if tune["parameter"] == "lr":
+        yield
+        return
+    section = harness.config[method.settings_section]
+    saved = dict(section)
+    section[tune["parameter"]] = float(value)
+    if tune["meta_epochs"] > 0 and "meta_epochs" in section:
+        section["meta_epochs"] = tune["meta_epochs"]
+    try:
+        yield
+    finally:
+        section.clear()
+        section.update(saved)
 
 
 # ----------------------------------------------------------------------------------- the command
@@ -281,6 +320,13 @@ def methods_to_tune(config: dict, registry: dict, method: str) -> list[str]:
             raise ConfigError(f"no method of run.methods ({', '.join(config['run']['methods'])}) fine-tunes;"
                               " nothing to tune")
         return names
+    if config["tune"]["parameter"] == "inner_lr":
+        for name in ([n for n in config["run"]["methods"]] if method == "all" else [method]):
+            entry = registry.get(name)
+            if entry is not None and entry.method is not None and \
+                    "inner_lr" not in config.get(entry.method.settings_section, {}) and method != "all":
+                raise ConfigError(f"tune.parameter = 'inner_lr': method {name!r} has no inner_lr to tune"
+                                  " (only MAML-style methods do)")
     if not get_method(method, registry).fine_tunes:
         tunable = ", ".join(n for n, e in registry.items() if e.method is not None and e.method.fine_tunes)
         raise ConfigError(f"method {method!r} does not fine-tune, so it has no learning rate to tune"
@@ -415,6 +461,8 @@ def tune_method(harness: Harness, registry: dict, name: str, folds: list[InnerFo
         "suite": harness.config["suite"]["name"], "method": name, "method_package": entry.package,
         "method_version": entry.version, "data": {"name": harness.dataset.name, "fingerprint": harness.fingerprint},
         "lr": best.lr, "log10_lr": best.log10_lr, "objective": best.objective, "metrics": finite(best.metrics),
+        # What "lr" is: the fine-tuning lr, or (MAML) the inner step size alpha that `run` meta-trains at.
+        "parameter": settings["parameter"],
         "default_lr": float(method.default_lr), "objective_definition": result.objective,
         "search": {"range": list(method.tunable), "budget": budget, "initial_points": settings["initial_points"],
                    "acquisition": ACQUISITION, "xi": settings["xi"], "seed": seed},
@@ -542,7 +590,14 @@ def resolve_lrs(config: dict, registry: dict, fingerprint: str, pinned: Collecti
             document = read_tuned(path)
             if document is not None:
                 why = mismatch(document, suite, name, entry.version, fingerprint)
-                if why is None:
+                if why is None and document.get("parameter", "lr") == "inner_lr":
+                    # A tuned alpha: meta-training uses it, and the fine-tuning lr follows it when unset.
+                    config[entry.method.settings_section]["inner_lr"] = float(document["lr"])
+                    item = {"value": lr_of(config, name, entry.method), "source": "tuned", "file": str(path),
+                            "objective": document.get("objective"),
+                            "tuned": f"{entry.method.settings_section}.inner_lr={float(document['lr']):.3g}"}
+                    used.append(f"{name} inner_lr={document['lr']:.3g}")
+                elif why is None:
                     config[name]["lr"] = float(document["lr"])
                     item = {"value": float(document["lr"]), "source": "tuned", "file": str(path),
                             "objective": document.get("objective")}

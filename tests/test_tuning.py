@@ -239,3 +239,29 @@ def test_run_uses_a_matching_tuned_lr_and_set_overrides_it(tmp_path, cli, record
     result, manifest, lrs = ran("c")
     assert manifest["lr"]["tl"]["source"] == "default" and lrs == {8e-4}
     assert "ignoring" in result.stderr and "tuned for data 0000000000000000" in result.stderr
+
+
+def test_tune_lr_can_tune_maml_alpha_and_run_meta_trains_at_it(tmp_path, cli, recordings):
+    tuned = tmp_path / "tuned"
+    result = cli("tune-lr", "--method", "maml", "--suite", TINY, "--data", recordings, "--budget", 2,
+                 "--set", "tune.outer_folds=1", "--set", "tune.parameter='inner_lr'", "--set", "tune.meta_epochs=1",
+                 "--out", tmp_path / "tune", "--tuned-dir", tuned)
+    assert result.exit_code == 0, result.stderr
+    document = json.loads((tuned / "tiny-maml.json").read_text())
+    assert document["parameter"] == "inner_lr"
+    probes = probe_log(tmp_path / "tune" / "probes-maml.jsonl")
+    # Every probe meta-trained its own model on the inner fold: one artifact per probed alpha.
+    assert len(list((tmp_path / "tune" / "artifacts").glob("maml-*.pt"))) == len(probes) == 2
+    run = cli("run", "--suite", TINY, "--data", recordings, "--set", "run.methods=['maml']", "--set",
+              "run.folds=['S02']", "--set", "run.repeats=1", "--set", "maml.meta_epochs=1", "--tuned-dir", tuned,
+              "--out", tmp_path / "run")
+    assert run.exit_code == 0, run.stderr
+    manifest = json.loads((tmp_path / "run" / "manifest.json").read_text())
+    assert manifest["config"]["maml"]["inner_lr"] == document["lr"]  # meta-trained at the tuned alpha
+    records = [json.loads(line) for line in (tmp_path / "run" / "records.jsonl").read_text().splitlines()]
+    assert {r["lr"] for r in records} == {document["lr"]}  # and fine-tuned at it
+    assert manifest["lr"]["maml"]["source"] == "tuned"
+    # A method without an inner step cannot tune one.
+    refused = cli("tune-lr", "--method", "tl", "--suite", TINY, "--data", recordings, "--set",
+                  "tune.parameter='inner_lr'", "--out", tmp_path / "t2", "--tuned-dir", tuned)
+    assert refused.exit_code == 2 and "no inner_lr" in refused.stderr
