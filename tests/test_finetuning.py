@@ -170,3 +170,15 @@ def test_bad_protocol_values_are_refused():
                          ("maml.lr=-1", "maml.lr")]:
         with pytest.raises(ConfigError, match=message):
             resolve({}, [bad], registry)
+
+
+def test_loss_weights_reach_meta_training(tmp_path):
+    from fewshotgait.results import RunFolder
+
+    def meta_trained(name, *extra):
+        run_tiny(tmp_path, "run.methods=['maml']", "maml.meta_epochs=2", "grid.steps=[0]", *extra, name=name)
+        (path,) = (tmp_path / name / "artifacts").glob("maml-*.pt")
+        return RunFolder(tmp_path / name).load_artifact(path.stem).params
+
+    default, weighted = meta_trained("w0"), meta_trained("w1", "loss.incline=0.7", "loss.gait=0.2", "loss.mode=0.1")
+    assert not torch.allclose(default["conv.weight"], weighted["conv.weight"])

@@ -1,6 +1,6 @@
 """A complete fewshotgait method plugin: fine-tune only the three heads of the supervised model."""
 from fewshotgait.method import Method
-from fewshotgait.training import SUPERVISED_DEFAULTS, finetune, supervised_pretrain
+from fewshotgait.training import SUPERVISED_DEFAULTS, finetune_many, supervised_pretrain
 
 HEADS = ("mode.", "phase.", "incline.")
 
@@ -13,10 +13,12 @@ class HeadsOnly(Method):
     pretraining = "supervised"  # the same key and settings as DE/TL/SFT: their model is reused
     settings_section = "supervised"
     settings_defaults = SUPERVISED_DEFAULTS
+    default_bn_stats = "running"  # heads.bn_stats in a suite switches it
 
     def pretrain(self, context):
-        return supervised_pretrain(context)
+        return supervised_pretrain(context)  # with the suite's [loss] weights (context.weights)
 
-    def adapt(self, pretrained, calibration, steps, lr, seed):
+    def adapt_many(self, pretrained, calibrations, steps, lr, seed, finetuning):
+        # `finetuning` carries the suite's step definition, BatchNorm statistics and loss weights.
         heads = [name for name in pretrained.params if name.startswith(HEADS)]
-        return finetune(pretrained, calibration, steps, lr, bn="running", trainable=heads)
+        return finetune_many(pretrained, calibrations, steps, lr, finetuning, trainable=heads)
