@@ -86,7 +86,14 @@ def resolve_lrs(config: dict, registry: dict, fingerprint: str, pinned: Collecti
             document = read_tuned(path)
             if document is not None:
                 why = mismatch(document, suite, name, entry.version, fingerprint)
-                if why is None:
+                if why is None and document.get("parameter", "lr") == "inner_lr":
+                    # A tuned alpha: meta-training uses it, and the fine-tuning lr follows it when unset.
+                    config[entry.method.settings_section]["inner_lr"] = float(document["lr"])
+                    item = {"value": lr_of(config, name, entry.method), "source": "tuned", "file": str(path),
+                            "objective": document.get("objective"),
+                            "tuned": f"{entry.method.settings_section}.inner_lr={float(document['lr']):.3g}"}
+                    used.append(f"{name} inner_lr={document['lr']:.3g}")
+                elif why is None:
                     config[name]["lr"] = float(document["lr"])
                     item = {"value": float(document["lr"]), "source": "tuned", "file": str(path),
                             "objective": document.get("objective")}
