@@ -177,7 +177,7 @@ def run(suite, overrides, data_dir, seed, out_dir, force, tuned_dir, executor, w
     from .reporting import print_result_tables
     from .config import resolve_run
     from .results import default_out
-    from .run import report, run_suite, write_outputs
+    from .jobs import report, run_suite, write_outputs
     from .tuned import pinned_methods
 
     from .executors import make_executor
@@ -245,7 +245,7 @@ def report_command(run_dir: str, fmt: str, no_files: bool) -> None:
     """Rebuild every table and figure of a run from its records.jsonl."""
     from .reporting import export_table, print_result_tables
     from .results import RunFolder
-    from .run import as_json, report, write_outputs
+    from .jobs import as_json, report, write_outputs
 
     folder = RunFolder(run_dir)
     built = report(folder)

@@ -25,7 +25,7 @@ from pathlib import Path
 from fewshotgait.config import resolve_run
 from fewshotgait.metrics import METRICS
 from fewshotgait.registry import discover
-from fewshotgait.run import report, run_suite
+from fewshotgait.jobs import report, run_suite
 from fewshotgait.tables import build
 from fewshotgait.tuned import pinned_methods
 

@@ -1,4 +1,5 @@
-"""The jobs behind `fewshotgait run` and `fewshotgait report`: resolve, execute, write outputs."""
+"""The two jobs behind the commands `fewshotgait run` and `fewshotgait report`: run a resolved suite
+into its run folder, and rebuild a run folder's tables and figures from its records."""
 from __future__ import annotations
 
 import copy
