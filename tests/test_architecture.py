@@ -7,8 +7,10 @@ function is an edge too, because calling that function needs the module it names
 from __future__ import annotations
 
 import ast
-import re
 import hashlib
+import io
+import re
+import tokenize
 from pathlib import Path
 
 PACKAGE = "fewshotgait"
@@ -155,7 +157,18 @@ SHARED = re.compile(r"(?:\.\./)?\bshared/")
 
 
 def cited_files() -> list[Path]:
-    return [REPO / "README.md", *sorted((REPO / "docs").glob("*.md")), *sorted(ROOT.rglob("*.py"))]
+    return [REPO / "README.md", *sorted((REPO / "docs").glob("*.md")),
+            *sorted(p for folder in (ROOT, REPO / "methods", REPO / "scripts", REPO / "examples")
+                    for p in folder.rglob("*.py"))]
+
+
+def prose(source: str) -> str:
+    """The docstrings and comments of a Python source."""
+    tree = ast.parse(source)
+    docs = [ast.get_docstring(n) or "" for n in ast.walk(tree)
+            if isinstance(n, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef))]
+    comments = [t.string for t in tokenize.generate_tokens(io.StringIO(source).readline) if t.type == tokenize.COMMENT]
+    return "\n".join(docs + comments)
 
 
 def pointers(path: Path) -> list[tuple[str, Path]]:
@@ -169,7 +182,9 @@ def pointers(path: Path) -> list[tuple[str, Path]]:
             target = match.group(1)
             if not re.match(r"[a-z]+:", target):
                 found.append((target, path.parent / target))
-    for match in MD_NAME.finditer(text):
+    # A bare document name in code counts in prose (docstrings, comments) only: a string literal
+    # such as "ablation.md" there names an output the code writes.
+    for match in MD_NAME.finditer(text if path.suffix == ".md" else prose(text)):
         name = match.group(1)
         if not any(written.endswith(name) for written, _ in found):
             found.append((name, next((d / name for d in (path.parent, REPO, REPO / "docs") if (d / name).exists()),
@@ -198,6 +213,9 @@ def test_the_checker_sees_pointers_of_every_kind(tmp_path):
     fake = tmp_path / "x.md"
     fake.write_text("see `docs/NOWHERE.md`, [a](gone.png) and MISSING.md\n")
     assert [exists(t) for _, t in pointers(fake)] == [False, False, False]
+    code = tmp_path / "x.py"
+    code.write_text('"""See MISSING.md."""\nOUT = "table.md"  # and GONE.md\n')
+    assert sorted(w for w, _ in pointers(code)) == ["GONE.md", "MISSING.md"]  # not the output name
 
 
 def test_nothing_cites_the_shared_folder_users_do_not_have():
