@@ -236,20 +236,6 @@ def resolve(suite: dict, overrides: list[str], registry: dict, source: str = "su
     return config
 
 
-def resolve_run(suite: str, overrides: list[str], data_dir: str | None, seed: int | None, registry: dict) -> dict:
-    """The configuration of a `run` or `tune-lr` command: a suite (name or path) with its --set,
-    --data and --seed options, resolved and checked."""
-    suite_config, path = read_suite(suite)
-    extra = list(overrides)
-    if seed is not None:
-        extra.append(f"run.seed={seed}")
-    if data_dir is not None:
-        extra.append(f"data.source={json.dumps(str(Path(data_dir).resolve()))}")
-    config = resolve(suite_config, extra, registry, source=str(path))
-    config["suite"]["name"] = config["suite"]["name"] or path.stem
-    return config
-
-
 def validate(config: dict, registry: dict) -> None:
     run, grid = config["run"], config["grid"]
     if run["protocol"] not in PROTOCOLS:
@@ -308,3 +294,17 @@ def validate(config: dict, registry: dict) -> None:
     for key in ("xi", "incline_weight"):
         if not tune[key] >= 0:
             raise ConfigError(f"tune.{key}: must be >= 0, got {tune[key]}")
+
+
+def resolve_run(suite: str, overrides: list[str], data_dir: str | None, seed: int | None, registry: dict) -> dict:
+    """The configuration of a `run` or `tune-lr` command: a suite (name or path) with its --set,
+    --data and --seed options, resolved and checked."""
+    suite_config, path = read_suite(suite)
+    extra = list(overrides)
+    if seed is not None:
+        extra.append(f"run.seed={seed}")
+    if data_dir is not None:
+        extra.append(f"data.source={json.dumps(str(Path(data_dir).resolve()))}")
+    config = resolve(suite_config, extra, registry, source=str(path))
+    config["suite"]["name"] = config["suite"]["name"] or path.stem
+    return config
