@@ -25,7 +25,6 @@ from .records import Record
 SCHEMA_VERSION = 1
 RECORDS = "records.jsonl"
 MANIFEST = "manifest.json"
-RESULTS_DIR = Path("results")  # where output folders go unless --out says otherwise
 
 
 def stable_hash(obj) -> str:
@@ -69,6 +68,9 @@ def provenance() -> dict:
 
     return {"schema_version": SCHEMA_VERSION, "fewshotgait_version": __version__, "git": git_state(),
             "machine": machine(), "started_utc": utc_now()}
+
+
+RESULTS_DIR = Path("results")  # where output folders go unless --out says otherwise
 
 
 def default_out(name: str) -> Path:
