@@ -257,6 +257,32 @@ def report_command(run_dir: str, fmt: str, no_files: bool) -> None:
             click.echo(export_table(table, fmt))
 
 
+@main.command("compare")
+@click.argument("runs", nargs=-1, required=True, type=click.Path(file_okay=False))
+@click.option("--paper", is_flag=True, help="Compare one run with the paper's Tables I and II, and check the"
+              " paper's claims.")
+@click.option("--format", "fmt", type=click.Choice(["rich", "markdown", "csv", "json"]), default="rich",
+              show_default=True, help="csv holds the comparison rows; the claims are in the other formats.")
+def compare_command(runs: tuple[str, ...], paper: bool, fmt: str) -> None:
+    """Compare RUN with the paper (--paper), or RUN_A with RUN_B (paired tests across subjects)."""
+    from .compare import against_paper, between_runs, load_run, render
+    from .errors import ConfigError
+
+    if paper and len(runs) != 1:
+        raise ConfigError(f"compare --paper takes one run folder, got {len(runs)}")
+    if not paper and len(runs) != 2:
+        raise ConfigError(f"compare takes two run folders (RUN_A RUN_B), or one with --paper; got {len(runs)}")
+    if paper:
+        from .paper import load
+
+        comparison = against_paper(load_run(runs[0]), load())
+    else:
+        comparison = between_runs(load_run(runs[0]), load_run(runs[1]))
+    text = render(comparison, fmt, stdout)
+    if text is not None:
+        click.echo(text, nl=False)
+
+
 @main.command("suites")
 def list_suites_command() -> None:
     """List the declared suites."""

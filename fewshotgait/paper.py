@@ -96,6 +96,20 @@ def parse(document: dict, where: str) -> PaperResults:
         raise FewShotGaitError(f"{where}: not a paper-results file ({type(exc).__name__}: {exc})") from None
 
 
+def as_tables(results: PaperResults) -> dict:
+    """The paper's tables in the shape of a run's (fewshotgait.tables.Table, keys "s3_subjects" and
+    "s3_modes"), so that checks written for runs (fewshotgait.claims) read the paper's own numbers too."""
+    from .tables import Table
+
+    out = {}
+    for run_key, key in (("s3_subjects", "subjects"), ("s3_modes", "modes")):
+        table = results.tables[key]
+        out[run_key] = Table(run_key, f"the paper's {table.source.split(':')[0]}", key[:-1], list(table.columns),
+                             list(table.methods), {metric: {method: dict(row) for method, row in by_method.items()}
+                                                   for metric, by_method in table.cells.items()})
+    return out
+
+
 @functools.lru_cache(maxsize=None)
 def _shipped() -> PaperResults:
     text = files("fewshotgait").joinpath(RESOURCE).read_text(encoding="utf-8")
@@ -116,4 +130,4 @@ def load(path: str | Path | None = None) -> PaperResults:
     return parse(document, str(path))
 
 
-__all__ = ["PaperResults", "ReferenceTable", "load"]
+__all__ = ["PaperResults", "ReferenceTable", "load", "as_tables"]
