@@ -158,7 +158,8 @@ def stair_gap(view: View, metric: str, method: str) -> float:
         return sum(view.mean("s3_modes", metric, method, mode) for mode in modes) / len(modes)
 
     gap = group(STAIRS) - group(TREADMILL)
-    return gap if metric == "incline_rmse" else -gap
+    # Rounded off float noise (as tables.Table.ranks does), so equal mode means give a gap of exactly 0.
+    return round(gap if metric == "incline_rmse" else -gap, 12) + 0.0
 
 
 def claim_5(view: View, config: dict, verdict: Verdict) -> bool:
