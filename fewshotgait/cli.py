@@ -283,6 +283,64 @@ def compare_command(runs: tuple[str, ...], paper: bool, fmt: str) -> None:
         click.echo(text, nl=False)
 
 
+@main.command("reproduce")
+@click.option("--suite", default="paper", show_default=True, help="A suite name (see `fewshotgait suites`) or a .toml path.")
+@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",
+              help="Override a suite key, for both the tuning and the run. Repeatable.")
+@click.option("--budget", type=click.IntRange(min=1), default=None,
+              help="tune-lr probes per method (tune.budget, default 12).")
+@click.option("--data", "data_dir", type=click.Path(file_okay=False), default=None,
+              help="Use a recordings directory instead of the suite's data.")
+@click.option("--seed", type=int, default=None, help="The suite seed (run.seed).")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None,
+              help="Folder (default results/reproduce-<suite>-<UTC time>) with tune/, tuned/, run/ and compare.md;"
+                   " re-running on it resumes.")
+@click.option("--force", is_flag=True, help="Reuse --out even if its stages hold another configuration.")
+@click.option("--executor", type=click.Choice(["local", "processes", "ray"]), default="local", show_default=True,
+              help="Where the run stage's cells run (tuning runs in this process).")
+@click.option("--workers", type=click.IntRange(min=1), default=None,
+              help="Workers for --executor processes/ray (default: the CPU count).")
+@click.option("--address", default=None, help="Ray cluster address for --executor ray.")
+@click.option("--format", "fmt", type=click.Choice(["rich", "markdown", "json"]), default="rich", show_default=True,
+              help="How the comparison with the paper is printed.")
+@precision_option
+def reproduce_command(suite, overrides, budget, data_dir, seed, out_dir, force, executor, workers, address, fmt,
+                      precision) -> None:
+    """Tune every method's lr on inner folds, run the suite with them, and compare with the paper."""
+    import time
+    from pathlib import Path
+
+    from .compare import render
+    from .executors import make_executor
+    from .registry import discover
+    from .reproduce import reproduce
+    from .run import resolve_run
+
+    registry = discover()
+    extra = with_precision(overrides, precision) + ([f"tune.budget={budget}"] if budget is not None else [])
+    config = resolve_run(suite, extra, data_dir, seed, registry)
+    out = Path(out_dir) if out_dir else (Path("results") / f"reproduce-{config['suite']['name']}-"
+                                         f"{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}")
+    result = reproduce(config, registry, out, overrides=overrides, force=force,
+                       executor=make_executor(executor, workers, address))
+    for tuned in result.tuned:
+        stdout.print(f"tuned {tuned.method}: lr {tuned.best.lr:.4g} (objective {tuned.best.objective:.4f},"
+                     f" {len(tuned.probes)} probes) in {tuned.files['json']}", markup=False, highlight=False)
+    for name, why in result.not_tuned.items():
+        stdout.print(f"not tuned {name}: {why}", markup=False, highlight=False)
+    text = render(result.comparison, fmt, stdout)
+    if text is not None:
+        click.echo(text, nl=False)
+    stdout.print(f"run in {result.folder.path}; comparison in {result.files['markdown']} and {result.files['json']}",
+                 markup=False, highlight=False)
+    if result.failures:
+        for failure in result.failures:
+            print(f"fewshotgait: failed: cell {failure['cell']}: {failure['error']}", file=sys.stderr)
+        print(f"fewshotgait: {len(result.failures)} cell(s) failed; re-run the same command to retry them",
+              file=sys.stderr)
+        sys.exit(1)
+
+
 @main.command("suites")
 def list_suites_command() -> None:
     """List the declared suites."""

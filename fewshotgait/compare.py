@@ -88,6 +88,8 @@ def load_run(path: str | Path) -> Run:
     """A run folder's manifest and tables; anything else is one clear error."""
     folder = RunFolder(path)
     manifest = folder.read_manifest()
+    if manifest is None and (folder.path / "run" / "manifest.json").is_file():
+        raise FewShotGaitError(f"{folder.path}: a reproduce folder, not a run folder; its run is {folder.path / 'run'}")
     if manifest is not None and manifest.get("kind") == "tune-lr":
         raise FewShotGaitError(f"{folder.path}: a tune-lr folder, not a run folder (compare reads `fewshotgait run` output)")
     if manifest is not None and not isinstance((manifest.get("config") or {}).get("report"), dict):

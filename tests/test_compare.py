@@ -199,11 +199,12 @@ def test_compare_pairs_only_the_subjects_both_runs_hold(tmp_path, cli):
     (lambda p: [p / "missing", "--paper"], "no manifest.json (not a fewshotgait run folder)"),
     (lambda p: [p / "tune", "--paper"], "a tune-lr folder, not a run folder"),
     (lambda p: [p / "empty", "--paper"], "no complete records yet"),
+    (lambda p: [p, "--paper"], "a reproduce folder, not a run folder; its run is"),
     (lambda p: [p / "run", p / "run", "--paper"], "compare --paper takes one run folder, got 2"),
     (lambda p: [p / "run"], "compare takes two run folders (RUN_A RUN_B), or one with --paper; got 1"),
 ])
 def test_bad_folders_and_arguments_are_one_line_and_exit_2(tmp_path, cli, args, message):
-    write_run(tmp_path / "run", methods=("de",), subjects=SUBJECTS[:2])
+    write_run(tmp_path / "run", methods=("de",), subjects=SUBJECTS[:2])  # tmp_path itself: like a reproduce folder
     (tmp_path / "tune").mkdir()
     (tmp_path / "tune" / "manifest.json").write_text(json.dumps({"kind": "tune-lr", "config": {}}))
     RunFolder(tmp_path / "empty").prepare({"config": {"report": {}}, "config_hash": "x"}, force=False)

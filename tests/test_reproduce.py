@@ -1,0 +1,140 @@
+"""`fewshotgait reproduce` end to end on the tiny suite: it tunes every fine-tuning method on inner
+folds, runs the suite with the tuned lrs, prints and writes `compare --paper`; a second call finds
+everything done and prints the same; an interrupted one resumes to the uninterrupted result."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+import torch
+from click.testing import CliRunner
+
+from fewshotgait import harness as harness_module
+from fewshotgait import tuning
+from fewshotgait.cli import main
+from fewshotgait.config import read_suite, resolve
+from fewshotgait.recordings import write_recordings
+from fewshotgait.registry import discover
+from fewshotgait.reproduce import methods_to_tune
+from fewshotgait.results import RunFolder
+
+from conftest import CHANNELS, make_trial
+
+TINY = Path(__file__).parent / "suites" / "tiny.toml"
+TUNED = ("maml", "ri", "tl")  # the tiny suite's fine-tuning methods (de has no lr)
+
+
+@pytest.fixture(scope="module")
+def recordings(tmp_path_factory):
+    """3 subjects x 4 trials (the conftest's harness dataset), long enough for 3.5 s of calibration."""
+    from fewshotgait.schema import Dataset
+
+    trials = [make_trial(f"S0{s}", f"T{t}", 800 + 50 * t, mode=t % 5, seed=100 * s + t)
+              for s in range(1, 4) for t in range(4)]
+    directory = tmp_path_factory.mktemp("rec") / "rec"
+    write_recordings(Dataset(name="harness", fs_hz=100.0, channels=CHANNELS, trials=trials), directory)
+    return directory
+
+
+def command(recordings, out) -> list[str]:
+    return ["reproduce", "--suite", str(TINY), "--data", str(recordings), "--budget", "2", "--set",
+            "tune.outer_folds=1", "--set", "run.repeats=1", "--out", str(out), "--format", "markdown"]
+
+
+def invoke(args):
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)  # tiny models, and tests share cores
+    try:
+        return CliRunner().invoke(main, args, catch_exceptions=False)
+    finally:
+        torch.set_num_threads(before)
+
+
+@pytest.fixture(scope="module")
+def straight(recordings, tmp_path_factory):
+    out = tmp_path_factory.mktemp("reproduce") / "straight"
+    result = invoke(command(recordings, out))
+    assert result.exit_code == 0, result.stderr
+    return out, result
+
+
+def test_reproduce_tunes_runs_with_the_tuned_lrs_and_compares(straight):
+    out, result = straight
+    manifest = json.loads((out / "run" / "manifest.json").read_text())
+    records = RunFolder(out / "run").read_records()
+    for name in TUNED:
+        probes = (out / "tune" / f"probes-{name}.jsonl").read_text().splitlines()
+        assert len(probes) == 2  # --budget 2
+        document = json.loads((out / "tuned" / f"tiny-{name}.json").read_text())
+        assert manifest["lr"][name] == {"value": document["lr"], "source": "tuned", "file": str(out / "tuned" /
+                                        f"tiny-{name}.json"), "objective": document["objective"]}
+        assert {r["lr"] for r in records if r["method"] == name} == {document["lr"]}
+        assert f"tuned {name}: lr {document['lr']:.4g}" in result.stdout
+    assert not (out / "tune" / "probes-de.jsonl").exists() and "de" not in manifest["lr"]
+    # The suite ran whole: 3 folds x 4 methods x 1 repeat.
+    assert len({r["cell"] for r in records}) == 12 and all(r["status"] == "ok" for r in records)
+    # What it prints and writes is `compare RUN --paper`.
+    compared = invoke(["compare", str(out / "run"), "--paper", "--format", "markdown"])
+    assert compared.exit_code == 0 and (out / "compare.md").read_text() == compared.stdout
+    assert compared.stdout in result.stdout
+    document = json.loads((out / "compare.json").read_text())
+    assert document["kind"] == "paper" and len(document["claims"]) == 8
+    assert (out / "run" / "table_s3_subjects.md").is_file() and (out / "run" / "fig_s2.png").is_file()
+
+
+def test_reproduce_again_finds_everything_done(straight, recordings, monkeypatch):
+    out, first = straight
+    calls = []
+    real_score, real_cell = tuning.score, harness_module.Harness.cell_records
+    monkeypatch.setattr(tuning, "score", lambda *a, **k: calls.append("probe") or real_score(*a, **k))
+    monkeypatch.setattr(harness_module.Harness, "cell_records",
+                        lambda self, *a, **k: calls.append("cell") or real_cell(self, *a, **k))
+    again = invoke(command(recordings, out))
+    assert again.exit_code == 0, again.stderr
+    assert calls == []
+    assert again.stdout == first.stdout
+    assert "2 of 2 probes replayed" in again.stderr and "12 of 12 cells already done" in again.stderr
+
+
+def test_an_interrupted_reproduce_resumes_to_the_uninterrupted_result(straight, recordings, tmp_path, monkeypatch):
+    out = tmp_path / "interrupted"
+    calls = []
+    real_score, real_cell = tuning.score, harness_module.Harness.cell_records
+
+    def cell_records(self, *args, **kwargs):
+        calls.append("cell")
+        if interrupt and len([c for c in calls if c == "cell"]) == 5:
+            raise KeyboardInterrupt  # Ctrl-C in the run stage, after 4 cells
+        return real_cell(self, *args, **kwargs)
+
+    monkeypatch.setattr(tuning, "score", lambda *a, **k: calls.append("probe") or real_score(*a, **k))
+    monkeypatch.setattr(harness_module.Harness, "cell_records", cell_records)
+    interrupt = True
+    assert invoke(command(recordings, out)).exit_code == 130
+    assert calls.count("probe") == 2 * len(TUNED) and len(RunFolder(out / "run").read_records()) > 0
+    assert not (out / "compare.md").exists()
+    interrupt, calls[:] = False, []
+    resumed = invoke(command(recordings, out))
+    assert resumed.exit_code == 0, resumed.stderr
+    assert calls == ["cell"] * (12 - 4)  # no probe again; only the cells not done
+    reference = straight[0]
+    def probes(folder, name):
+        return [(p["log10_lr"], p["objective"]) for p in
+                json.loads((folder / "tuned" / f"tiny-{name}.json").read_text())["probes"]]
+
+    for name in TUNED:
+        assert probes(out, name) == probes(reference, name)
+
+    def without_paths(document):
+        return {k: v for k, v in document.items() if k not in ("a", "b")}
+
+    assert (without_paths(json.loads((out / "compare.json").read_text()))
+            == without_paths(json.loads((reference / "compare.json").read_text())))
+
+
+def test_a_pinned_lr_is_not_tuned():
+    registry = discover()
+    config = resolve(read_suite(str(TINY))[0], ["tl.lr=0.003"], registry)
+    names, skipped = methods_to_tune(config, registry, tuning.pinned_methods(["tl.lr=0.003"]))
+    assert names == ["maml", "ri"] and skipped == {"tl": "its lr is set with --set"}
