@@ -307,20 +307,18 @@ def compare_command(runs: tuple[str, ...], paper: bool, fmt: str) -> None:
 def reproduce_command(suite, overrides, budget, data_dir, seed, out_dir, force, executor, workers, address, fmt,
                       precision) -> None:
     """Tune every method's lr on inner folds, run the suite with them, and compare with the paper."""
-    import time
     from pathlib import Path
 
     from .compare import render
     from .executors import make_executor
     from .registry import discover
-    from .reproduce import reproduce
+    from .reproduce import default_out, reproduce
     from .run import resolve_run
 
     registry = discover()
     extra = with_precision(overrides, precision) + ([f"tune.budget={budget}"] if budget is not None else [])
     config = resolve_run(suite, extra, data_dir, seed, registry)
-    out = Path(out_dir) if out_dir else (Path("results") / f"reproduce-{config['suite']['name']}-"
-                                         f"{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}")
+    out = Path(out_dir) if out_dir else default_out(config)
     result = reproduce(config, registry, out, overrides=overrides, force=force,
                        executor=make_executor(executor, workers, address))
     for tuned in result.tuned:

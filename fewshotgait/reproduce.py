@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import copy
 import os
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -40,6 +41,10 @@ class Reproduction:
     failures: list[dict]
     comparison: Comparison
     files: dict = field(default_factory=dict)
+
+
+def default_out(config: dict) -> Path:
+    return Path("results") / f"reproduce-{config['suite']['name']}-{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}"
 
 
 def methods_to_tune(config: dict, registry: dict, pinned) -> tuple[list[str], dict]:
@@ -82,4 +87,4 @@ def reproduce(config: dict, registry: dict, out: str | os.PathLike, overrides=()
     return Reproduction(out, results, not_tuned, folder, failures, comparison, files)
 
 
-__all__ = ["reproduce", "Reproduction", "TUNE", "TUNED", "RUN"]
+__all__ = ["reproduce", "Reproduction", "default_out", "TUNE", "TUNED", "RUN"]
