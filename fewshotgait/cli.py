@@ -321,8 +321,8 @@ def reproduce_command(suite, overrides, budget, data_dir, seed, out_dir, force, 
     out = Path(out_dir) if out_dir else default_out(config)
     result = reproduce(config, registry, out, overrides=overrides, force=force,
                        executor=make_executor(executor, workers, address))
-    for tuned in result.tuned:
-        stdout.print(f"tuned {tuned.method}: lr {tuned.best.lr:.4g} (objective {tuned.best.objective:.4f},"
+    for parameter, tuned in result.tuned:
+        stdout.print(f"tuned {tuned.method}: {parameter} {tuned.best.lr:.4g} (objective {tuned.best.objective:.4f},"
                      f" {len(tuned.probes)} probes) in {tuned.files['json']}", markup=False, highlight=False)
     for name, why in result.not_tuned.items():
         stdout.print(f"not tuned {name}: {why}", markup=False, highlight=False)

@@ -2,6 +2,7 @@
 
 1. Tune: every fine-tuning method's lr of run.methods by Bayesian optimisation on inner folds, as
    the paper did (fewshotgait.tuning.tune, method "all"), in OUT/tune, registered in OUT/tuned.
+   With tune.parameter = "inner_lr", MAML/FOMAML's alpha is tuned instead, in OUT/tune-inner_lr.
    A method whose lr a --set pins is not tuned (run would ignore the tuned value).
 2. Run: the suite with those lrs (fewshotgait.run.run_suite, tuned_dir OUT/tuned), in OUT/run,
    with its tables and figures.
@@ -35,7 +36,7 @@ TUNE, TUNED, RUN = "tune", "tuned", "run"  # the stages' sub-folders of OUT
 @dataclass
 class Reproduction:
     out: Path
-    tuned: list[TuneResult]
+    tuned: list[tuple[str, TuneResult]]  # (tune.parameter, its result) per tuned method
     not_tuned: dict  # method -> why it kept its configured lr
     folder: RunFolder
     failures: list[dict]
@@ -60,6 +61,25 @@ def methods_to_tune(config: dict, registry: dict, pinned) -> tuple[list[str], di
     return names, skipped
 
 
+def tuning_stages(config: dict, registry: dict, names: list[str]) -> list[tuple[str, str, list[str]]]:
+    """(sub-folder, tune.parameter, methods) of each tuning call.
+
+    tune.parameter = "lr" (the default): one call tunes every method's fine-tuning lr. "inner_lr": the
+    methods with an inner step (MAML, FOMAML) get their alpha tuned in OUT/tune-inner_lr, and the
+    others their fine-tuning lr in OUT/tune, as tune-lr would refuse alpha for a method without one.
+    """
+    if config["tune"]["parameter"] == "lr":
+        return [(TUNE, "lr", names)] if names else []
+
+    def has_alpha(name):
+        method = registry[name].method
+        return "inner_lr" in config.get(method.settings_section or "", {})
+
+    stages = [(TUNE, "lr", [n for n in names if not has_alpha(n)]),
+              (f"{TUNE}-inner_lr", "inner_lr", [n for n in names if has_alpha(n)])]
+    return [stage for stage in stages if stage[2]]
+
+
 def reproduce(config: dict, registry: dict, out: str | os.PathLike, overrides=(), force: bool = False,
               progress: Progress | None = None, executor=None) -> Reproduction:
     """Tune, run and compare; every stage resumes in its sub-folder of `out`."""
@@ -68,13 +88,15 @@ def reproduce(config: dict, registry: dict, out: str | os.PathLike, overrides=()
     pinned = pinned_methods(overrides)
     names, not_tuned = methods_to_tune(config, registry, pinned)
     results = []
-    if names:
+    for folder, parameter, group in tuning_stages(config, registry, names):
         # run.methods is no input of a probe's value (tuning.probe_key): narrowing it only picks
         # which methods are tuned.
         tuning_config = copy.deepcopy(config)
-        tuning_config["run"]["methods"] = names
-        progress.log(f"reproduce: tuning {', '.join(names)} in {out / TUNE}")
-        results = tune(tuning_config, registry, "all", out / TUNE, tuned=out / TUNED, force=force, progress=progress)
+        tuning_config["run"]["methods"] = group
+        tuning_config["tune"]["parameter"] = parameter
+        progress.log(f"reproduce: tuning {parameter} of {', '.join(group)} in {out / folder}")
+        results += [(parameter, result) for result in tune(tuning_config, registry, "all", out / folder,
+                                                             tuned=out / TUNED, force=force, progress=progress)]
     progress.log(f"reproduce: running suite {config['suite']['name']} in {out / RUN}")
     folder, failures = run_suite(config, registry, out / RUN, force=force, progress=progress, pinned_lr=pinned,
                                  tuned_dir=out / TUNED, executor=executor)
@@ -87,4 +109,4 @@ def reproduce(config: dict, registry: dict, out: str | os.PathLike, overrides=()
     return Reproduction(out, results, not_tuned, folder, failures, comparison, files)
 
 
-__all__ = ["reproduce", "Reproduction", "default_out", "TUNE", "TUNED", "RUN"]
+__all__ = ["reproduce", "Reproduction", "default_out", "tuning_stages", "TUNE", "TUNED", "RUN"]

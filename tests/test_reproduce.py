@@ -16,7 +16,7 @@ from fewshotgait.cli import main
 from fewshotgait.config import read_suite, resolve
 from fewshotgait.recordings import write_recordings
 from fewshotgait.registry import discover
-from fewshotgait.reproduce import methods_to_tune
+from fewshotgait.reproduce import methods_to_tune, tuning_stages
 from fewshotgait.results import RunFolder
 
 from conftest import CHANNELS, make_trial
@@ -138,3 +138,13 @@ def test_a_pinned_lr_is_not_tuned():
     config = resolve(read_suite(str(TINY))[0], ["tl.lr=0.003"], registry)
     names, skipped = methods_to_tune(config, registry, tuning.pinned_methods(["tl.lr=0.003"]))
     assert names == ["maml", "ri"] and skipped == {"tl": "its lr is set with --set"}
+
+
+def test_tuning_alpha_goes_to_its_own_stage_for_methods_with_an_inner_step():
+    registry = discover()
+    config = resolve(read_suite(str(TINY))[0], [], registry)
+    assert tuning_stages(config, registry, ["maml", "ri", "tl"]) == [("tune", "lr", ["maml", "ri", "tl"])]
+    config = resolve(read_suite(str(TINY))[0], ["tune.parameter='inner_lr'"], registry)
+    assert tuning_stages(config, registry, ["maml", "ri", "tl"]) == [("tune", "lr", ["ri", "tl"]),
+                                                                     ("tune-inner_lr", "inner_lr", ["maml"])]
+    assert tuning_stages(config, registry, ["maml"]) == [("tune-inner_lr", "inner_lr", ["maml"])]
