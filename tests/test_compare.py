@@ -212,3 +212,16 @@ def test_bad_folders_and_arguments_are_one_line_and_exit_2(tmp_path, cli, args, 
     assert result.exit_code == 2
     assert result.stderr.strip().splitlines() == [f"fewshotgait: error: {result.stderr.strip()[20:]}"]
     assert message in result.stderr and result.stdout == ""
+
+
+def test_a_run_at_another_s3_point_or_protocol_says_so(tmp_path, cli):
+    run = write_run(tmp_path / "run", methods=("de",), overrides=["report.s3_steps=2", "run.protocol='subject'",
+                                                                  "report.aggregate='per_task'"])
+    document = json.loads(cli("compare", run, "--paper", "--format", "json").stdout)
+    notes = " ".join(document["notes"])
+    assert "The run's S3 point is 3.5 s calibration, 2 steps; the paper's tables are at 3.5 s calibration, 4 steps." in notes
+    assert "protocol is 'subject'" in notes and "by 'per_task'" in notes
+    assert document["points"] == {"a": "3.5 s calibration, 4 steps", "b": "3.5 s calibration, 2 steps"}
+    # The run's own S3 point (2 steps) is what its rows hold.
+    row = rows_of(document)[("S3 average", "phase_accuracy", "de", "Average")]
+    assert row["b"]["mean"] == pytest.approx(np.mean([value("de", i, m)["phase_accuracy"] for i in range(9) for m in MODES]))

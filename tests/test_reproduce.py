@@ -148,3 +148,9 @@ def test_tuning_alpha_goes_to_its_own_stage_for_methods_with_an_inner_step():
     assert tuning_stages(config, registry, ["maml", "ri", "tl"]) == [("tune", "lr", ["ri", "tl"]),
                                                                      ("tune-inner_lr", "inner_lr", ["maml"])]
     assert tuning_stages(config, registry, ["maml"]) == [("tune-inner_lr", "inner_lr", ["maml"])]
+
+
+def test_reproduce_refuses_bad_input_before_writing(tmp_path):
+    result = invoke(["reproduce", "--suite", str(TINY), "--set", "maml.no_such_key=1", "--out", str(tmp_path / "o")])
+    assert result.exit_code == 2 and "unknown key" in result.stderr and len(result.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "o").exists()
