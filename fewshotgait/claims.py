@@ -83,7 +83,7 @@ class View:
 
     def need(self, key: str, method: str, column, metrics=OUTPUTS) -> None:
         if not self.present(key, [method], column, metrics):
-            where = "" if column == "Average" else f" at {column:g}" if isinstance(column, (int, float)) else f" at {column}"
+            where = "" if column == "Average" else f" at {column}"
             raise Untestable(f"the run has no {method} values in its {TABLE_NAMES.get(key, key)}{where}")
 
 
@@ -169,7 +169,8 @@ def claim_5(view: View, config: dict, verdict: Verdict) -> bool:
     if missing:
         raise Untestable(f"the per-mode table has no {', '.join(missing)}")
     usable = [m for m in ("maml", *SUPERVISED)
-              if all(view.mean("s3_modes", metric, m, mode) is not None for metric in metrics for mode in table.columns)]
+              if all(view.mean("s3_modes", metric, m, mode) is not None
+                     for metric in metrics for mode in TREADMILL + STAIRS)]
     if "maml" not in usable or len(usable) < 2:
         raise Untestable("needs maml and at least one of de, tl, sft in the per-mode table")
     ok = True

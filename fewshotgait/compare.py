@@ -91,7 +91,8 @@ def load_run(path: str | Path) -> Run:
     if manifest is None and (folder.path / "run" / "manifest.json").is_file():
         raise FewShotGaitError(f"{folder.path}: a reproduce folder, not a run folder; its run is {folder.path / 'run'}")
     if manifest is not None and manifest.get("kind") == "tune-lr":
-        raise FewShotGaitError(f"{folder.path}: a tune-lr folder, not a run folder (compare reads `fewshotgait run` output)")
+        raise FewShotGaitError(f"{folder.path}: a tune-lr folder, not a run folder"
+                               " (compare reads `fewshotgait run` output)")
     if manifest is not None and not isinstance((manifest.get("config") or {}).get("report"), dict):
         raise FewShotGaitError(f"{folder.path}: manifest.json is not a fewshotgait run manifest (no config.report)")
     return Run(folder.path, manifest, report(folder))  # report refuses a folder without a manifest or records
@@ -175,8 +176,8 @@ def against_paper(run: Run, reference: PaperResults) -> Comparison:
     subjects = [c for c in reference.tables["subjects"].columns if c != "Average"]
     per_subject = sorted(run.columns("s3_subjects")) == sorted(subjects)
     if not per_subject:
-        notes.append(f"Per-subject rows left out: the run's subjects ({', '.join(run.columns('s3_subjects')) or 'none'})"
-                     f" are not the paper's {', '.join(subjects)}.")
+        have = ", ".join(run.columns("s3_subjects")) or "none"
+        notes.append(f"Per-subject rows left out: the run's subjects ({have}) are not the paper's {', '.join(subjects)}.")
     elif run.config["data"]["source"] == "simulator":
         notes.append("The run's data is the simulator: its subject S01 is a simulated person, not the paper's Sub01.")
     if run.built["failed"]:
@@ -234,9 +235,9 @@ def between_runs(a: Run, b: Run) -> Comparison:
     subjects_a, subjects_b = a.columns("s3_subjects"), b.columns("s3_subjects")
     common = [s for s in subjects_a if s in subjects_b]
     if sorted(subjects_a) != sorted(subjects_b):
-        notes.append(f"The runs' subjects differ (A: {', '.join(subjects_a) or 'none'}; B: {', '.join(subjects_b) or 'none'}):"
-                     " the paired tests use the subjects both hold" + (", and per-subject rows are left out."
-                                                                       if not common else "."))
+        listed = [", ".join(s) or "none" for s in (subjects_a, subjects_b)]
+        notes.append(f"The runs' subjects differ (A: {listed[0]}; B: {listed[1]}): the paired tests use the subjects"
+                     " both hold" + (", and per-subject rows are left out." if not common else "."))
     notes.append("Paired test: over the subjects both runs hold, the mean of B - A with its t 95% interval, and"
                  " the Wilcoxon signed-rank p (per-subject rows have one value per run: no test).")
     for run, label in ((a, "A"), (b, "B")):

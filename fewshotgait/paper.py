@@ -72,7 +72,8 @@ def parse(document: dict, where: str) -> PaperResults:
             columns, methods = tuple(block["columns"]), tuple(block["methods"])
             cells = {}
             if set(block["cells"]) != set(METRICS):
-                raise FewShotGaitError(f"{where}: table {key}: metrics {sorted(block['cells'])}, expected {list(METRICS)}")
+                raise FewShotGaitError(f"{where}: table {key}: metrics {sorted(block['cells'])},"
+                                       f" expected {list(METRICS)}")
             for metric in METRICS:
                 rows = block["cells"][metric]
                 if list(rows) != list(methods):
@@ -87,7 +88,8 @@ def parse(document: dict, where: str) -> PaperResults:
             tables[key] = ReferenceTable(key, block["source"], columns, methods, cells)
         average = document["s3_average"]
         if average["table"] not in tables or average["column"] not in tables[average["table"]].columns:
-            raise FewShotGaitError(f"{where}: s3_average points at {average['table']}/{average['column']}, not a table column")
+            raise FewShotGaitError(f"{where}: s3_average points at {average['table']}/{average['column']},"
+                                   " not a table column")
         point = document["point"]
         return PaperResults(document["source"]["paper"], document["source"].get("note", ""),
                             float(point["calibration_seconds"]), int(point["steps"]), point["protocol"],

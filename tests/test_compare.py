@@ -219,9 +219,11 @@ def test_a_run_at_another_s3_point_or_protocol_says_so(tmp_path, cli):
                                                                   "report.aggregate='per_task'"])
     document = json.loads(cli("compare", run, "--paper", "--format", "json").stdout)
     notes = " ".join(document["notes"])
-    assert "The run's S3 point is 3.5 s calibration, 2 steps; the paper's tables are at 3.5 s calibration, 4 steps." in notes
+    assert ("The run's S3 point is 3.5 s calibration, 2 steps; the paper's tables are at 3.5 s calibration,"
+            " 4 steps.") in notes
     assert "protocol is 'subject'" in notes and "by 'per_task'" in notes
     assert document["points"] == {"a": "3.5 s calibration, 4 steps", "b": "3.5 s calibration, 2 steps"}
     # The run's own S3 point (2 steps) is what its rows hold.
     row = rows_of(document)[("S3 average", "phase_accuracy", "de", "Average")]
-    assert row["b"]["mean"] == pytest.approx(np.mean([value("de", i, m)["phase_accuracy"] for i in range(9) for m in MODES]))
+    every = [value("de", i, m)["phase_accuracy"] for i in range(9) for m in MODES]
+    assert row["b"]["mean"] == pytest.approx(np.mean(every))
