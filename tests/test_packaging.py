@@ -22,7 +22,7 @@ def test_wheel_ships_methods_suites_and_reference_data(tmp_path):
     assert suites >= {"quick.toml", "S1.toml", "S2.toml", "S3.toml", "paper.toml"}
     assert {f"fewshotgait_suites/{s}" for s in suites} <= names
     assert {f"fewshotgait_methods/{p.name}" for p in (ROOT / "methods").glob("*.py")} <= names
-    assert "fewshotgait/reference/kinematics.json" in names
+    assert {"fewshotgait/reference/kinematics.json", "fewshotgait/reference/paper_results.json"} <= names
     entry_points = next(n for n in names if n.endswith(".dist-info/entry_points.txt"))
     text = zipfile.ZipFile(wheel).read(entry_points).decode()
     assert "[fewshotgait.methods]" in text and "maml = fewshotgait_methods.maml:MAML" in text
