@@ -380,7 +380,7 @@ def to_markdown(comparison: Comparison) -> str:
             previous = row.metric
             body.append(text)
         parts.append(f"### {section_title(comparison, section)}\n\n"
-                     + tabulate(body, headers(comparison, section), tablefmt="github"))
+                     + tabulate(body, headers(comparison, section), tablefmt="github", disable_numparse=True))
     if comparison.notes:
         parts.append("\n".join(f"- {note}" for note in comparison.notes))
     if comparison.claims:
