@@ -48,7 +48,8 @@ def default_out(config: dict) -> Path:
     return Path("results") / f"reproduce-{config['suite']['name']}-{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}"
 
 
-def methods_to_tune(config: dict, registry: dict, pinned) -> tuple[list[str], dict]:
+def unpinned_methods(config: dict, registry: dict, pinned) -> tuple[list[str], dict]:
+    """The fine-tuning methods of run.methods to tune, and those left out because a --set pins their lr."""
     names, skipped = [], {}
     for name in config["run"]["methods"]:
         method = registry[name].method
@@ -86,7 +87,7 @@ def reproduce(config: dict, registry: dict, out: str | os.PathLike, overrides=()
     out = Path(out)
     progress = progress or Progress()
     pinned = pinned_methods(overrides)
-    names, not_tuned = methods_to_tune(config, registry, pinned)
+    names, not_tuned = unpinned_methods(config, registry, pinned)
     results = []
     for folder, parameter, group in tuning_stages(config, registry, names):
         # run.methods is no input of a probe's value (tuning.probe_key): narrowing it only picks

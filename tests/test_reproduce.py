@@ -16,7 +16,7 @@ from fewshotgait.cli import main
 from fewshotgait.config import read_suite, resolve
 from fewshotgait.recordings import write_recordings
 from fewshotgait.registry import discover
-from fewshotgait.reproduce import methods_to_tune, tuning_stages
+from fewshotgait.reproduce import unpinned_methods, tuning_stages
 from fewshotgait.results import RunFolder
 
 from conftest import CHANNELS, make_trial
@@ -136,7 +136,7 @@ def test_an_interrupted_reproduce_resumes_to_the_uninterrupted_result(straight, 
 def test_a_pinned_lr_is_not_tuned():
     registry = discover()
     config = resolve(read_suite(str(TINY))[0], ["tl.lr=0.003"], registry)
-    names, skipped = methods_to_tune(config, registry, tuning.pinned_methods(["tl.lr=0.003"]))
+    names, skipped = unpinned_methods(config, registry, tuning.pinned_methods(["tl.lr=0.003"]))
     assert names == ["maml", "ri"] and skipped == {"tl": "its lr is set with --set"}
 
 
