@@ -315,13 +315,14 @@ def reproduce_command(suite, overrides, budget, data_dir, seed, out_dir, force, 
     from .compare import render
     from .executors import make_executor
     from .registry import discover
-    from .reproduce import default_out, reproduce
-    from .run import resolve_run
+    from .config import resolve_run
+    from .reproduce import reproduce
+    from .results import default_out
 
     registry = discover()
     extra = with_precision(overrides, precision) + ([f"tune.budget={budget}"] if budget is not None else [])
     config = resolve_run(suite, extra, data_dir, seed, registry)
-    out = Path(out_dir) if out_dir else default_out(config)
+    out = Path(out_dir) if out_dir else default_out(f"reproduce-{config['suite']['name']}")
     result = reproduce(config, registry, out, overrides=overrides, force=force,
                        executor=make_executor(executor, workers, address))
     for parameter, tuned in result.tuned:

@@ -28,7 +28,7 @@ from .errors import FewShotGaitError
 from .metrics import METRIC_TITLES, METRICS, t_interval, wilcoxon_p
 from .paper import PaperResults, as_tables
 from .results import RunFolder
-from .run import report
+from .jobs import report
 from .tables import point_records, subject_aggregates
 
 AVERAGE, MODES_SECTION, SUBJECTS_SECTION = "S3 average", "per mode", "per subject"

@@ -4,7 +4,7 @@
    the paper did (fewshotgait.tuning.tune, method "all"), in OUT/tune, registered in OUT/tuned.
    With tune.parameter = "inner_lr", MAML/FOMAML's alpha is tuned instead, in OUT/tune-inner_lr.
    A method whose lr a --set pins is not tuned (run would ignore the tuned value).
-2. Run: the suite with those lrs (fewshotgait.run.run_suite, tuned_dir OUT/tuned), in OUT/run,
+2. Run: the suite with those lrs (fewshotgait.jobs.run_suite, tuned_dir OUT/tuned), in OUT/run,
    with its tables and figures.
 3. Compare: the run against the paper's tables and claims (fewshotgait.compare), written to
    OUT/compare.md and OUT/compare.json.
@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import copy
 import os
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -27,8 +26,9 @@ from .compare import Comparison, Run, against_paper, to_json, to_markdown
 from .paper import load as load_paper
 from .progress import Progress
 from .results import RunFolder
-from .run import report, run_suite, write_outputs
-from .tuning import TuneResult, pinned_methods, tune
+from .jobs import report, run_suite, write_outputs
+from .tuned import pinned_methods
+from .tuning import TuneResult, tune
 
 TUNE, TUNED, RUN = "tune", "tuned", "run"  # the stages' sub-folders of OUT
 
@@ -42,10 +42,6 @@ class Reproduction:
     failures: list[dict]
     comparison: Comparison
     files: dict = field(default_factory=dict)
-
-
-def default_out(config: dict) -> Path:
-    return Path("results") / f"reproduce-{config['suite']['name']}-{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}"
 
 
 def unpinned_methods(config: dict, registry: dict, pinned) -> tuple[list[str], dict]:
@@ -110,4 +106,4 @@ def reproduce(config: dict, registry: dict, out: str | os.PathLike, overrides=()
     return Reproduction(out, results, not_tuned, folder, failures, comparison, files)
 
 
-__all__ = ["reproduce", "Reproduction", "default_out", "tuning_stages", "TUNE", "TUNED", "RUN"]
+__all__ = ["reproduce", "Reproduction", "tuning_stages", "TUNE", "TUNED", "RUN"]

@@ -11,7 +11,7 @@ import torch
 from click.testing import CliRunner
 
 from fewshotgait import harness as harness_module
-from fewshotgait import tuning
+from fewshotgait import tuned, tuning
 from fewshotgait.cli import main
 from fewshotgait.config import read_suite, resolve
 from fewshotgait.recordings import write_recordings
@@ -136,7 +136,7 @@ def test_an_interrupted_reproduce_resumes_to_the_uninterrupted_result(straight, 
 def test_a_pinned_lr_is_not_tuned():
     registry = discover()
     config = resolve(read_suite(str(TINY))[0], ["tl.lr=0.003"], registry)
-    names, skipped = unpinned_methods(config, registry, tuning.pinned_methods(["tl.lr=0.003"]))
+    names, skipped = unpinned_methods(config, registry, tuned.pinned_methods(["tl.lr=0.003"]))
     assert names == ["maml", "ri"] and skipped == {"tl": "its lr is set with --set"}
 
 
