@@ -60,7 +60,10 @@ def core_defaults() -> dict:
                    "confusion_steps": 2,
                    # Within a subject: "pooled" (the paper: correct / total over all its evaluation windows,
                    # RMSE pooled over them) or "per_task" (mean of per-trial values). fewshotgait/tables.py.
-                   "aggregate": "pooled"},
+                   "aggregate": "pooled",
+                   # Across subjects: "bootstrap" (95% percentile, inside the values' range, so accuracy
+                   # stays in [0, 1]) or "t" (Student-t, symmetric). fewshotgait/metrics.py.
+                   "interval": "bootstrap"},
         "model": model,
         "loss": {"gait": 0.6, "incline": 0.2, "mode": 0.2},
         # `fewshotgait tune-lr` (docs: fewshotgait/tuning.py, README "Tuning learning rates").
@@ -80,7 +83,7 @@ def core_defaults() -> dict:
 # Keys added after run folders and tuned files already existed, with the value that behaves as
 # their absence: a configuration hashes without them when they hold it, so those folders still
 # resume and those tuned lrs still match.
-LATER_KEYS = {("run", "precision"): "fp32", ("report", "aggregate"): "pooled"}
+LATER_KEYS = {("run", "precision"): "fp32", ("report", "aggregate"): "pooled", ("report", "interval"): "bootstrap"}
 
 
 def for_hashing(config: dict) -> dict:
@@ -217,6 +220,8 @@ def validate(config: dict, registry: dict) -> None:
     if config["report"]["aggregate"] not in AGGREGATIONS:
         raise ConfigError(f"report.aggregate: expected one of {', '.join(AGGREGATIONS)},"
                           f" got {config['report']['aggregate']!r}")
+    if config["report"]["interval"] not in ("bootstrap", "t"):  # metrics.INTERVALS
+        raise ConfigError(f"report.interval: expected bootstrap or t, got {config['report']['interval']!r}")
     if run["repeats"] < 1:
         raise ConfigError(f"run.repeats: must be at least 1, got {run['repeats']}")
     if run["eval_stride"] < 1:

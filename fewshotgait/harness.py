@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from . import model, precision
+from . import deployment, model, precision
 from .config import for_hashing
 from .errors import ConfigError, FewShotGaitError
 from .method import Calibration, Pretrained, PretrainContext, predict_many
@@ -229,7 +229,9 @@ class Harness:
         try:
             if isinstance(pretrained, MethodFailure):
                 raise pretrained
-            return self.evaluate_cell(self.method_of(name), name, pretrained, fold, repeat)
+            method = self.method_of(name)
+            records = self.evaluate_cell(method, name, pretrained, fold, repeat)
+            return deployment.attach(self, records, method, name, pretrained, fold, repeat)  # once per cell
         except (FewShotGaitError, KeyboardInterrupt):
             raise
         except Exception as exc:  # a method's failure is recorded; the other cells go on

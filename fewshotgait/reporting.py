@@ -50,6 +50,8 @@ def fmt_interval(cell: dict | None, metric: str) -> str:
     if not cell or cell.get("mean") is None:
         return "-"
     digits = 2 if metric == "incline_rmse" else 3
+    if cell.get("half_width") is None:  # an asymmetric interval (bootstrap): its bounds
+        return f"{cell['mean']:.{digits}f} [{cell['lo']:.{digits}f}, {cell['hi']:.{digits}f}]"
     return f"{cell['mean']:.{digits}f} ± {cell['half_width']:.{digits}f}"
 
 
@@ -75,7 +77,7 @@ def print_result_tables(console: Console, built: dict, protocol: str) -> None:
     from rich import box
 
     for table in built["tables"].values():
-        rich_table = Table(title=f"{table.title} — protocol '{protocol}' — mean ± 95% CI", box=box.SIMPLE_HEAVY,
+        rich_table = Table(title=f"{table.title} — protocol '{protocol}' — mean and 95% CI", box=box.SIMPLE_HEAVY,
                            caption="bold: best, underlined: second" + (
                                "; " + " ".join(table.notes) if table.notes else ""))
         rich_table.add_column("metric")
@@ -89,7 +91,22 @@ def print_result_tables(console: Console, built: dict, protocol: str) -> None:
         console.print(rich_table)
     print_confusion(console, built)
     print_summary(console, built)
+    print_deployment(console, built)
     print_failures(console, built)
+
+
+def print_deployment(console: Console, built: dict) -> None:
+    from . import deployment
+
+    if not built.get("deployment"):
+        return
+    headers, rows = deployment.rows(built["deployment"])
+    t = Table(title="Deployment cost per method (median over cells)", caption=deployment.CAPTION)
+    for i, header in enumerate(headers):
+        t.add_column(header, justify="left" if i == 0 else "right")
+    for row in rows:
+        t.add_row(*row)
+    console.print(t)
 
 
 def print_failures(console: Console, built: dict) -> None:
@@ -137,19 +154,22 @@ def print_summary(console: Console, built: dict) -> None:
     if not summary:
         return
     t = Table(title=f"Summary at {summary['calibration_seconds']:g} s, {summary['steps']} steps: across subjects,"
-                    " Wilcoxon signed-rank p against the best")
+                    " Wilcoxon signed-rank p against the best (raw and Holm-adjusted)",
+              caption=" ".join(summary.get("notes", [])))
     t.add_column("method")
     for metric in summary["metrics"]:
         t.add_column(METRIC_TITLES[metric], justify="right")
         t.add_column("p", justify="right")
+        t.add_column("p (Holm)", justify="right")
     methods = list(next(iter(summary["metrics"].values()))["methods"])
     for method in methods:
         row = [method]
         for metric, block in summary["metrics"].items():
             cell = block["methods"][method]
             row.append(fmt_interval(cell, metric) + (" (best)" if block["best"] == method else ""))
-            p = cell["wilcoxon_p_vs_best"]
-            row.append("" if p is None else f"{p:.3f}")
+            for key in ("wilcoxon_p_vs_best", "wilcoxon_p_holm"):
+                p = cell.get(key)
+                row.append("" if p is None else f"{p:.3f}")
         t.add_row(*row)
     console.print(t)
 

@@ -97,6 +97,12 @@ def write_outputs(folder: RunFolder, built: dict) -> list[Path]:
             written.append(plot_curves(table, folder.path / f"fig_{key}.png", label))
     if built["confusion"]:
         written.append(plot_confusions(built["confusion"], built["confusion_point"], folder.path / "fig_confusion.png"))
+    if built.get("deployment"):
+        from .deployment import markdown
+
+        path = folder.path / "table_deployment.md"
+        atomic_write_text(path, markdown(built["deployment"]))
+        written.append(path)
     path = folder.path / "summary.json"
     atomic_write_text(path, json.dumps(as_json(built), indent=2) + "\n")
     written.append(path)
@@ -106,7 +112,8 @@ def write_outputs(folder: RunFolder, built: dict) -> list[Path]:
 def as_json(built: dict) -> dict:
     return {"tables": {k: {"title": t.title, "columns": t.columns, "methods": t.methods, "cells": t.cells,
                            "notes": t.notes} for k, t in built["tables"].items()},
-            "summary": built["summary"], "confusion": built["confusion"],
+            "summary": built["summary"], "confusion": built["confusion"], "deployment": built.get("deployment", {}),
+            "interval": built.get("interval"),
             "confusion_point": built["confusion_point"], "failed": len(built["failed"])}
 
 

@@ -10,8 +10,11 @@ Within a held-out subject the records (one per trial, step count and repeat) are
 - "per_task": the plain mean of the per-trial values (each trial weighs the same, so a short stair
   trial weighs as much as a 2-minute treadmill trial; a mean of RMSEs is never above the pooled one).
 
-Across subjects: the mean and a Student-t 95% interval. Per-subject cells: the subject's aggregate,
-with the interval from the spread over its tasks and repeats. Each table marks the best and
+Across subjects: the mean and, by `report.interval`, a 95% percentile bootstrap over subjects (the
+default: it stays inside the values' range, so accuracy intervals stay in [0, 1]) or a Student-t
+interval. Per-subject cells: the subject's aggregate, with a bootstrap over its tasks and repeats
+(resampling records, re-aggregating each draw) or the t half-width of their spread. The summary's
+Wilcoxon p-values come with the smallest p n subjects allow and a Holm adjustment. Each table marks the best and
 second-best method per column (incline RMSE: lower).
 """
 from __future__ import annotations
@@ -21,8 +24,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import deployment
 from .config import AGGREGATIONS
-from .metrics import LOWER_IS_BETTER, METRIC_TITLES, METRICS, t_interval, wilcoxon_p
+from .metrics import (INTERVAL_TEXT, LOWER_IS_BETTER, METRIC_TITLES, METRICS, across_interval, bootstrap_interval,
+                      holm, t_interval, wilcoxon_min_p, wilcoxon_p)
 
 
 @dataclass
@@ -89,15 +94,27 @@ def subject_aggregates(records, metric, how: str = "pooled") -> dict[tuple[str, 
     return {key: aggregate(group, metric, how) for key, group in sorted(groups.items())}
 
 
-def across_subjects(records, metric, how: str = "pooled") -> dict[str, dict]:
-    """method -> t-interval across subjects of the per-subject aggregates."""
+def across_subjects(records, metric, how: str = "pooled", kind: str = "bootstrap") -> dict[str, dict]:
+    """method -> interval (report.interval) across subjects of the per-subject aggregates."""
     by_method = defaultdict(list)
     for (method, _), value in subject_aggregates(records, metric, how).items():
         by_method[method].append(value)
-    return {m: t_interval(v) for m, v in by_method.items()}
+    return {m: across_interval(v, kind) for m, v in by_method.items()}
 
 
-def curve_table(records, key, title, x_field, fixed: dict, how: str = "pooled") -> Table | None:
+def within_subject_bootstrap(records, metric, how: str) -> dict:
+    """A subject's aggregate with a percentile bootstrap over its records (tasks x repeats)."""
+    values = [r["metrics"][metric] for r in records]
+    pooled = how == "pooled"
+    weights = [r["metrics"]["n"] for r in records] if pooled else None
+    return bootstrap_interval(values, weights=weights, rms=pooled and metric in LOWER_IS_BETTER)
+
+
+def interval_note(kind: str) -> str:
+    return f"Interval: {INTERVAL_TEXT[kind]} across subjects."
+
+
+def curve_table(records, key, title, x_field, fixed: dict, how: str = "pooled", kind: str = "bootstrap") -> Table | None:
     chosen = [r for r in ok(records) if all(r[k] == v for k, v in fixed.items())]
     xs = sorted({r[x_field] for r in chosen})
     if len(xs) < 2:
@@ -107,9 +124,10 @@ def curve_table(records, key, title, x_field, fixed: dict, how: str = "pooled") 
     for metric in METRICS:
         table.cells[metric] = {m: {} for m in methods}
         for x in xs:
-            for method, interval in across_subjects([r for r in chosen if r[x_field] == x], metric, how).items():
+            for method, interval in across_subjects([r for r in chosen if r[x_field] == x], metric, how,
+                                                    kind).items():
                 table.cells[metric][method][x] = interval
-    table.notes.append(f"Aggregation: {AGGREGATION_TEXT[how]}; then across subjects.")
+    table.notes.append(f"Aggregation: {AGGREGATION_TEXT[how]}; then across subjects. {interval_note(kind)}")
     return table
 
 
@@ -117,7 +135,7 @@ def point_records(records, calibration_seconds, steps):
     return [r for r in ok(records) if r["calibration_seconds"] == calibration_seconds and r["steps"] == steps]
 
 
-def per_subject_table(records, calibration_seconds, steps, how: str = "pooled") -> Table | None:
+def per_subject_table(records, calibration_seconds, steps, how: str = "pooled", kind: str = "bootstrap") -> Table | None:
     chosen = point_records(records, calibration_seconds, steps)
     if not chosen:
         return None
@@ -128,9 +146,13 @@ def per_subject_table(records, calibration_seconds, steps, how: str = "pooled") 
     for metric in METRICS:
         values = subject_values(chosen, metric)
         centres = subject_aggregates(chosen, metric, how)
-        averages = across_subjects(chosen, metric, how)
+        averages = across_subjects(chosen, metric, how, kind)
         table.cells[metric] = {m: {} for m in methods}
         for (m, s), spread in values.items():
+            if kind == "bootstrap":
+                table.cells[metric][m][s] = within_subject_bootstrap(
+                    [r for r in chosen if (r["method"], r["subject"]) == (m, s)], metric, how)
+                continue
             # The subject's aggregate, with the half-width of the spread over its tasks and repeats.
             interval = t_interval(spread)
             shift = centres[(m, s)] - interval["mean"]
@@ -138,12 +160,14 @@ def per_subject_table(records, calibration_seconds, steps, how: str = "pooled") 
                                          "hi": interval["hi"] + shift}
         for m in methods:
             table.cells[metric][m]["Average"] = averages[m]
-    table.notes.append(f"Aggregation: {AGGREGATION_TEXT[how]}. Subject columns: that value, with the t-interval"
-                       " half-width of the spread over its tasks and repeats; Average: across subjects.")
+    spread = ("a 95% percentile bootstrap over its tasks and repeats" if kind == "bootstrap" else
+              "the t-interval half-width of the spread over its tasks and repeats")
+    table.notes.append(f"Aggregation: {AGGREGATION_TEXT[how]}. Subject columns: that value, with {spread};"
+                       f" Average: across subjects. {interval_note(kind)}")
     return table
 
 
-def per_mode_table(records, calibration_seconds, steps, how: str = "pooled") -> Table | None:
+def per_mode_table(records, calibration_seconds, steps, how: str = "pooled", kind: str = "bootstrap") -> Table | None:
     chosen = point_records(records, calibration_seconds, steps)
     if not chosen:
         return None
@@ -156,32 +180,45 @@ def per_mode_table(records, calibration_seconds, steps, how: str = "pooled") -> 
     for metric in METRICS:
         table.cells[metric] = {m: {} for m in methods}
         for mode in modes:
-            for method, interval in across_subjects([r for r in chosen if r["mode"] == mode], metric, how).items():
+            for method, interval in across_subjects([r for r in chosen if r["mode"] == mode], metric, how,
+                                                    kind).items():
                 table.cells[metric][method][mode] = interval
-        for method, interval in across_subjects(chosen, metric, how).items():
+        for method, interval in across_subjects(chosen, metric, how, kind).items():
             table.cells[metric][method]["Average"] = interval
     table.notes.append(f"Aggregation: {AGGREGATION_TEXT[how]}, within the mode for a mode column; then across"
-                       " subjects.")
+                       f" subjects. {interval_note(kind)}")
     return table
 
 
-def summary(records, calibration_seconds, steps, how: str = "pooled") -> dict | None:
-    """Per method and metric: interval across subjects, and Wilcoxon p against the best method."""
+def summary(records, calibration_seconds, steps, how: str = "pooled", kind: str = "bootstrap") -> dict | None:
+    """Per method and metric: interval across subjects, and Wilcoxon p against the best method,
+    Holm-adjusted over the metric's comparisons; `wilcoxon` says the smallest p that n subjects
+    allow, and `notes` warns when it cannot reach 0.05."""
     chosen = point_records(records, calibration_seconds, steps)
     if not chosen:
         return None
-    out = {"calibration_seconds": calibration_seconds, "steps": steps, "aggregate": how, "metrics": {}}
+    n = len({r["subject"] for r in chosen})
+    min_p = wilcoxon_min_p(n)
+    out = {"calibration_seconds": calibration_seconds, "steps": steps, "aggregate": how, "interval": kind,
+           "wilcoxon": {"subjects": n, "min_p": min_p, "can_reach_0_05": min_p < 0.05}, "metrics": {}, "notes": [
+               f"Wilcoxon signed-rank, two-sided, paired over {n} subjects: the smallest p it can give is"
+               f" 2/2^{n} = {min_p:.3g}" + ("." if min_p < 0.05 else
+                                         "; it cannot reach 0.05 with this many subjects, whatever the data."),
+               "p (Holm): adjusted by Holm's step-down over the comparisons with the best, per metric."]}
     for metric in METRICS:
-        intervals = across_subjects(chosen, metric, how)
+        intervals = across_subjects(chosen, metric, how, kind)
         lower = metric in LOWER_IS_BETTER
         best = min(intervals, key=lambda m: intervals[m]["mean"] * (1 if lower else -1))
         values = subject_aggregates(chosen, metric, how)
         subjects = sorted({s for (_, s) in values})
         paired = {m: [values[(m, s)] for s in subjects if (m, s) in values] for m in intervals}
+        raw = {m: None if m == best else
+               wilcoxon_p(paired[m], paired[best]) if len(paired[m]) == len(paired[best]) else None
+               for m in intervals}
+        adjusted = holm(raw)
         out["metrics"][metric] = {
             "best": best,
-            "methods": {m: {**intervals[m], "wilcoxon_p_vs_best": None if m == best else
-                            wilcoxon_p(paired[m], paired[best]) if len(paired[m]) == len(paired[best]) else None}
+            "methods": {m: {**intervals[m], "wilcoxon_p_vs_best": raw[m], "wilcoxon_p_holm": adjusted[m]}
                         for m in intervals}}
     return out
 
@@ -200,17 +237,20 @@ def build(records: list[dict], report: dict) -> dict:
     report.aggregate is absent in manifests written before it existed: those get the default, "pooled"
     (records are the same either way; only the reduction over them differs)."""
     how = report.get("aggregate", "pooled")
+    kind = report.get("interval", "bootstrap")  # absent in older manifests: the default
     s1 = curve_table(records, "s1", f"S1 data efficiency ({report['s1_steps']} fine-tuning steps)",
-                     "calibration_seconds", {"steps": report["s1_steps"]}, how)
+                     "calibration_seconds", {"steps": report["s1_steps"]}, how, kind)
     s2 = curve_table(records, "s2", f"S2 computation efficiency ({report['s2_calibration_seconds']:g} s calibration)",
-                     "steps", {"calibration_seconds": report["s2_calibration_seconds"]}, how)
-    subjects = per_subject_table(records, report["s3_calibration_seconds"], report["s3_steps"], how)
-    modes = per_mode_table(records, report["s3_calibration_seconds"], report["s3_steps"], how)
+                     "steps", {"calibration_seconds": report["s2_calibration_seconds"]}, how, kind)
+    subjects = per_subject_table(records, report["s3_calibration_seconds"], report["s3_steps"], how, kind)
+    modes = per_mode_table(records, report["s3_calibration_seconds"], report["s3_steps"], how, kind)
     tables = {t.key: t for t in (s1, s2, subjects, modes) if t is not None}
     return {
         "tables": tables,
         "aggregate": how,
-        "summary": summary(records, report["s3_calibration_seconds"], report["s3_steps"], how),
+        "interval": kind,
+        "summary": summary(records, report["s3_calibration_seconds"], report["s3_steps"], how, kind),
+        "deployment": deployment.summarize(records),
         "confusion": confusion_matrices(records, report["s2_calibration_seconds"], report["confusion_steps"]),
         "confusion_point": {"calibration_seconds": report["s2_calibration_seconds"], "steps": report["confusion_steps"]},
         "failed": [r for r in records if r.get("status") != "ok"],
