@@ -171,24 +171,13 @@ def with_precision(overrides, precision) -> list[str]:
 @precision_option
 def run(suite, overrides, data_dir, seed, out_dir, force, tuned_dir, executor, workers, address, precision) -> None:
     """Run a suite: pre-train, adapt and score every fold x method x repeat; print the tables."""
-    from pathlib import Path
-
-    from .registry import discover
+    from .api import run_suite
     from .reporting import print_result_tables
-    from .run import default_out, report, resolve_run, run_suite, write_outputs
-    from .tuning import pinned_methods
 
-    from .executors import make_executor
-
-    registry = discover()
-    config = resolve_run(suite, with_precision(overrides, precision), data_dir, seed, registry)
-    pool = make_executor(executor, workers, address)
-    out = Path(out_dir) if out_dir else default_out(config)
-    folder, failures = run_suite(config, registry, out, force=force, pinned_lr=pinned_methods(overrides),
-                                 tuned_dir=tuned_dir, executor=pool)
-    built = report(folder)
-    write_outputs(folder, built)
-    print_result_tables(stdout, built, config["run"]["protocol"])
+    result = run_suite(suite, data=data_dir, out=out_dir, overrides=with_precision(overrides, precision), seed=seed,
+                       force=force, executor=executor, workers=workers, address=address, tuned_dir=tuned_dir)
+    out, failures = result.path, result.failures
+    print_result_tables(stdout, result.built(), result.config["run"]["protocol"])
     stdout.print(f"results in {out}")
     if failures:
         for failure in failures:

@@ -35,6 +35,9 @@ def resolve_run(suite: str, overrides: list[str], data_dir: str | None, seed: in
 
 def dataset_for(config: dict):
     data = config["data"]
+    if data["source"].startswith("memory:"):
+        raise FewShotGaitError(f"the run used an in-memory dataset ({data['source']!r}): pass it again (--data DIR"
+                               " on the command line, data= in Python)")
     source = None if data["source"] == "simulator" else data["source"]
     return load_data(source, window=data["window"], simulator_overrides=data["simulator"], seed=data["seed"])
 
@@ -45,13 +48,14 @@ def default_out(config: dict) -> Path:
 
 def run_suite(config: dict, registry: dict, out: Path, force: bool = False,
               progress: Progress | None = None, pinned_lr: Collection[str] = (),
-              tuned_dir: str | Path | None = None, executor=None) -> tuple[RunFolder, list[dict]]:
+              tuned_dir: str | Path | None = None, executor=None, dataset=None) -> tuple[RunFolder, list[dict]]:
     """Run every cell not yet done in `out`; returns the folder and the cells that failed.
 
     A registered tune-lr value (tuning.resolve_lrs) replaces the configured lr of each method not in
-    `pinned_lr` (the methods whose lr a --set gives: tuning.pinned_methods).
+    `pinned_lr` (the methods whose lr a --set gives: tuning.pinned_methods). `dataset` (in memory,
+    from the Python API) replaces the configured data.
     """
-    dataset = dataset_for(config)
+    dataset = dataset if dataset is not None else dataset_for(config)
     folder = RunFolder(out)
     progress = progress or Progress()
     harness = Harness(copy.deepcopy(config), registry, dataset, folder, progress)

@@ -69,3 +69,35 @@ def isolated_tuned_dir(tmp_path_factory, monkeypatch):
     """`run` picks up tuned learning rates registered in results/tuned/ (or $FEWSHOTGAIT_TUNED_DIR):
     point every test, and the commands it starts, at an empty folder instead."""
     monkeypatch.setenv("FEWSHOTGAIT_TUNED_DIR", str(tmp_path_factory.mktemp("tuned")))
+
+
+README = Path(__file__).resolve().parent.parent / "README.md"
+
+
+def readme_block(heading: str, language: str = "python") -> str:
+    """The first ```language block under the README's `heading` line."""
+    text = README.read_text(encoding="utf-8")
+    section = text[text.index(heading + "\n"):]
+    start = section.index(f"```{language}\n") + len(language) + 4
+    return section[start:section.index("```\n", start)]
+
+
+@pytest.fixture(scope="session")
+def readme_run(tmp_path_factory):
+    """The README's Python API example, run once in an empty folder: its namespace (data, run, ...)."""
+    import contextlib
+    import io
+    import os
+
+    where = tmp_path_factory.mktemp("readme")
+    previous = os.getcwd()
+    namespace: dict = {}
+    os.chdir(where)
+    try:
+        with contextlib.redirect_stdout(io.StringIO()) as printed:
+            exec(compile(readme_block("## Python API"), "README.md (Python API)", "exec"), namespace)
+    finally:
+        os.chdir(previous)
+    namespace["printed"] = printed.getvalue()
+    namespace["where"] = where
+    return namespace
