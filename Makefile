@@ -3,7 +3,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: setup demo test bench clean
+.PHONY: setup demo test bench browser clean
 
 setup: $(STAMP)
 
@@ -25,6 +25,10 @@ $(VENV)/.ray: $(STAMP)
 
 test: setup $(VENV)/.ray
 	$(PY) -m pytest -q
+
+# The headless browser the HTML report test renders with (Debian/Ubuntu; .ci/run does the same).
+browser:
+	command -v chromium >/dev/null || { apt-get update && DEBIAN_FRONTEND=noninteractive apt-get install -y chromium; }
 
 clean:
 	rm -rf $(VENV) build *.egg-info

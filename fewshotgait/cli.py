@@ -224,15 +224,19 @@ def tune_lr(method, suite, budget, overrides, data_dir, seed, out_dir, force, tu
 
 @main.command("report")
 @click.argument("run_dir", type=click.Path(file_okay=False))
-@click.option("--format", "fmt", type=click.Choice(["rich", "markdown", "latex", "csv", "json"]), default="rich",
-              show_default=True)
+@click.option("--format", "fmt", type=click.Choice(["rich", "markdown", "latex", "csv", "json", "html"]), default="rich",
+              show_default=True, help="html: one self-contained file (tables and figures embedded), RUN/report.html.")
+@click.option("--out", "out_file", type=click.Path(dir_okay=False), default=None,
+              help="With --format html: where to write the page (default RUN/report.html).")
 @click.option("--no-files", is_flag=True, help="Only print; do not rewrite the run folder's tables and figures.")
-def report_command(run_dir: str, fmt: str, no_files: bool) -> None:
+def report_command(run_dir: str, fmt: str, out_file: str | None, no_files: bool) -> None:
     """Rebuild every table and figure of a run from its records.jsonl."""
     from .reporting import export_table, print_result_tables
     from .results import RunFolder
     from .run import as_json, report, write_outputs
 
+    if out_file and fmt != "html":
+        raise click.UsageError("--out is for --format html")
     folder = RunFolder(run_dir)
     built = report(folder)
     if not no_files:
@@ -241,6 +245,10 @@ def report_command(run_dir: str, fmt: str, no_files: bool) -> None:
         print_result_tables(stdout, built, folder.read_manifest()["config"]["run"]["protocol"])
     elif fmt == "json":
         click.echo(json.dumps(as_json(built), indent=2))
+    elif fmt == "html":
+        from .html_report import write
+
+        click.echo(f"wrote {write(folder, built, out_file)}")
     else:
         for table in built["tables"].values():
             click.echo(export_table(table, fmt))
