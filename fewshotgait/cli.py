@@ -254,6 +254,29 @@ def report_command(run_dir: str, fmt: str, out_file: str | None, no_files: bool)
             click.echo(export_table(table, fmt))
 
 
+@main.command("export")
+@click.argument("run_dir", type=click.Path(file_okay=False))
+@click.option("--method", required=True, help="A method of the run.")
+@click.option("--subject", required=True, help="A held-out subject of the run (one of its folds).")
+@click.option("--steps", type=int, default=None, help="Fine-tuning steps (default: report.s3_steps).")
+@click.option("--out", "out_file", type=click.Path(dir_okay=False), required=True, help="TorchScript file to write.")
+@click.option("--data", "data_dir", type=click.Path(file_okay=False), default=None,
+              help="The run's recordings directory, when the run was made on data in memory.")
+def export_command(run_dir, method, subject, steps, out_file, data_dir) -> None:
+    """Adapt one held-out subject's model as the run did and write it as TorchScript (ONNX too when possible)."""
+    from .export import export
+
+    written = export(run_dir, method, subject, out_file, steps=steps, data=data_dir)
+    info = written["info"]
+    stdout.print(f"wrote {written['torchscript']}: {info['method']} adapted to {info['subject']},"
+                 f" {info['steps']} steps on {info['calibration_windows']} calibration windows"
+                 f" ({info['calibration_seconds']:g} s of each trial)")
+    if written["onnx"]:
+        stdout.print(f"wrote {written['onnx']}")
+    else:
+        print(f"fewshotgait: {written['onnx_note']}", file=sys.stderr)
+
+
 @main.command("suites")
 def list_suites_command() -> None:
     """List the declared suites."""

@@ -89,16 +89,16 @@ def measure(method, pretrained, calibration, predictor, lr: float, seed: int) ->
             "calibration_windows": int(len(calibration.x))}
 
 
-def calibration_at(harness, fold, repeat: int, seconds: float):
+def calibration_at(harness, fold, repeat: int, seconds: float, pooled: bool | None = None):
     """The calibration set a subject is adapted on at `seconds`: the first trial's (protocol
-    "task"), or every trial's pooled (protocol "subject"); the shortest grid length if `seconds`
-    is not on the grid."""
+    "task"), or every trial's pooled (protocol "subject", or `pooled`); the shortest grid length
+    if `seconds` is not on the grid."""
     import numpy as np
 
     points, _ = harness.points(fold, repeat)
     lengths = sorted({p.calibration_seconds for p in points})
     chosen = [p for p in points if p.calibration_seconds == (seconds if seconds in lengths else lengths[0])]
-    if harness.config["run"]["protocol"] == "task":
+    if not (harness.config["run"]["protocol"] == "subject" if pooled is None else pooled):
         chosen = chosen[:1]
     return harness.calibration(np.concatenate([p.calibration for p in chosen]))
 

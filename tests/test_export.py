@@ -1,0 +1,127 @@
+"""`fewshotgait export`: the written TorchScript model computes what the harness's predictor computes."""
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+import fewshotgait
+from fewshotgait.errors import FewShotGaitError
+from fewshotgait.export import adapted, export, load, windows
+from fewshotgait.metrics import point_metrics
+from fewshotgait.model import Labels, Outputs
+from fewshotgait.recordings import write_recordings
+
+EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "run_exported_model.py"
+TINY = {"data.window": 50, "run.methods": ["maml", "tl"], "run.repeats": 1, "run.protocol": "subject",
+        "grid": {"calibration_seconds": [1.5, 3.5], "steps": [0, 2]},
+        "report": {"s3_steps": 2, "s1_steps": 2, "confusion_steps": 2},
+        "model": {"conv_filters": 8, "feature_dim": 32, "head_hidden": 16},
+        "maml": {"meta_epochs": 1, "meta_batch": 8, "n_support": 20, "n_query": 30, "lr": 0.01},
+        "supervised": {"max_epochs": 1, "samples_per_epoch": 1000, "validation_windows": 300, "bn_stat_windows": 1000}}
+
+
+@pytest.fixture(scope="module")
+def subject_run(tmp_path_factory):
+    """A run under the `subject` protocol (one adaptation per subject and length, as export does),
+    on recordings in a folder so that export and the example script can read them back."""
+    where = tmp_path_factory.mktemp("export")
+    data = fewshotgait.simulate(subjects=3, treadmill_seconds=12, treadmill_trials_per_condition=1, stair_trials=1,
+                                seed=1)
+    write_recordings(data, where / "rec")
+    run = fewshotgait.run_suite("quick", data=where / "rec", out=where / "run", overrides=TINY, progress=False,
+                                write=False)
+    assert run.failures == []
+    return where, run
+
+
+@pytest.mark.parametrize("method", ["maml", "tl"])
+def test_export_round_trips_the_harness_predictor_exactly(subject_run, tmp_path, method):
+    where, run = subject_run
+    written = export(run.path, method, "S02", tmp_path / "model.pt")
+    assert written["torchscript"].is_file()
+    module, info = load(written["torchscript"])
+    assert info["channels"] == ["hip_l", "hip_r", "knee_l", "knee_r"] and info["window"] == 50 and info["steps"] == 2
+    predictor, harness, fold, _, _ = adapted(run.path, method, "S02")
+    points, _ = harness.points(fold, 0)
+    x = harness.data.inputs(np.concatenate([p.evaluation for p in points]))
+    with torch.no_grad():
+        exported = module(x)
+    reference = predictor.reference(x)  # model.forward at the predictor's state, chunked
+    for a, b in zip(exported, reference):
+        assert torch.equal(a, b)
+    for a, b in zip(exported, predictor(x)):  # the folded fast path the harness scores with
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-4)
+
+
+def test_exported_model_scores_what_the_run_recorded(subject_run, tmp_path):
+    """Under the subject protocol the run adapted exactly the model export writes: scoring the
+    export on each trial's evaluation windows gives the records' metrics at the S3 point."""
+    where, run = subject_run
+    written = export(run.path, "tl", "S03", tmp_path / "tl.pt")
+    module, info = load(written["torchscript"])
+    _, harness, fold, _, _ = adapted(run.path, "tl", "S03")
+    records = {r["task"]: r for r in run.records().to_pylist()
+               if r["method"] == "tl" and r["subject"] == "S03" and r["steps"] == 2 and r["calibration_seconds"] == 3.5}
+    points, _ = harness.points(fold, 0)
+    checked = 0
+    for point in (p for p in points if p.calibration_seconds == 3.5):
+        with torch.no_grad():
+            outputs = Outputs(*module(harness.data.inputs(point.evaluation)))
+        metrics = point_metrics(outputs, Labels(*harness.data.labels(point.evaluation)))
+        record = records[point.task.trial]
+        assert metrics["n"] == record["n"]
+        for key in ("phase_accuracy", "mode_accuracy"):  # the harness scores through the folded path
+            assert abs(metrics[key] - record[key]) <= 1.0 / record["n"] + 1e-12
+        assert metrics["incline_rmse"] == pytest.approx(record["incline_rmse"], rel=1e-4)
+        checked += 1
+    assert checked == len(records) > 0
+
+
+def test_example_script_runs_the_export_on_a_recording(subject_run, tmp_path):
+    where, run = subject_run
+    model_path = export(run.path, "tl", "S01", tmp_path / "tl.pt")["torchscript"]
+    proc = subprocess.run([sys.executable, str(EXAMPLE), str(model_path), str(where / "rec"), "--subject", "S01"],
+                          capture_output=True, text=True, check=True)
+    last = proc.stdout.strip().splitlines()[-1]
+    found = re.search(r"(\d+) windows, gait-phase accuracy ([\d.]+)", last)
+    # The same computation from the package's side: every window of every trial of S01.
+    module, info = load(model_path)
+    data = fewshotgait.load_recordings(where / "rec")
+    hits = n = 0
+    for trial in data.trials_of("S01"):
+        with torch.no_grad():
+            phase = module(windows(trial.signals, info["window"]))[1].argmax(-1).numpy()
+        hits += int((phase == trial.phase[info["window"] - 1:]).sum())
+        n += len(phase)
+    assert int(found.group(1)) == n
+    assert float(found.group(2)) == pytest.approx(hits / n, abs=1e-6)
+
+
+def test_export_refuses_bad_requests_in_one_line(subject_run, tmp_path, cli):
+    where, run = subject_run
+    with pytest.raises(FewShotGaitError, match="not a held-out subject"):
+        export(run.path, "tl", "S09", tmp_path / "m.pt")
+    with pytest.raises(FewShotGaitError, match="not in this run"):
+        export(run.path, "sft", "S01", tmp_path / "m.pt")
+    proc = subprocess.run([sys.executable, "-m", "fewshotgait.cli", "export", str(run.path), "--method", "tl",
+                           "--subject", "S01", "--out", str(tmp_path / "no" / "m.pt")], capture_output=True, text=True)
+    assert proc.returncode == 2 and proc.stderr.strip().count("\n") == 0 and "does not exist" in proc.stderr
+    assert not (tmp_path / "no").exists()
+
+
+def test_a_run_on_data_in_memory_needs_the_data_again(readme_run, tmp_path):
+    run = readme_run["run"]
+    with pytest.raises(FewShotGaitError, match="in-memory dataset"):
+        export(run.path, "tl", "S01", tmp_path / "m.pt")
+    written = export(run.path, "tl", "S01", tmp_path / "m.pt", data=readme_run["data"])
+    assert written["torchscript"].is_file()
+    other = fewshotgait.simulate(subjects=3, treadmill_seconds=12, treadmill_trials_per_condition=1, stair_trials=1,
+                                 seed=5)
+    with pytest.raises(FewShotGaitError, match="fingerprint"):
+        export(run.path, "tl", "S01", tmp_path / "m.pt", data=other)
