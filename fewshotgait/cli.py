@@ -121,6 +121,22 @@ def synth(out_dir: str, subjects: int, treadmill_seconds: float, seed: int, fmt:
     stdout.print(f"wrote {len(written)} files ({dataset.frames} frames, {len(dataset.trials)} trials) to {out_dir}")
 
 
+@data.command("import")
+@click.argument("src", type=click.Path())
+@click.option("--map", "map_file", type=click.Path(dir_okay=False), required=True,
+              help="TOML map: source columns, label values and where the phase comes from (README).")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), required=True,
+              help="Recordings directory to write (must not exist, or be empty).")
+@click.option("--format", "fmt", type=click.Choice(["csv", "parquet"]), default="csv", show_default=True)
+def data_import(src: str, map_file: str, out_dir: str, fmt: str) -> None:
+    """Convert CSV/Parquet recordings (phases from events or contacts) into the recordings contract."""
+    from .importer import import_recordings
+
+    done = import_recordings(src, map_file, out_dir, fmt=fmt)
+    stdout.print(f"wrote {done['trials']} trials of {done['subjects']} subjects ({done['frames']} frames) to"
+                 f" {done['out']}; {done['trimmed_frames']} leading frames without a determinable phase trimmed")
+
+
 @data.command()
 @data_option
 @click.option("--subject", required=True)
