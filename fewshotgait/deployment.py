@@ -52,16 +52,18 @@ def model_size(predictor) -> tuple[int | None, int | None]:
             sum(int(t.numel()) * t.element_size() for t in held))
 
 
-def finetune_step_seconds(method, pretrained, calibration, lr: float, seed: int) -> float | None:
+def finetune_step_seconds(method, pretrained, calibration, lr: float, seed: int, finetuning) -> float | None:
+    from .method import adapt_sets
+
     if not method.fine_tunes:
         return None
     one, zero = [], []
     for _ in range(FINETUNE_REPEATS):
         started = time.perf_counter()
-        method.adapt(pretrained, calibration, 0, lr, seed)
+        adapt_sets(method, pretrained, [calibration], 0, lr, seed, finetuning)
         zero.append(time.perf_counter() - started)
         started = time.perf_counter()
-        method.adapt(pretrained, calibration, 1, lr, seed)
+        adapt_sets(method, pretrained, [calibration], 1, lr, seed, finetuning)
         one.append(time.perf_counter() - started)
     return max(0.0, statistics.median(one) - statistics.median(zero))
 
@@ -79,10 +81,11 @@ def latency_ms(predictor, window: torch.Tensor) -> float:
     return 1000.0 * statistics.median(times)
 
 
-def measure(method, pretrained, calibration, predictor, lr: float, seed: int) -> dict:
-    """The deployment block of one cell's records (see the module docstring)."""
+def measure(method, pretrained, calibration, predictor, lr: float, seed: int, finetuning) -> dict:
+    """The deployment block of one cell's records (see the module docstring); `finetuning` is the
+    run's fine-tuning protocol (method.FineTuning), so a step is the step the run takes."""
     parameters, size = model_size(predictor)
-    step = finetune_step_seconds(method, pretrained, calibration, lr, seed)
+    step = finetune_step_seconds(method, pretrained, calibration, lr, seed, finetuning)
     return {"finetune_step_s": None if step is None else round(step, 6),
             "latency_ms": round(latency_ms(predictor, calibration.x), 4),
             "parameters": parameters, "model_bytes": size,
@@ -109,6 +112,7 @@ def attach(harness, records: list[dict], method, name: str, pretrained, fold, re
     (one record without timing) are returned as they are."""
     if not records or records[0].get("status") == "failed":
         return records
+    from .method import adapt_sets
     from .precision import scope
     from .results import stable_hash
 
@@ -116,9 +120,10 @@ def attach(harness, records: list[dict], method, name: str, pretrained, fold, re
     lr = harness.lr_of(name, method)
     seed = int(stable_hash([harness.seed, fold.held_out, name, repeat, "deployment"]), 16) >> 1
     calibration = calibration_at(harness, fold, repeat, harness.config["report"]["s3_calibration_seconds"])
+    finetuning = harness.finetuning(name, seed)
     with scope(harness.precision):
-        predictor = method.adapt(pretrained, calibration, steps, lr, seed)[steps]
-        block = measure(method, pretrained, calibration, predictor, lr, seed)
+        predictor = adapt_sets(method, pretrained, [calibration], steps, lr, seed, finetuning)[0][steps]
+        block = measure(method, pretrained, calibration, predictor, lr, seed, finetuning)
     for record in records:
         record.setdefault("timing", {})["deployment"] = block
     return records

@@ -81,6 +81,7 @@ def adapted(run_dir: str | Path, method_name: str, subject: str, steps: int | No
     from .datasets import load_data
     from .deployment import calibration_at
     from .harness import Harness, MethodFailure, data_fingerprint, derive_seed
+    from .method import adapt_sets
     from .precision import scope
     from .registry import discover
     from .results import RunFolder
@@ -127,8 +128,9 @@ def adapted(run_dir: str | Path, method_name: str, subject: str, steps: int | No
     group = lengths.index(seconds) if seconds in lengths else 0
     seed = derive_seed(derive_seed(harness.seed, subject, method_name, 0), group)  # the harness's, protocol subject
     lr = harness.lr_of(method_name, method)
+    finetuning = harness.finetuning(method_name, derive_seed(seed, "minibatch"))
     with scope(harness.precision):
-        predictor = method.adapt_many(pretrained, [calibration], steps, lr, seed)[0][steps]
+        predictor = adapt_sets(method, pretrained, [calibration], steps, lr, seed, finetuning)[0][steps]
     info = {"method": method_name, "subject": subject, "steps": steps, "calibration_seconds": seconds,
             "calibration_windows": int(len(calibration.x)), "lr": lr, "pooled_over_trials": True,
             "run_protocol": config["run"]["protocol"], "run": str(folder.path), "config_hash": manifest["config_hash"],
