@@ -104,8 +104,12 @@ def write_outputs(folder: RunFolder, built: dict) -> list[Path]:
     if built.get("deployment"):
         from .deployment import markdown
 
+        # Apart from summary.json, which a re-run reproduces exactly: these are timings.
         path = folder.path / "table_deployment.md"
         atomic_write_text(path, markdown(built["deployment"]))
+        written.append(path)
+        path = folder.path / "deployment.json"
+        atomic_write_text(path, json.dumps(built["deployment"], indent=2) + "\n")
         written.append(path)
     path = folder.path / "summary.json"
     atomic_write_text(path, json.dumps(as_json(built), indent=2) + "\n")
@@ -116,8 +120,7 @@ def write_outputs(folder: RunFolder, built: dict) -> list[Path]:
 def as_json(built: dict) -> dict:
     return {"tables": {k: {"title": t.title, "columns": t.columns, "methods": t.methods, "cells": t.cells,
                            "notes": t.notes} for k, t in built["tables"].items()},
-            "summary": built["summary"], "confusion": built["confusion"], "deployment": built.get("deployment", {}),
-            "interval": built.get("interval"),
+            "summary": built["summary"], "confusion": built["confusion"], "interval": built.get("interval"),
             "confusion_point": built["confusion_point"], "failed": len(built["failed"])}
 
 
