@@ -185,10 +185,16 @@ def source_files(src: Path) -> list[Path]:
     return files
 
 
-def read_source(path: Path) -> pa.Table:
+def read_source(path: Path, spec: dict) -> pa.Table:
+    # Label columns are read as text, so that a subject "01" stays "01" (CSV type inference would make it 1).
+    labels = [spec.get("columns", {}).get(k) for k in ("subject", "trial", "mode")]
+    if spec["phase"]["from"] == "column":
+        labels.append(spec["phase"]["column"])
+    types = {name: pa.string() for name in labels if name}
     try:
         if path.suffix.lower() == ".csv":
-            return pacsv.read_csv(path, convert_options=pacsv.ConvertOptions(strings_can_be_null=True))
+            return pacsv.read_csv(path, convert_options=pacsv.ConvertOptions(column_types=types,
+                                                                              strings_can_be_null=True))
         return pq.read_table(path)
     except (pa.ArrowInvalid, OSError) as exc:
         raise DataError(f"{path}: unreadable: {' '.join(str(exc).split())}") from None
@@ -319,7 +325,7 @@ def import_recordings(src: str | Path, map_file: str | Path, out: str | Path, fm
     channels = tuple(spec["channels"])
     trials, seen, trimmed_total, trimmed_by_trial = [], {}, 0, {}
     for path in source_files(src):
-        table, segments = contract_table(read_source(path), path, spec)
+        table, segments = contract_table(read_source(path, spec), path, spec)
         by_start = {start: trimmed for start, _, trimmed in segments}
         parsed = _trials_from_table(table, path, channels, min_frames=1)
         # _trials_from_table keeps the file's order of trials: pair them with their row segments.

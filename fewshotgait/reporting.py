@@ -181,7 +181,8 @@ def export_table(table, fmt: str) -> str:
         from tabulate import tabulate
 
         rows = table_rows(table, lambda t, r: {1: f"**{t}**", 2: f"<u>{t}</u>"}.get(r, t))
-        return f"### {table.title}\n\n" + tabulate(rows, headers, tablefmt="github") + "\n"
+        caption = "\n\nMean and 95% interval; bold: best, underlined: second. " + " ".join(table.notes)
+        return f"### {table.title}\n\n" + tabulate(rows, headers, tablefmt="github") + caption.rstrip() + "\n"
     if fmt == "csv":
         import csv
         import io
@@ -204,7 +205,7 @@ def export_table(table, fmt: str) -> str:
             text = text.replace("±", r"$\pm$")
             return {1: rf"\textbf{{{text}}}", 2: rf"\underline{{{text}}}"}.get(rank, text)
 
-        lines = [rf"% {table.title}", r"\begin{tabular}{ll" + "r" * len(table.columns) + "}", r"\toprule",
+        lines = [rf"% {table.title}", *(f"% {note}" for note in table.notes), r"\begin{tabular}{ll" + "r" * len(table.columns) + "}", r"\toprule",
                  " & ".join(h.replace("_", r"\_") for h in headers) + r" \\", r"\midrule"]
         for i, row in enumerate(table_rows(table, latex)):
             if i and i % len(table.methods) == 0:

@@ -103,7 +103,7 @@ def test_example_script_runs_the_export_on_a_recording(subject_run, tmp_path):
     assert float(found.group(2)) == pytest.approx(hits / n, abs=1e-6)
 
 
-def test_export_refuses_bad_requests_in_one_line(subject_run, tmp_path, cli):
+def test_export_refuses_bad_requests_in_one_line(subject_run, tmp_path):
     where, run = subject_run
     with pytest.raises(FewShotGaitError, match="not a held-out subject"):
         export(run.path, "tl", "S09", tmp_path / "m.pt")

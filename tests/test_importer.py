@@ -69,7 +69,7 @@ def event_csv(tmp_path):
     """One CSV, two subjects x two trials, events as 0/1 marker columns, labels in the lab's words."""
     rng = np.random.default_rng(4)
     rows, truth = [], {}
-    for s, subject in enumerate(("p1", "p2")):
+    for s, subject in enumerate(("01", "02")):  # numeric-looking: must stay text
         for t, (activity, slope) in enumerate((("walk", 0.0), ("stairs up", 32.7))):
             start = (0, 1, 2, 3)[(2 * s + t) % 4]
             frames = 400 + 30 * t
