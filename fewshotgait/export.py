@@ -76,6 +76,22 @@ def as_module(predictor) -> torch.nn.Module:
     return CallablePredictor(predictor).eval()
 
 
+def with_defaults(config: dict, registry: dict) -> dict:
+    """A manifest's configuration with the settings added since it was written filled in at their
+    defaults (which behave as their absence did), so that older run folders still export."""
+    from .config import defaults
+
+    def fill(into: dict, base: dict) -> dict:
+        for key, value in base.items():
+            if key not in into:
+                into[key] = copy.deepcopy(value)
+            elif isinstance(value, dict) and isinstance(into[key], dict):
+                fill(into[key], value)
+        return into
+
+    return fill(copy.deepcopy(config), defaults(registry))
+
+
 def adapted(run_dir: str | Path, method_name: str, subject: str, steps: int | None = None, data=None):
     """(predictor, harness, fold, calibration, info) of one held-out subject's adapted model."""
     from .datasets import load_data
@@ -92,7 +108,8 @@ def adapted(run_dir: str | Path, method_name: str, subject: str, steps: int | No
     manifest = folder.read_manifest()
     if manifest is None:
         raise FewShotGaitError(f"{run_dir}: no manifest.json (not a fewshotgait run folder)")
-    config = copy.deepcopy(manifest["config"])
+    registry = discover()
+    config = with_defaults(manifest["config"], registry)
     if method_name not in config["run"]["methods"]:
         raise FewShotGaitError(f"--method {method_name!r}: not in this run (its methods: {', '.join(config['run']['methods'])})")
     if subject not in manifest["folds"]:
@@ -109,7 +126,7 @@ def adapted(run_dir: str | Path, method_name: str, subject: str, steps: int | No
     if data_fingerprint(dataset) != manifest["data"]["fingerprint"]:
         raise FewShotGaitError(f"the data given has fingerprint {data_fingerprint(dataset)}, the run was made on"
                                f" {manifest['data']['fingerprint']} ({manifest['data']['name']}): pass the run's data")
-    harness = Harness(config, discover(), dataset, folder)
+    harness = Harness(config, registry, dataset, folder)
     fold = next(f for f in harness.folds if f.held_out == subject)
     try:
         method = harness.method_of(method_name)

@@ -125,3 +125,34 @@ def test_a_run_on_data_in_memory_needs_the_data_again(readme_run, tmp_path):
                                  seed=5)
     with pytest.raises(FewShotGaitError, match="fingerprint"):
         export(run.path, "tl", "S01", tmp_path / "m.pt", data=other)
+
+
+def test_onnx_is_written_and_agrees_when_the_onnx_package_is_there(subject_run, tmp_path):
+    onnx = pytest.importorskip("onnx", reason="onnx is optional; without it export writes TorchScript only")
+    from onnx.reference import ReferenceEvaluator
+
+    where, run = subject_run
+    written = export(run.path, "tl", "S02", tmp_path / "tl.pt")
+    onnx.checker.check_model(onnx.load(str(written["onnx"])))
+    module, _ = load(written["torchscript"])
+    x = torch.randn(5, 4, 50, generator=torch.Generator().manual_seed(0))
+    outputs = ReferenceEvaluator(str(written["onnx"])).run(None, {"x": x.numpy()})
+    for a, b in zip(module(x), outputs):
+        np.testing.assert_allclose(a.detach().numpy(), b, rtol=1e-4, atol=1e-4)
+
+
+def test_without_onnx_export_says_why(subject_run, tmp_path, monkeypatch):
+    import builtins
+
+    real = builtins.__import__
+
+    def no_onnx(name, *args, **kwargs):
+        if name == "onnx" or name.startswith("onnx."):
+            raise ImportError("no onnx here")
+        return real(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", no_onnx)
+    where, run = subject_run
+    written = export(run.path, "tl", "S02", tmp_path / "tl.pt")
+    assert written["onnx"] is None and "need the 'onnx' package" in written["onnx_note"]
+    assert not (tmp_path / "tl.onnx").exists() and written["torchscript"].is_file()
