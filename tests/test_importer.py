@@ -238,3 +238,25 @@ def test_cli_imports_and_refuses_in_one_line(event_csv, tmp_path):
     proc = subprocess.run([*cli, str(path), "--map", str(mapping), "--out", str(tmp_path / "ok")],
                           capture_output=True, text=True)
     assert proc.returncode == 2 and "is not an empty directory" in proc.stderr
+
+
+def test_a_phase_column_is_mapped_and_an_event_pair_on_one_frame_is_refused(event_csv, tmp_path):
+    path, mapping, truth, rows = event_csv
+    names = {0: "LR", 1: "MSt", 2: "PSw", 3: "Sw"}  # a lab's own four phase names
+    for (subject, session), (labels, *_rest) in truth.items():
+        mine = [r for r in rows if (r["participant"], r["session"]) == (subject, session)]
+        for r, code in zip(mine, labels):
+            r["ph"] = names[int(code)]
+    pacsv.write_csv(pa.Table.from_pylist(rows), path)
+    text = mapping.read_text()
+    column_map = tmp_path / "column.toml"
+    column_map.write_text(text[:text.index("[phase]")] + '[labels.phase]\nLR = "G1"\nMSt = "G2"\nPSw = "G3"\nSw = "G4"\n'
+                          '[phase]\nfrom = "column"\ncolumn = "ph"\n')
+    import_recordings(path, column_map, tmp_path / "col")
+    for trial in load_recordings(tmp_path / "col").trials:
+        np.testing.assert_array_equal(trial.phase, truth[(trial.subject, trial.trial)][0])  # nothing trimmed
+    first_strike = next(i for i, r in enumerate(rows) if r["L_HS"])
+    rewrite(rows, path, lambda rs: rs[first_strike].update(L_TO=1))
+    with pytest.raises(DataError, match=rf"row {first_strike + 1} \(line {first_strike + 2}\): left heel strike and"
+                                        " left toe-off on the same frame"):
+        import_recordings(path, mapping, tmp_path / "out")
