@@ -15,7 +15,6 @@ import pytest
 from fewshotgait.errors import DataError
 from fewshotgait.importer import import_recordings
 from fewshotgait.recordings import load_recordings
-from fewshotgait.schema import PHASES
 
 CHANNELS = ("hip_l", "hip_r", "knee_l", "knee_r")
 
