@@ -268,6 +268,10 @@ def report_command(run_dir: str, fmt: str, out_file: str | None, no_files: bool)
     else:
         for table in built["tables"].values():
             click.echo(export_table(table, fmt))
+        if fmt == "markdown" and built.get("deployment"):
+            from .deployment import markdown
+
+            click.echo(markdown(built["deployment"]))
 
 
 @main.command("export")
