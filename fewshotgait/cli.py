@@ -121,6 +121,22 @@ def synth(out_dir: str, subjects: int, treadmill_seconds: float, seed: int, fmt:
     stdout.print(f"wrote {len(written)} files ({dataset.frames} frames, {len(dataset.trials)} trials) to {out_dir}")
 
 
+@data.command("import")
+@click.argument("src", type=click.Path())
+@click.option("--map", "map_file", type=click.Path(dir_okay=False), required=True,
+              help="TOML map: source columns, label values and where the phase comes from (README).")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), required=True,
+              help="Recordings directory to write (must not exist, or be empty).")
+@click.option("--format", "fmt", type=click.Choice(["csv", "parquet"]), default="csv", show_default=True)
+def data_import(src: str, map_file: str, out_dir: str, fmt: str) -> None:
+    """Convert CSV/Parquet recordings (phases from events or contacts) into the recordings contract."""
+    from .importer import import_recordings
+
+    done = import_recordings(src, map_file, out_dir, fmt=fmt)
+    stdout.print(f"wrote {done['trials']} trials of {done['subjects']} subjects ({done['frames']} frames) to"
+                 f" {done['out']}; {done['trimmed_frames']} leading frames without a determinable phase trimmed")
+
+
 @data.command()
 @data_option
 @click.option("--subject", required=True)
@@ -171,26 +187,13 @@ def with_precision(overrides, precision) -> list[str]:
 @precision_option
 def run(suite, overrides, data_dir, seed, out_dir, force, tuned_dir, executor, workers, address, precision) -> None:
     """Run a suite: pre-train, adapt and score every fold x method x repeat; print the tables."""
-    from pathlib import Path
-
-    from .registry import discover
+    from .api import run_suite
     from .reporting import print_result_tables
-    from .config import resolve_run
-    from .results import default_out
-    from .jobs import report, run_suite, write_outputs
-    from .tuned import pinned_methods
 
-    from .executors import make_executor
-
-    registry = discover()
-    config = resolve_run(suite, with_precision(overrides, precision), data_dir, seed, registry)
-    pool = make_executor(executor, workers, address)
-    out = Path(out_dir) if out_dir else default_out(config["suite"]["name"])
-    folder, failures = run_suite(config, registry, out, force=force, pinned_lr=pinned_methods(overrides),
-                                 tuned_dir=tuned_dir, executor=pool)
-    built = report(folder)
-    write_outputs(folder, built)
-    print_result_tables(stdout, built, config["run"]["protocol"])
+    result = run_suite(suite, data=data_dir, out=out_dir, overrides=with_precision(overrides, precision), seed=seed,
+                       force=force, executor=executor, workers=workers, address=address, tuned_dir=tuned_dir)
+    out, failures = result.path, result.failures
+    print_result_tables(stdout, result.built(), result.config["run"]["protocol"])
     stdout.print(f"results in {out}")
     if failures:
         for failure in failures:
@@ -238,15 +241,19 @@ def tune_lr(method, suite, budget, overrides, data_dir, seed, out_dir, force, tu
 
 @main.command("report")
 @click.argument("run_dir", type=click.Path(file_okay=False))
-@click.option("--format", "fmt", type=click.Choice(["rich", "markdown", "latex", "csv", "json"]), default="rich",
-              show_default=True)
+@click.option("--format", "fmt", type=click.Choice(["rich", "markdown", "latex", "csv", "json", "html"]), default="rich",
+              show_default=True, help="html: one self-contained file (tables and figures embedded), RUN/report.html.")
+@click.option("--out", "out_file", type=click.Path(dir_okay=False), default=None,
+              help="With --format html: where to write the page (default RUN/report.html).")
 @click.option("--no-files", is_flag=True, help="Only print; do not rewrite the run folder's tables and figures.")
-def report_command(run_dir: str, fmt: str, no_files: bool) -> None:
+def report_command(run_dir: str, fmt: str, out_file: str | None, no_files: bool) -> None:
     """Rebuild every table and figure of a run from its records.jsonl."""
     from .reporting import export_table, print_result_tables
     from .results import RunFolder
     from .jobs import as_json, report, write_outputs
 
+    if out_file and fmt != "html":
+        raise click.UsageError("--out is for --format html")
     folder = RunFolder(run_dir)
     built = report(folder)
     if not no_files:
@@ -255,9 +262,40 @@ def report_command(run_dir: str, fmt: str, no_files: bool) -> None:
         print_result_tables(stdout, built, folder.read_manifest()["config"]["run"]["protocol"])
     elif fmt == "json":
         click.echo(json.dumps(as_json(built), indent=2))
+    elif fmt == "html":
+        from .html_report import write
+
+        click.echo(f"wrote {write(folder, built, out_file)}")
     else:
         for table in built["tables"].values():
             click.echo(export_table(table, fmt))
+        if fmt == "markdown" and built.get("deployment"):
+            from .deployment import markdown
+
+            click.echo(markdown(built["deployment"]))
+
+
+@main.command("export")
+@click.argument("run_dir", type=click.Path(file_okay=False))
+@click.option("--method", required=True, help="A method of the run.")
+@click.option("--subject", required=True, help="A held-out subject of the run (one of its folds).")
+@click.option("--steps", type=int, default=None, help="Fine-tuning steps (default: report.s3_steps).")
+@click.option("--out", "out_file", type=click.Path(dir_okay=False), required=True, help="TorchScript file to write.")
+@click.option("--data", "data_dir", type=click.Path(file_okay=False), default=None,
+              help="The run's recordings directory, when the run was made on data in memory.")
+def export_command(run_dir, method, subject, steps, out_file, data_dir) -> None:
+    """Adapt one held-out subject's model as the run did and write it as TorchScript (ONNX too when possible)."""
+    from .export import export
+
+    written = export(run_dir, method, subject, out_file, steps=steps, data=data_dir)
+    info = written["info"]
+    stdout.print(f"wrote {written['torchscript']}: {info['method']} adapted to {info['subject']},"
+                 f" {info['steps']} steps on {info['calibration_windows']} calibration windows"
+                 f" ({info['calibration_seconds']:g} s of each trial)")
+    if written["onnx"]:
+        stdout.print(f"wrote {written['onnx']}")
+    else:
+        print(f"fewshotgait: {written['onnx_note']}", file=sys.stderr)
 
 
 @main.command("compare")

@@ -1,6 +1,6 @@
 """`fewshotgait compare`: a run against the paper's tables (`--paper`), or two runs against each other.
 
-Both read the runs' S3 tables (fewshotgait.run.report, at each run's report.s3_calibration_seconds
+Both read the runs' S3 tables (fewshotgait.jobs.report, at each run's report.s3_calibration_seconds
 and s3_steps) and give one row per output x method x column, in three sections: the S3 averages,
 per locomotion mode (the paper's Table II) and per subject (Table I).
 
@@ -40,7 +40,7 @@ FORMATS = ("rich", "markdown", "csv", "json")
 class Run:
     path: Path
     manifest: dict
-    built: dict  # fewshotgait.run.report(folder)
+    built: dict  # fewshotgait.jobs.report(folder)
 
     @property
     def config(self) -> dict:

@@ -5,6 +5,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .errors import FewShotGaitError
 from .recordings import load_recordings
 from .schema import MODES, PHASES, Dataset
 
@@ -22,6 +23,9 @@ def load_data(data_dir: str | Path | None, window: int = 100, simulator_override
 def dataset_for(config: dict) -> Dataset:
     """The dataset a resolved configuration names in its [data] section."""
     data = config["data"]
+    if data["source"].startswith("memory:"):
+        raise FewShotGaitError(f"the run used an in-memory dataset ({data['source']!r}): pass it again (--data DIR"
+                               " on the command line, data= in Python)")
     source = None if data["source"] == "simulator" else data["source"]
     return load_data(source, window=data["window"], simulator_overrides=data["simulator"], seed=data["seed"])
 

@@ -22,13 +22,14 @@ REPORT_FORMATS = ("rich", "markdown", "latex", "csv", "json")
 
 def run_suite(config: dict, registry: dict, out: Path, force: bool = False,
               progress: Progress | None = None, pinned_lr: Collection[str] = (),
-              tuned_dir: str | Path | None = None, executor=None) -> tuple[RunFolder, list[dict]]:
+              tuned_dir: str | Path | None = None, executor=None, dataset=None) -> tuple[RunFolder, list[dict]]:
     """Run every cell not yet done in `out`; returns the folder and the cells that failed.
 
     A registered tune-lr value (tuned.resolve_lrs) replaces the configured lr of each method not in
-    `pinned_lr` (the methods whose lr a --set gives: tuned.pinned_methods).
+    `pinned_lr` (the methods whose lr a --set gives: tuned.pinned_methods). `dataset` (in memory,
+    from the Python API) replaces the configured data.
     """
-    dataset = dataset_for(config)
+    dataset = dataset if dataset is not None else dataset_for(config)
     folder = RunFolder(out)
     progress = progress or Progress()
     harness = Harness(copy.deepcopy(config), registry, dataset, folder, progress)
@@ -48,9 +49,7 @@ def run_suite(config: dict, registry: dict, out: Path, force: bool = False,
 
 def report(folder: RunFolder) -> dict:
     """Every table and figure of a run, rebuilt from records.jsonl (and the manifest's report settings)."""
-    manifest = folder.read_manifest()
-    if manifest is None:
-        raise FewShotGaitError(f"{folder.path}: no manifest.json (not a fewshotgait run folder)")
+    manifest = folder.run_manifest()
     records = folder.read_records()
     if not records:
         raise FewShotGaitError(f"{folder.path}: no complete records yet")
@@ -74,6 +73,16 @@ def write_outputs(folder: RunFolder, built: dict) -> list[Path]:
             written.append(plot_curves(table, folder.path / f"fig_{key}.png", label))
     if built["confusion"]:
         written.append(plot_confusions(built["confusion"], built["confusion_point"], folder.path / "fig_confusion.png"))
+    if built.get("deployment"):
+        from .deployment import markdown
+
+        # Apart from summary.json, which a re-run reproduces exactly: these are timings.
+        path = folder.path / "table_deployment.md"
+        atomic_write_text(path, markdown(built["deployment"]))
+        written.append(path)
+        path = folder.path / "deployment.json"
+        atomic_write_text(path, json.dumps(built["deployment"], indent=2) + "\n")
+        written.append(path)
     path = folder.path / "summary.json"
     atomic_write_text(path, json.dumps(as_json(built), indent=2) + "\n")
     written.append(path)
@@ -83,7 +92,7 @@ def write_outputs(folder: RunFolder, built: dict) -> list[Path]:
 def as_json(built: dict) -> dict:
     return {"tables": {k: {"title": t.title, "columns": t.columns, "methods": t.methods, "cells": t.cells,
                            "notes": t.notes} for k, t in built["tables"].items()},
-            "summary": built["summary"], "confusion": built["confusion"],
+            "summary": built["summary"], "confusion": built["confusion"], "interval": built.get("interval"),
             "confusion_point": built["confusion_point"], "failed": len(built["failed"])}
 
 

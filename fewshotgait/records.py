@@ -50,10 +50,15 @@ FIELDS: dict[str, str] = {
     "calibration_windows": "windows in the calibration set adapted on (absent when failed)",
     "metrics": "phase_accuracy, mode_accuracy, incline_rmse (deg) and n (evaluation windows); null unless `ok`",
     "confusion": "gait-phase confusion counts, rows true and columns predicted G1-G4; null unless `ok`",
-    "timing": "kept apart from the metrics (it differs run to run): pretrain_s, pretrain_cached, finetune_s_per_step",
+    "timing": ("kept apart from the metrics (it differs run to run): pretrain_s, pretrain_cached,"
+               " finetune_s_per_step, and the cell's `deployment` block (section Deployment cost and export)"),
     "cell": "the cell id, `<held-out subject>/<method>/<repeat>`",
     "cell_records": "how many lines the cell wrote (a reader keeps only complete cells)",
 }
+
+
+# The fields that hold a dict or a matrix rather than one value.
+NESTED = ("metrics", "confusion", "timing")
 
 
 def point_record(*, subject: str, method: str, protocol: str, calibration_seconds: float, steps: int,

@@ -109,6 +109,13 @@ class RunFolder:
         except json.JSONDecodeError as exc:
             raise FewShotGaitError(f"{path}: not valid JSON ({exc})") from None
 
+    def run_manifest(self) -> dict:
+        """The manifest of a run folder; a folder without one is refused as bad input."""
+        manifest = self.read_manifest()
+        if manifest is None:
+            raise FewShotGaitError(f"{self.path}: no manifest.json (not a fewshotgait run folder)")
+        return manifest
+
     def write_manifest(self, manifest: dict) -> None:
         atomic_write_text(self.path / MANIFEST, json.dumps(manifest, indent=2, default=str) + "\n")
 

@@ -7,6 +7,7 @@ function is an edge too, because calling that function needs the module it names
 from __future__ import annotations
 
 import ast
+import functools
 import hashlib
 import io
 import re
@@ -171,6 +172,17 @@ def prose(source: str) -> str:
     return "\n".join(docs + comments)
 
 
+@functools.lru_cache(maxsize=1)
+def written_documents() -> frozenset[str]:
+    """The .md file names that the code itself writes: string constants of the package and scripts."""
+    names = set()
+    for path in [*ROOT.rglob("*.py"), *(REPO / "scripts").glob("*.py")]:
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.Constant) and isinstance(node.value, str) and MD_NAME.fullmatch(node.value):
+                names.add(node.value)
+    return frozenset(names)
+
+
 def pointers(path: Path) -> list[tuple[str, Path]]:
     """(as written, the file it names) for every repository path that `path` points to."""
     text = path.read_text(encoding="utf-8")
@@ -186,6 +198,8 @@ def pointers(path: Path) -> list[tuple[str, Path]]:
     # such as "ablation.md" there names an output the code writes.
     for match in MD_NAME.finditer(text if path.suffix == ".md" else prose(text)):
         name = match.group(1)
+        if name in written_documents():
+            continue  # an output the software writes (table_deployment.md), not a document to open
         if not any(written.endswith(name) for written, _ in found):
             found.append((name, next((d / name for d in (path.parent, REPO, REPO / "docs") if (d / name).exists()),
                                      REPO / name)))

@@ -70,7 +70,7 @@ def rows_of(document: dict) -> dict:
 
 
 def test_compare_with_the_paper_gives_reference_run_difference_and_ci(tmp_path, cli):
-    run = write_run(tmp_path / "run")
+    run = write_run(tmp_path / "run", overrides=["report.interval=t"])  # the Student-t numbers checked below
     result = cli("compare", run, "--paper", "--format", "json")
     assert result.exit_code == 0, result.stderr
     document = json.loads(result.stdout)
