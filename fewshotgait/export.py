@@ -26,7 +26,7 @@ import numpy as np
 import torch
 
 from .atomic import atomic_path
-from .errors import FewShotGaitError
+from .errors import FewShotGaitError, describe
 from .method import Predictor
 from .model import forward
 from .schema import MODES, PHASES
@@ -180,7 +180,7 @@ def export(run_dir: str | Path, method_name: str, subject: str, out: str | Path,
             traced = torch.jit.trace(module, example, check_trace=False)
         except Exception as exc:  # a plugin predictor that tracing cannot follow
             raise FewShotGaitError(f"method {method_name!r}: its predictor cannot be traced to TorchScript"
-                                   f" ({type(exc).__name__}: {exc})") from None
+                                   f" ({describe(exc)})") from None
     with atomic_path(out) as tmp, warnings.catch_warnings():
         warnings.simplefilter("ignore", DeprecationWarning)
         torch.jit.save(traced, str(tmp), _extra_files={METADATA: json.dumps(info, indent=2)})

@@ -37,7 +37,7 @@ import pyarrow.csv as pacsv
 import pyarrow.parquet as pq
 
 from .config import tomllib
-from .errors import DataError
+from .errors import DataError, one_line
 from .recordings import RECORDING_SUFFIXES, _row, _trials_from_table, write_recordings
 from .schema import MODES, OPTIONAL_COLUMNS, PHASES, Dataset
 
@@ -197,7 +197,7 @@ def read_source(path: Path, spec: dict) -> pa.Table:
                                                                               strings_can_be_null=True))
         return pq.read_table(path)
     except (pa.ArrowInvalid, OSError) as exc:
-        raise DataError(f"{path}: unreadable: {' '.join(str(exc).split())}") from None
+        raise DataError(f"{path}: unreadable: {one_line(exc)}") from None
 
 
 def column(table: pa.Table, name: str, path: Path, key: str):

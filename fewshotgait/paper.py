@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from importlib.resources import files
 from pathlib import Path
 
-from .errors import FewShotGaitError
+from .errors import FewShotGaitError, describe
 from .metrics import METRICS
 
 RESOURCE = "reference/paper_results.json"
@@ -95,7 +95,7 @@ def parse(document: dict, where: str) -> PaperResults:
                             float(point["calibration_seconds"]), int(point["steps"]), point["protocol"],
                             document["names"], tables, average["source"], (average["table"], average["column"]))
     except (KeyError, TypeError, AttributeError) as exc:
-        raise FewShotGaitError(f"{where}: not a paper-results file ({type(exc).__name__}: {exc})") from None
+        raise FewShotGaitError(f"{where}: not a paper-results file ({describe(exc)})") from None
 
 
 def as_tables(results: PaperResults) -> dict:
