@@ -131,10 +131,11 @@ def body_digest(fn: ast.FunctionDef) -> str:
     return hashlib.sha256((ast.dump(fn.args) + "".join(ast.dump(s) for s in body)).encode()).hexdigest()
 
 
-def test_no_function_is_defined_twice():
+def defined_twice(found: dict[str, Path]) -> tuple[dict, list]:
+    """Names defined twice at the top of one module, and function bodies found under several names."""
     by_module: dict[str, list[str]] = {}
     by_body: dict[str, list[str]] = {}
-    for name, path in modules().items():
+    for name, path in found.items():
         for fn in top_level_functions(path):
             by_module.setdefault(name, []).append(fn.name)
             if len(fn.body) > 1 or not isinstance(fn.body[0], (ast.Return, ast.Pass, ast.Expr)):
@@ -142,14 +143,29 @@ def test_no_function_is_defined_twice():
                 by_body.setdefault(body_digest(fn), []).append(f"{name}.{fn.name}")
     twice_in_a_module = {m: sorted({n for n in names if names.count(n) > 1}) for m, names in by_module.items()
                          if len(set(names)) != len(names)}
+    return twice_in_a_module, [names for names in by_body.values() if len(names) > 1]
+
+
+def test_the_twice_finder_sees_a_copied_body_and_a_redefinition(tmp_path):
+    pkg = tmp_path / PACKAGE
+    pkg.mkdir()
+    body = "    total = 0\n    for v in values:\n        total += v\n    return total\n"
+    (pkg / "a.py").write_text(f'def total(values):\n    """Sum."""\n{body}\ndef f():\n    pass\n')
+    (pkg / "b.py").write_text(f"def add_up(values):\n{body}\ndef g():\n    return 1\n\ndef g():\n    return 2\n")
+    twice, same = defined_twice(modules(pkg))
+    assert twice == {"fewshotgait.b": ["g"]}
+    assert same == [["fewshotgait.a.total", "fewshotgait.b.add_up"]]
+
+
+def test_no_function_is_defined_twice():
+    twice_in_a_module, same_body = defined_twice(modules())
     assert not twice_in_a_module, twice_in_a_module
-    same_body = [names for names in by_body.values() if len(names) > 1]
     assert not same_body, f"the same function body under several names: {same_body}"
 
 
 # ------------------------------------------------------------------ what the docs point to
 REPO = ROOT.parent
-TOP = ("docs", "fewshotgait", "methods", "suites", "tests", "examples", ".ci")
+TOP = ("docs", "fewshotgait", "methods", "suites", "tests", "examples", "scripts", ".ci")
 # A path that starts at one of the repository's top folders, in a README, a doc or the code.
 REPO_PATH = re.compile(r"(?<![\w/.-])((?:%s)/[\w./*-]*[\w*])" % "|".join(re.escape(t) for t in TOP))
 MD_NAME = re.compile(r"(?<![\w/.-])([\w-]+\.md)\b")  # a bare document name: PROTOCOL.md
