@@ -5,8 +5,17 @@ are left, saves pre-training artifacts, and appends records as cells complete. W
 compute: a pre-training job returns an artifact, and a cell job returns its records. Each
 pre-training artifact is computed once, on one worker, and then shipped to every cell that
 needs it (pickled to a pool worker, or put in Ray's object store), never recomputed per cell.
-Workers rebuild the dataset's windows once per process and cache them, and they apply the
-driver's torch thread count, so the records are identical whatever the executor.
+Workers rebuild the dataset's windows once per process and cache them.
+
+Every job applies the driver's compute environment (`compute_environment`: torch's intra-op
+thread count, flush-to-zero of denormals, the thread-pool environment variables) before it
+computes, because the thread count changes the order of floating-point sums and so the low
+bits, which meta-training amplifies. This matters under Ray: at the start of every task, a Ray
+worker sets OMP_NUM_THREADS and torch's thread count to the task's num_cpus (1) unless
+OMP_NUM_THREADS was set, so a worker that applied the thread count once, on its first task,
+computed its later tasks with one thread. Which tasks those were depended on scheduling, hence
+records that differed from run to run. The Ray tasks therefore also carry the driver's
+variables and RAY_NUM_THREADS_ENV_VARS="" (which turns that override off) in their runtime_env.
 
 A job that fails on a worker is retried up to `retries` times: a worker that dies, or an
 exception outside the method's own code. Then its cells are recorded as failed, and the run
@@ -39,16 +48,45 @@ class Job:
     key: str  # the run's config hash
     config: dict
     dataset: object
-    threads: int
+    compute: dict  # compute_environment() of the driver
+
+
+# Variables read by the thread pools and kernels torch and numpy use (OpenMP, MKL, oneDNN,
+# OpenBLAS): the driver's values go to Ray workers, which do not inherit the driver's environment.
+COMPUTE_ENV_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMEXPR_NUM_THREADS",
+                    "OMP_DYNAMIC", "OMP_PROC_BIND", "OMP_PLACES", "KMP_AFFINITY", "MKL_CBWR",
+                    "MKL_ENABLE_INSTRUCTIONS", "DNNL_MAX_CPU_ISA", "ONEDNN_MAX_CPU_ISA", "ATEN_CPU_CAPABILITY")
+
+
+def _flushes_denormals() -> bool:
+    # No getter exists: a product whose exact value is denormal is 0 when flush-to-zero is on.
+    return float(torch.tensor([1e-30]) * torch.tensor([1e-10])) == 0.0
+
+
+def compute_environment() -> dict:
+    """What decides this process's floating-point results besides the inputs."""
+    return {"threads": torch.get_num_threads(), "flush_denormal": _flushes_denormals(),
+            "env": {name: os.environ[name] for name in COMPUTE_ENV_VARS if name in os.environ}}
+
+
+def apply_compute_environment(compute: dict) -> None:
+    """Make this process compute as the one that measured `compute` (called by every job)."""
+    for name, value in compute["env"].items():
+        os.environ[name] = value
+    if torch.get_num_threads() != compute["threads"]:
+        torch.set_num_threads(compute["threads"])
+    if _flushes_denormals() != compute["flush_denormal"]:
+        torch.set_flush_denormal(compute["flush_denormal"])
 
 
 def _worker_harness(job: Job) -> Harness:
+    # Every call, not once per process: Ray resets the thread count at the start of each task.
+    apply_compute_environment(job.compute)
     if _WORKER.get("key") != job.key:
         from .progress import Progress
         from .registry import discover
         from .results import RunFolder
 
-        torch.set_num_threads(job.threads)
         _WORKER.clear()
         _WORKER["key"] = job.key
         # The folder is never written by a worker: artifacts and records go back to the driver.
@@ -100,7 +138,7 @@ class _Driver:
         from .results import stable_hash
 
         return Job(stable_hash({"config": harness.config, "data": harness.fingerprint}), harness.config,
-                   harness.dataset, torch.get_num_threads())
+                   harness.dataset, compute_environment())
 
     def run(self, harness: Harness, todo):
         """Yield (fold, name, repeat, records) as cells complete."""
@@ -224,13 +262,20 @@ class RayExecutor(_Driver):
         except ImportError:
             raise ConfigError("--executor ray needs Ray: pip install 'fewshotgait[ray]'") from None
         self.ray = ray
-        self._own = not ray.is_initialized()
-        if self._own:
-            kwargs = {"address": self.address} if self.address else {"num_cpus": self.workers}
-            ray.init(include_dashboard=False, log_to_driver=False, configure_logging=False, **kwargs)
-        self._job_ref = ray.put(self.job(harness))
-        self._shipped: dict = {}
+        job = self.job(harness)
+        # RAY_NUM_THREADS_ENV_VARS="" stops Ray from setting OMP_NUM_THREADS (and torch's thread
+        # count) to num_cpus in each task; the driver's own variables follow the tasks to any node.
+        runtime_env = {"env_vars": {**job.compute["env"], "RAY_NUM_THREADS_ENV_VARS": ""}}
         options = {"num_cpus": 1, "max_retries": self.retries, "retry_exceptions": False}
+        self._own = not ray.is_initialized()
+        if self._own:  # the job's runtime_env: workers start with it
+            kwargs = {"address": self.address} if self.address else {"num_cpus": self.workers}
+            ray.init(include_dashboard=False, log_to_driver=False, configure_logging=False,
+                     runtime_env=runtime_env, **kwargs)
+        else:  # a Ray the caller started: the tasks carry it
+            options["runtime_env"] = runtime_env
+        self._job_ref = ray.put(job)
+        self._shipped: dict = {}
         self._pretrain = ray.remote(**options)(pretrain_job)
         self._cell = ray.remote(**options)(cell_job)
 
