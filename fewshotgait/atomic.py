@@ -1,4 +1,8 @@
-"""Atomic file writes: a reader sees the old file or the new one, never half of one."""
+"""Atomic file writes: a reader sees the old file or the new one, never half of one.
+
+Every file written here gets the permissions that open() would give a new file (0666 less the
+umask), as records.jsonl does: mkstemp alone would make it 0600.
+"""
 from __future__ import annotations
 
 import contextlib
@@ -6,6 +10,13 @@ import os
 import tempfile
 from pathlib import Path
 from typing import Callable, Iterator
+
+
+def current_umask() -> int:
+    # Reading the umask means setting it; it is set straight back (no file is created in between).
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
 
 
 @contextlib.contextmanager
@@ -18,7 +29,10 @@ def atomic_path(path: str | os.PathLike, fsync: bool = True) -> Iterator[Path]:
     """
     target = Path(path)
     fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
-    os.close(fd)
+    try:
+        os.fchmod(fd, 0o666 & ~current_umask())
+    finally:
+        os.close(fd)
     tmp = Path(tmp_name)
     try:
         yield tmp

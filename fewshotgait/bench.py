@@ -38,7 +38,7 @@ from .training import finetune_many, finetune_reference
 
 METRIC_KEYS = ("phase_accuracy", "mode_accuracy", "incline_rmse")
 
-# Targets of issue 6 (README "Performance").
+# The performance targets (README "Performance").
 TARGETS = {
     "fraction_of_gemm": 0.5,
     "meta_test_speedup": 3.0,
@@ -802,7 +802,7 @@ def print_bench(console, r: dict) -> None:
         note += f"; adaptation + evaluation through the harness (probe x folds x repeats) {r['paper_suite']['measured_cells_s'] / 60:.0f} min"
     t.add_row("paper suite estimate", f"{r['paper_suite_estimate_s'] / 3600:.2f} h", "", "", note)
     console.print(t)
-    tt = Table(title="Targets (issue 6)")
+    tt = Table(title="Targets (README, Performance)")
     for column in ("target", "value", "required", "met"):
         tt.add_column(column)
     for name, v in r["targets"].items():

@@ -125,17 +125,23 @@ def synth(out_dir: str, subjects: int, treadmill_seconds: float, seed: int, fmt:
 @data_option
 @click.option("--subject", required=True)
 @click.option("--trial", required=True)
-@click.option("--out", "out_png", type=click.Path(dir_okay=False), required=True, help="PNG file to write.")
+@click.option("--out", "out_png", type=click.Path(dir_okay=False), required=True,
+              help="Figure to write; the suffix picks the format (.png, .pdf, .svg).")
 @click.option("--seed", type=int, default=0, show_default=True, help="Simulator seed.")
 @click.option("--start", type=click.FloatRange(min=0), default=0.0, show_default=True, help="First second shown.")
 @click.option("--end", type=click.FloatRange(min=0), default=8.0, show_default=True,
-              help="Last second shown (0: the whole trial).")
+              help="Last second shown (0: to the trial's end).")
 def show(data_dir: str | None, subject: str, trial: str, out_png: str, seed: int, start: float, end: float) -> None:
     """Plot one trial's channels with the gait phases shaded."""
     from .datasets import load_data
+    from .errors import ConfigError
     from .plots import plot_trial
 
-    plot_trial(load_data(data_dir, seed=seed), subject, trial, out_png, seconds=None if end == 0 else (start, end))
+    if end != 0 and end <= start:
+        raise ConfigError(f"--start {start:g} --end {end:g}: an empty time range (--end must be after --start,"
+                          " or 0 for the whole trial)")
+    seconds = None if start == end == 0 else (start, end or float("inf"))
+    plot_trial(load_data(data_dir, seed=seed), subject, trial, out_png, seconds=seconds)
     stdout.print(f"wrote {out_png}")
 
 

@@ -125,10 +125,16 @@ def parse_assignment(text: str) -> tuple[list[str], object]:
     key, sep, raw = text.partition("=")
     if not sep or not key.strip():
         raise ConfigError(f"--set {text!r}: expected KEY=VALUE, e.g. maml.meta_epochs=50")
+    raw = raw.strip()
     try:
-        value = tomllib.loads(f"v = {raw.strip()}")["v"]
+        value = tomllib.loads(f"v = {raw}")["v"]
     except tomllib.TOMLDecodeError:
-        value = raw.strip()
+        if raw[:1] in "[{" and raw:
+            # What a shell leaves of an unquoted list ([S01,S02] for ['S01','S02']): never a string.
+            raise ConfigError(f"--set {text!r}: {raw!r} starts like a TOML list or table but is not valid"
+                              " TOML; quote strings inside it and the whole argument,"
+                              f" e.g. --set \"{key.strip()}=['S01','S02']\"") from None
+        value = raw
     return key.strip().split("."), value
 
 

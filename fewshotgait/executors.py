@@ -163,8 +163,11 @@ class _Driver:
         try:
             for (key, _), result in self.map("pretrain", list(needed.items()), lambda item: item[1]):
                 if not isinstance(result, Exception):
-                    harness.folder.save_artifact(key, result)
-                    result.info["cached"] = False
+                    try:
+                        harness.folder.save_artifact(key, result)
+                        result.info["cached"] = False
+                    except TypeError as exc:  # the method's artifact holds what a safe file cannot
+                        result = MethodFailure(f"pretrain failed: {describe(exc)}")
                 else:
                     result = result if isinstance(result, MethodFailure) else MethodFailure(
                         f"pretrain failed on a worker: {describe(result)}")

@@ -1,4 +1,4 @@
-"""Figures (PNG, matplotlib Agg): S1/S2 curves with CI bands (paper Fig. 4), gait-phase
+"""Figures (matplotlib Agg; PNG, PDF or SVG by the file's suffix): S1/S2 curves with CI bands (paper Fig. 4), gait-phase
 confusion heatmaps (Fig. 5), and a recording's channels with its phases shaded."""
 from __future__ import annotations
 
@@ -16,9 +16,21 @@ from .metrics import METRIC_TITLES  # noqa: E402
 from .schema import PHASES, Dataset  # noqa: E402
 
 
+FIGURE_FORMATS = ("png", "pdf", "svg")
+
+
+def figure_format(path: str | Path) -> str:
+    """The format a figure file's suffix names; anything else is refused before any plotting."""
+    suffix = Path(path).suffix.lower().lstrip(".")
+    if suffix not in FIGURE_FORMATS:
+        raise DataError(f"{path}: a figure file must end in {', '.join('.' + f for f in FIGURE_FORMATS)}")
+    return suffix
+
+
 def save(fig, path: Path) -> Path:
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=130, bbox_inches="tight", format="png")
+    fmt = figure_format(path)
+    with atomic_path(path) as tmp:  # the temporary name has no suffix: say the format
+        fig.savefig(tmp, dpi=130, bbox_inches="tight", format=fmt)
     plt.close(fig)
     return path
 
@@ -74,6 +86,7 @@ def plot_trial(dataset: Dataset, subject: str, trial: str, out_png: str | Path, 
     title with subject, trial, mode, incline and speed. `seconds` = (start, end) zooms in."""
     from matplotlib.patches import Patch
 
+    figure_format(out_png)
     found = [tr for tr in dataset.trials_of(subject) if tr.trial == trial]
     if not found:
         known = ", ".join(tr.trial for tr in dataset.trials_of(subject)) or "none; subjects: " + ", ".join(dataset.subjects)
@@ -81,6 +94,9 @@ def plot_trial(dataset: Dataset, subject: str, trial: str, out_png: str | Path, 
     tr = found[0]
     t = tr.time_s if tr.time_s is not None else np.arange(tr.frames) / dataset.fs_hz
     sel = np.ones(tr.frames, dtype=bool) if seconds is None else (t >= seconds[0]) & (t <= seconds[1])
+    if not sel.any():
+        raise DataError(f"{subject}/{trial}: no frames between {seconds[0]:g} s and {seconds[1]:g} s"
+                        f" (the trial spans {t[0]:g}-{t[-1]:g} s)")
     t_sel, phase = t[sel], tr.phase[sel]
     fig, axes = plt.subplots(len(dataset.channels), 1, sharex=True, figsize=(11, 7), constrained_layout=True)
     axes = np.atleast_1d(axes)

@@ -7,6 +7,7 @@ written, never corrupts another, and a resumed run redoes exactly the incomplete
 """
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import io
 import json
@@ -14,8 +15,10 @@ import os
 import platform
 import subprocess
 from pathlib import Path
+from typing import Iterator
 
 import torch
+from filelock import FileLock, Timeout
 
 from .atomic import atomic_path, atomic_write_text
 from .errors import FewShotGaitError
@@ -23,6 +26,8 @@ from .errors import FewShotGaitError
 SCHEMA_VERSION = 1
 RECORDS = "records.jsonl"
 MANIFEST = "manifest.json"
+LOCK = ".fewshotgait.lock"
+ARTIFACT_FORMAT = "fewshotgait-artifact-1"
 
 
 def stable_hash(obj) -> str:
@@ -57,6 +62,29 @@ def machine() -> dict:
 class RunFolder:
     def __init__(self, path: str | Path):
         self.path = Path(path)
+
+    # ------------------------------------------------------------------------- one writer at a time
+    @contextlib.contextmanager
+    def lock(self, command: str = "run") -> Iterator[None]:
+        """Hold the folder's lock file while `command` writes it; refuse if another process holds it.
+
+        The lock is an OS lock on the file (flock), not the file's existence: the kernel releases it
+        when its holder exits, however it exits, so the file a killed run leaves behind blocks nothing.
+        """
+        try:
+            self.path.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise FewShotGaitError(f"{self.path}: cannot write the results folder ({exc.strerror})") from None
+        lock = FileLock(self.path / LOCK, timeout=0)
+        try:
+            lock.acquire()
+        except Timeout:
+            raise FewShotGaitError(f"{self.path}: in use by another fewshotgait command (it holds {LOCK});"
+                                   f" wait for it to finish, or give {command} another --out") from None
+        try:
+            yield
+        finally:
+            lock.release()
 
     # ------------------------------------------------------------------ creation and the manifest
     def prepare(self, manifest: dict, force: bool) -> None:
@@ -136,17 +164,45 @@ class RunFolder:
             raise FewShotGaitError(f"{self.path / RECORDS}: cannot append records ({exc.strerror})") from None
 
     # ---------------------------------------------------------------------------------- artifacts
+    # An artifact file holds tensors and JSON only, loaded with torch.load(weights_only=True): opening
+    # someone else's run folder never runs their code (an unpickled object could).
     def artifact_path(self, key: str) -> Path:
         return self.path / "artifacts" / f"{key}.pt"
 
     def load_artifact(self, key: str):
+        """The Pretrained saved under `key`, or None; a file that is not a safe artifact is refused."""
+        from .method import Pretrained
+
         path = self.artifact_path(key)
         if not path.is_file():
             return None
-        return torch.load(path, weights_only=False)
+        try:
+            saved = torch.load(path, weights_only=True, map_location="cpu")
+            if not (isinstance(saved, dict) and saved.get("format") == ARTIFACT_FORMAT):
+                raise ValueError(f"not in the format {ARTIFACT_FORMAT}")
+            params, buffers = saved["params"], saved["buffers"]
+            for part in (params, buffers):
+                if not all(isinstance(k, str) and isinstance(v, torch.Tensor) for k, v in part.items()):
+                    raise ValueError("parameters and buffers must map names to tensors")
+            info = json.loads(saved["info"])
+        except Exception as exc:  # weights_only refuses any object that would run code to rebuild
+            reason = " ".join(str(exc).split())[:200]
+            raise FewShotGaitError(f"{path}: refused, not a fewshotgait artifact of tensors and JSON ({reason});"
+                                   " delete it and the run computes it again") from None
+        return Pretrained(params, buffers, info)
 
-    def save_artifact(self, key: str, obj) -> None:
+    def save_artifact(self, key: str, artifact) -> None:
+        """Save a Pretrained: its params and buffers (name -> tensor) and its info (JSON)."""
+        for part in ("params", "buffers"):
+            if not all(isinstance(k, str) and isinstance(v, torch.Tensor) for k, v in getattr(artifact, part).items()):
+                raise TypeError(f"the pre-trained {part} must map names to tensors")
+        try:
+            info = json.dumps(artifact.info, sort_keys=True)
+        except (TypeError, ValueError) as exc:
+            raise TypeError(f"the pre-trained info must be JSON-serialisable ({exc})") from None
+        payload = {"format": ARTIFACT_FORMAT, "info": info,
+                   "params": dict(artifact.params), "buffers": dict(artifact.buffers)}
         buffer = io.BytesIO()
-        torch.save(obj, buffer)
+        torch.save(payload, buffer)
         with atomic_path(self.artifact_path(key)) as tmp:
             tmp.write_bytes(buffer.getvalue())

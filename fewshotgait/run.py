@@ -62,10 +62,11 @@ def run_suite(config: dict, registry: dict, out: Path, force: bool = False,
     for item in plan.excluded:
         progress.log(f"warning: trial {item['subject']}/{item['trial']} ({item['frames']} frames) is too short for"
                      f" {item['calibration_seconds']:g} s of calibration and is left out of that point")
-    folder.prepare({**harness.manifest(plan), "lr": lrs}, force=force)
-    folder.compact()
-    with progress:
-        failures = harness.run(executor)
+    with folder.lock("run"):  # one writer per run folder
+        folder.prepare({**harness.manifest(plan), "lr": lrs}, force=force)
+        folder.compact()
+        with progress:
+            failures = harness.run(executor)
     return folder, failures
 
 

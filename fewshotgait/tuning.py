@@ -357,8 +357,8 @@ def tune(config: dict, registry: dict, method: str, out: str | os.PathLike, tune
         (out / "artifacts").mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise FewShotGaitError(f"{out}: cannot write the tuning folder ({exc.strerror})") from None
-    harness.folder.write_manifest(manifest(harness, names, folds))
-    with progress:
+    with harness.folder.lock("tune-lr"), progress:  # one writer per tuning folder
+        harness.folder.write_manifest(manifest(harness, names, folds))
         return [tune_method(harness, registry, name, folds, out, tuned, force, progress) for name in names]
 
 

@@ -90,3 +90,5 @@ def test_bench_smoke_writes_its_figures(tmp_path):
     assert p["meta_test"]["bf16_finetunes_per_s"] > 0 and isinstance(p["native_bf16"], bool)
     assert r["smoke"] is True and r["paper_suite_estimate_s"] > 0 and r["peak_rss_mb"] > 0
     assert "Targets" in proc.stdout
+    # What a user reads names the README, never the project's issue tracker.
+    assert "issue" not in proc.stdout.lower() and "issue" not in out.read_text().lower()
