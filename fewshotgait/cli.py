@@ -70,21 +70,47 @@ window_option = click.option("--window", type=click.IntRange(min=1), default=100
                              help="Window length in frames (a trial must hold at least one window).")
 
 
+DEFAULT_CHECK_SECONDS = (1.0, 2.0, 3.0, 4.0, 5.0)
+
+
 @data.command()
 @click.argument("directory", type=click.Path())
-@window_option
+@click.option("--window", type=click.IntRange(min=1), default=None,
+              help="Window length in frames (default: the --suite's data.window, else 100).")
+@click.option("--suite", default=None, help="Check the calibration lengths, window and run.min_evaluation_seconds"
+              " of this suite (default: 1-5 s, window 100, 1 s of evaluation).")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
-def validate(directory: str, window: int, as_json: bool) -> None:
+def validate(directory: str, window: int | None, suite: str | None, as_json: bool) -> None:
     """Check a recordings directory against the data contract and summarise it."""
     from .datasets import load_data, summarize
-    from .reporting import print_data_summary
+    from .harness import MIN_SUBJECTS_PER_POINT, serving
+    from .reporting import print_data_summary, print_serving
 
-    summary = summarize(load_data(directory, window=window))
+    lengths, min_eval = DEFAULT_CHECK_SECONDS, 1.0
+    if suite is not None:
+        from .registry import discover
+        from .run import resolve_run
+
+        config = resolve_run(suite, [], None, None, discover())
+        lengths, min_eval = config["grid"]["calibration_seconds"], config["run"]["min_evaluation_seconds"]
+        window = window or config["data"]["window"]
+    window = window or 100
+    dataset = load_data(directory, window=window)
+    summary = {**summarize(dataset), "window": window, "min_evaluation_seconds": min_eval,
+               "calibration": serving(dataset, window, lengths, min_eval)}
     if as_json:
         click.echo(json.dumps(summary, indent=2))
     else:
         print_data_summary(stdout, summary)
+        print_serving(stdout, summary)
         stdout.print(f"[green]OK[/green]: {directory} follows the recordings contract.")
+    if summary["subjects"] < MIN_SUBJECTS_PER_POINT:
+        print(f"fewshotgait: warning: {directory} holds a single subject; leave-one-subject-out needs at least"
+              f" {MIN_SUBJECTS_PER_POINT}", file=sys.stderr)
+    for row in summary["calibration"]:
+        if summary["subjects"] >= MIN_SUBJECTS_PER_POINT and row["subjects"] < MIN_SUBJECTS_PER_POINT:
+            print(f"fewshotgait: warning: {row['calibration_seconds']:g} s of calibration fits {row['subjects']}"
+                  f" subject(s); a run refuses a grid point with fewer than {MIN_SUBJECTS_PER_POINT}", file=sys.stderr)
 
 
 @data.command()

@@ -61,6 +61,13 @@ class Point:
 class Plan:
     folds: list[Fold]
     excluded: list[dict] = field(default_factory=list)  # trials too short for a calibration length
+    # Subjects none of whose trials serves a calibration length: left out of that grid point only.
+    left_out: list[dict] = field(default_factory=list)
+
+
+# Leave-one-subject-out needs this many held-out subjects at every grid point (or every fold, in
+# a run of fewer folds): one subject is no interval across subjects.
+MIN_SUBJECTS_PER_POINT = 2
 
 
 class MethodFailure(Exception):
@@ -101,6 +108,28 @@ def first_label(task: Task, window: int, calibration_frames: int, min_eval_frame
     return lo if mode == "start" else lo + int(u * (hi - lo + 1))
 
 
+def evaluation_frames(run: dict, fs_hz: float) -> int:
+    """run.min_evaluation_seconds in frames (at least one evaluation window)."""
+    return max(1, round(run["min_evaluation_seconds"] * fs_hz))
+
+
+def serving(dataset: Dataset, window: int, lengths, min_evaluation_seconds: float) -> list[dict]:
+    """Per calibration length: the subjects and trials that can serve it (the rule of Harness.points).
+
+    `fewshotgait data validate` prints it, so that short trials are visible before a run.
+    """
+    min_eval = evaluation_frames({"min_evaluation_seconds": min_evaluation_seconds}, dataset.fs_hz)
+    tasks = [Task(i, t.subject, t.trial, t.main_mode, 0, t.frames) for i, t in enumerate(dataset.trials)]
+    out = []
+    for seconds in sorted(lengths):
+        frames = round(seconds * dataset.fs_hz)
+        fit = [t for t in tasks if first_label(t, window, frames, min_eval, 0.0, "start") is not None]
+        subjects = sorted({t.subject for t in fit})
+        out.append({"calibration_seconds": seconds, "subjects": len(subjects), "trials": len(fit),
+                    "subjects_left_out": [s for s in dataset.subjects if s not in subjects]})
+    return out
+
+
 class Harness:
     def __init__(self, config: dict, registry: dict, dataset: Dataset, folder: RunFolder,
                  progress: Progress | None = None):
@@ -124,7 +153,7 @@ class Harness:
     # ---------------------------------------------------------------------------------- planning
     def points(self, fold: Fold, repeat: int) -> tuple[list[Point], list[dict]]:
         run, fs = self.config["run"], self.dataset.fs_hz
-        min_eval = max(1, round(run["min_evaluation_seconds"] * fs))
+        min_eval = evaluation_frames(run, fs)
         points, excluded = [], []
         for task in self.data.tasks_of([fold.held_out]):
             u = np.random.default_rng(derive_seed(self.seed, "calibration", task.subject, task.trial, repeat)).random()
@@ -140,17 +169,35 @@ class Harness:
         return points, excluded
 
     def plan(self) -> Plan:
-        """Check what every fold can evaluate before any work starts."""
-        plan = Plan(self.folds)
+        """Check what every fold can evaluate before any work starts.
+
+        A subject whose trials are all too short for a calibration length (plus
+        run.min_evaluation_seconds) is left out of that grid point only; the run is refused where a
+        point would keep fewer than MIN_SUBJECTS_PER_POINT subjects (every fold, with fewer folds).
+        A subject left out of every point has no cell: its fold is dropped from the run.
+        """
+        lengths = sorted(self.config["grid"]["calibration_seconds"])
+        plan = Plan(list(self.folds))
+        serving: dict[float, list[str]] = {seconds: [] for seconds in lengths}
         for fold in self.folds:
-            points, excluded = self.points(fold, 0)
+            points, excluded = self.points(fold, 0)  # whether a trial serves a length is the same for every repeat
             plan.excluded.extend(excluded)
-            lengths = {p.calibration_seconds for p in points}
-            missing = sorted(set(self.config["grid"]["calibration_seconds"]) - lengths)
-            if missing:
-                raise ConfigError(f"subject {fold.held_out}: no trial is long enough for {missing[0]} s of calibration"
+            served = {p.calibration_seconds for p in points}
+            for seconds in lengths:
+                if seconds in served:
+                    serving[seconds].append(fold.held_out)
+                else:
+                    plan.left_out.append({"subject": fold.held_out, "calibration_seconds": seconds})
+        needed = min(MIN_SUBJECTS_PER_POINT, len(self.folds))
+        for seconds in lengths:
+            if len(serving[seconds]) < needed:
+                which = f"subject {serving[seconds][0]} only" if serving[seconds] else "no subject"
+                raise ConfigError(f"grid.calibration_seconds: no trial is long enough for {seconds} s of calibration"
                                   f" plus {self.config['run']['min_evaluation_seconds']} s of evaluation"
-                                  f" (window {self.window} frames)")
+                                  f" (window {self.window} frames) in {needed} subject{'s' if needed > 1 else ''} ({which}); drop that length"
+                                  " or lower run.min_evaluation_seconds")
+        plan.folds = [f for f in self.folds if any(f.held_out in serving[s] for s in lengths)]
+        self.folds = plan.folds
         return plan
 
     # ------------------------------------------------------------------------------- pre-training
@@ -348,6 +395,7 @@ class Harness:
             "data": {"name": self.dataset.name, "fingerprint": self.fingerprint, "subjects": self.dataset.subjects,
                      "trials": len(self.dataset.trials), "frames": self.dataset.frames, "fs_hz": self.dataset.fs_hz,
                      "channels": list(self.dataset.channels)},
-            "folds": [f.held_out for f in self.folds], "excluded": plan.excluded, "methods": methods,
+            "folds": [f.held_out for f in self.folds], "excluded": plan.excluded, "left_out": plan.left_out,
+            "methods": methods,
             "git": git_state(), "machine": machine(), "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         }

@@ -31,6 +31,18 @@ def print_data_summary(console: Console, summary: dict) -> None:
     console.print(shares)
 
 
+def print_serving(console: Console, summary: dict) -> None:
+    """`data validate`: how many subjects and trials can serve each calibration length."""
+    table = Table(title=f"Who can serve each calibration length (window {summary['window']} frames, plus"
+                        f" {summary['min_evaluation_seconds']:g} s of evaluation)")
+    for column in ("calibration", "subjects", "trials", "left out"):
+        table.add_column(column, justify="left" if column == "left out" else "right")
+    for row in summary["calibration"]:
+        table.add_row(f"{row['calibration_seconds']:g} s", f"{row['subjects']} / {summary['subjects']}",
+                      f"{row['trials']} / {summary['trials']}", ", ".join(row["subjects_left_out"]) or "-")
+    console.print(table)
+
+
 def print_methods(console: Console, entries: dict) -> None:
     table = Table(title="Adaptation methods")
     for column in ("name", "package", "version", "fine-tuning lr", "description"):

@@ -62,6 +62,10 @@ def run_suite(config: dict, registry: dict, out: Path, force: bool = False,
     for item in plan.excluded:
         progress.log(f"warning: trial {item['subject']}/{item['trial']} ({item['frames']} frames) is too short for"
                      f" {item['calibration_seconds']:g} s of calibration and is left out of that point")
+    for item in plan.left_out:
+        progress.log(f"warning: subject {item['subject']}: no trial is long enough for {item['calibration_seconds']:g} s"
+                     f" of calibration plus {config['run']['min_evaluation_seconds']:g} s of evaluation; the subject is"
+                     " left out of that grid point")
     with folder.lock("run"):  # one writer per run folder
         folder.prepare({**harness.manifest(plan), "lr": lrs}, force=force)
         folder.compact()
@@ -79,7 +83,23 @@ def report(folder: RunFolder) -> dict:
     if not records:
         raise FewShotGaitError(f"{folder.path}: no complete records yet")
     # Points that failed or diverged are listed as such by the reports, never averaged in.
-    return build(records, manifest["config"]["report"])
+    built = build(records, manifest["config"]["report"])
+    note = left_out_note(manifest.get("left_out", []))
+    if note:
+        for table in built["tables"].values():
+            table.notes.append(note)
+    return built
+
+
+def left_out_note(left_out: list[dict]) -> str:
+    """The subjects left out of grid points (trials too short), as a table note; '' if none."""
+    by_length: dict[float, list[str]] = {}
+    for item in left_out:
+        by_length.setdefault(item["calibration_seconds"], []).append(item["subject"])
+    if not by_length:
+        return ""
+    return "Left out (no trial long enough): " + "; ".join(
+        f"{seconds:g} s calibration: {', '.join(sorted(subjects))}" for seconds, subjects in sorted(by_length.items()))
 
 
 def write_outputs(folder: RunFolder, built: dict) -> list[Path]:
