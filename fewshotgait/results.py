@@ -13,6 +13,7 @@ import io
 import json
 import os
 import platform
+import re
 import subprocess
 from pathlib import Path
 from typing import Iterator
@@ -186,7 +187,9 @@ class RunFolder:
                     raise ValueError("parameters and buffers must map names to tensors")
             info = json.loads(saved["info"])
         except Exception as exc:  # weights_only refuses any object that would run code to rebuild
-            reason = " ".join(str(exc).split())[:200]
+            # torch's message is a page of advice; its "WeightsUnpickler error" names what was refused.
+            found = re.search(r"WeightsUnpickler error: ([^.]*)", str(exc))
+            reason = found.group(1) if found else " ".join(str(exc).split())[:200]
             raise FewShotGaitError(f"{path}: refused, not a fewshotgait artifact of tensors and JSON ({reason});"
                                    " delete it and the run computes it again") from None
         return Pretrained(params, buffers, info)

@@ -353,11 +353,11 @@ def tune(config: dict, registry: dict, method: str, out: str | os.PathLike, tune
     harness = Harness(tuning_config(config), registry, dataset_for(config), RunFolder(out), progress)
     folds = inner_folds(harness)
     check_points(harness, folds)
-    try:
-        (out / "artifacts").mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise FewShotGaitError(f"{out}: cannot write the tuning folder ({exc.strerror})") from None
     with harness.folder.lock("tune-lr"), progress:  # one writer per tuning folder
+        try:
+            (out / "artifacts").mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise FewShotGaitError(f"{out}: cannot write the tuning folder ({exc.strerror})") from None
         harness.folder.write_manifest(manifest(harness, names, folds))
         return [tune_method(harness, registry, name, folds, out, tuned, force, progress) for name in names]
 

@@ -138,6 +138,9 @@ BAD_RUNS = {
     "window longer than every trial": (["--set", "data.window=100000"], "shorter than one window"),
     "data pointing at nothing": (["--data", "/nonexistent/recordings"], "/nonexistent/recordings: no such directory"),
     "unknown protocol": (["--set", "run.protocol=both"], "run.protocol"),
+    # What bash leaves of --set run.folds=['S01','S02'] unquoted: never taken as a string.
+    "unquoted list": (["--set", "run.folds=[S01,S02]"], "starts like a TOML list or table but is not valid TOML"),
+    "broken table": (["--set", "supervised={max_epochs=}"], "quote strings inside it and the whole argument"),
 }
 
 
@@ -203,6 +206,9 @@ def test_interrupt_then_resume_equals_uninterrupted(tmp_path, harness_dataset, s
         time.sleep(0.02)
     os.killpg(proc.pid, sig)
     _, err = proc.communicate()
+    from fewshotgait.results import LOCK
+
+    assert (out / LOCK).exists()  # a killed run leaves its lock file: the resume below is not blocked by it
     total = len(RunFolder(tmp_path / "ref").read_records())
     assert 0 < len(RunFolder(out).read_records()) < total, "the signal should land mid-run"
     if sig == signal.SIGINT:
@@ -213,3 +219,124 @@ def test_interrupt_then_resume_equals_uninterrupted(tmp_path, harness_dataset, s
     from test_harness import metric_view
 
     assert metric_view(RunFolder(out).read_records()) == metric_view(RunFolder(tmp_path / "ref").read_records())
+
+
+# ------------------------------------------------------------------------------ run folder safety
+TINY_DE = ["--suite", TINY, "--set", "run.methods=['de']", "--set", "run.folds=['S01']", "--set", "run.repeats=1"]
+
+HOLD_LOCK = '''
+import sys, time
+from filelock import FileLock
+lock = FileLock(sys.argv[1])  # kept referenced: a collected FileLock releases itself
+lock.acquire()
+print("held", flush=True)
+time.sleep(600)
+'''
+
+
+def test_a_folder_in_use_is_refused_and_a_killed_holder_blocks_nothing(tmp_path):
+    from fewshotgait.results import LOCK
+
+    out = tmp_path / "out"
+    out.mkdir()
+    holder = subprocess.Popen([sys.executable, "-c", HOLD_LOCK, str(out / LOCK)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        line = one_line_exit_2(fewshotgait("run", *TINY_DE, "--out", out))
+        assert f"{out}: in use by another fewshotgait command" in line and "run another --out" in line
+        line = one_line_exit_2(fewshotgait("tune-lr", "--method", "tl", "--suite", TINY, "--budget", "1", "--out", out))
+        assert "in use by another fewshotgait command" in line and "tune-lr another --out" in line
+        assert [p.name for p in out.iterdir()] == [LOCK]  # the refused commands wrote nothing
+    finally:
+        holder.kill()  # SIGKILL: the lock file stays behind, the lock itself dies with its holder
+        holder.wait()
+    assert (out / LOCK).exists()
+    proc = fewshotgait("run", *TINY_DE, "--out", out)
+    assert proc.returncode == 0, proc.stderr
+    assert RunFolder(out).read_records()
+
+
+EVIL = '''
+import sys, torch
+
+
+class Evil:
+    def __reduce__(self):
+        return (exec, (f"open({sys.argv[2]!r}, 'w').write('pwned')",))
+
+
+torch.save({"format": "fewshotgait-artifact-1", "params": Evil()}, sys.argv[1])
+'''
+
+
+def test_a_malicious_artifact_is_refused_never_executed(tmp_path):
+    out = tmp_path / "out"
+    assert fewshotgait("run", *TINY_DE, "--out", out).returncode == 0
+    (artifact,) = (out / "artifacts").glob("supervised-S01-*.pt")
+    marker = tmp_path / "marker"
+    subprocess.run([sys.executable, "-c", EVIL, str(artifact), str(marker)], check=True)
+    (out / "records.jsonl").unlink()  # the cell runs again and looks its artifact up
+    proc = fewshotgait("run", *TINY_DE, "--out", out)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
+    (line,) = [x for x in proc.stderr.splitlines() if x.startswith("fewshotgait:")]  # after the progress lines
+    assert f"{artifact}: refused" in line and "Unsupported global: GLOBAL exec" in line and "delete it" in line
+    assert not marker.exists()
+    # The file is live: a pickle-loading reader would have run it.
+    subprocess.run([sys.executable, "-c", f"import torch; torch.load({str(artifact)!r}, weights_only=False)"],
+                   capture_output=True)
+    assert marker.read_text() == "pwned"
+
+
+NOT_JSON = '''
+import numpy as np
+from fewshotgait.method import Method
+from fewshotgait.training import finetune, random_init
+
+
+class KeepsAnArray(Method):
+    name = "keeps"
+    description = "puts a numpy array in its artifact's info"
+    default_lr = 1e-3
+    pretraining = "keeps"
+    settings_section = "keeps"
+    settings_defaults = {}
+
+    def pretrain(self, context):
+        pretrained = random_init(context)
+        pretrained.info["table"] = np.zeros(3)
+        return pretrained
+
+    def adapt(self, pretrained, calibration, steps, lr, seed):
+        return finetune(pretrained, calibration, steps, lr, bn="calibration")
+'''
+
+
+@pytest.mark.parametrize("executor", ["local", "processes"])
+def test_an_artifact_that_is_not_tensors_and_json_fails_its_cells(tmp_path, executor):
+    site = tmp_path / "site"
+    site.mkdir()
+    fake_distribution(site, "keeps", {"keeps": "keeps_plugin:KeepsAnArray"}, "keeps_plugin", NOT_JSON)
+    out = tmp_path / "out"
+    proc = fewshotgait("run", "--suite", TINY, "--set", "run.methods=['keeps','ri']", "--set", "run.folds=['S01']",
+                       "--set", "run.repeats=1", "--executor", executor, "--workers", "1", "--out", out,
+                       env_extra={"PYTHONPATH": str(site)})
+    assert proc.returncode == 1, proc.stderr
+    records = RunFolder(out).read_records()
+    (failed,) = [r for r in records if r["method"] == "keeps"]
+    assert failed["status"] == "failed" and "info must be JSON-serialisable" in failed["error"]
+    assert {r["status"] for r in records if r["method"] == "ri"} == {"ok"}
+
+
+@pytest.mark.parametrize("umask", [0o022, 0o027, 0o002])
+def test_every_output_file_follows_the_umask(tmp_path, umask):
+    out = tmp_path / "out"
+    proc = subprocess.run([sys.executable, "-m", "fewshotgait.cli", "run", *map(str, TINY_DE), "--out", str(out)],
+                          capture_output=True, text=True, preexec_fn=lambda: os.umask(umask))
+    assert proc.returncode == 0, proc.stderr
+    files = [p for p in out.rglob("*") if p.is_file()]
+    names = {p.name for p in files}
+    assert {"records.jsonl", "manifest.json", "summary.json", "table_s1.md", "fig_s1.png"} <= names
+    assert any(p.suffix == ".pt" for p in files)
+    assert {p.name: oct(p.stat().st_mode & 0o777) for p in files} == {p.name: oct(0o666 & ~umask) for p in files}
+    dirs = [out, *(p for p in out.rglob("*") if p.is_dir())]
+    assert {oct(p.stat().st_mode & 0o777) for p in dirs} == {oct(0o777 & ~umask)}
