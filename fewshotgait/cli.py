@@ -186,7 +186,8 @@ def with_precision(overrides, precision) -> list[str]:
 @main.command()
 @click.option("--suite", default="quick", show_default=True, help="A suite name (see `fewshotgait suites`) or a .toml path.")
 @click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",
-              help="Override a suite key, e.g. --set maml.meta_epochs=50 --set \"grid.steps=[0,1,2]\" (quote brackets). Repeatable.")
+              help="Override a suite key, e.g. --set maml.meta_epochs=50 --set \"grid.steps=[0,1,2]\""
+                   " (quote brackets). Repeatable.")
 @click.option("--data", "data_dir", type=click.Path(file_okay=False), default=None,
               help="Run on a recordings directory instead of the suite's data.")
 @click.option("--seed", type=int, default=None, help="The suite seed (run.seed).")

@@ -194,8 +194,8 @@ class Harness:
                 which = f"subject {serving[seconds][0]} only" if serving[seconds] else "no subject"
                 raise ConfigError(f"grid.calibration_seconds: no trial is long enough for {seconds} s of calibration"
                                   f" plus {self.config['run']['min_evaluation_seconds']} s of evaluation"
-                                  f" (window {self.window} frames) in {needed} subject{'s' if needed > 1 else ''} ({which}); drop that length"
-                                  " or lower run.min_evaluation_seconds")
+                                  f" (window {self.window} frames) in {needed} subject{'s' if needed > 1 else ''}"
+                                  f" ({which}); drop that length or lower run.min_evaluation_seconds")
         plan.folds = [f for f in self.folds if any(f.held_out in serving[s] for s in lengths)]
         self.folds = plan.folds
         return plan

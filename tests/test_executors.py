@@ -1,4 +1,10 @@
-"""Executors: a process pool and a local Ray instance give the local executor's records exactly."""
+"""Executors: a process pool and a local Ray instance give the local executor's records exactly.
+
+The comparison runs the quick suite, all six methods, with smaller budgets (it compares how the
+cells are computed, not what the budgets give). The driver runs with two torch threads and no
+OMP_NUM_THREADS in its environment: that is where Ray used to compute differently (it set each
+task's thread count to its num_cpus, 1), and a driver with one thread could not show it.
+"""
 from __future__ import annotations
 
 import os
@@ -10,37 +16,17 @@ import pytest
 from conftest import fake_distribution
 from test_harness import metric_view
 
-from fewshotgait.recordings import write_recordings
 from fewshotgait.results import RunFolder
 
 TINY = Path(__file__).resolve().parent / "suites" / "tiny.toml"
-COMMON = ["--suite", TINY, "--set", "run.methods=['de','ri']", "--set", "run.folds=['S01','S03']",
-          "--set", "run.repeats=1"]
-
-DIES = '''
-import os
-from fewshotgait.method import Method
-from fewshotgait.training import finetune, random_init
-
-
-class DiesOnS03(Method):
-    name = "dies"
-    description = "kills its worker process when adapting to S03"
-    default_lr = 1e-3
-    pretraining = "dies"
-    settings_section = "dies"
-    settings_defaults = {}
-
-    def pretrain(self, context):
-        pretrained = random_init(context)
-        pretrained.info["train"] = sorted({t.subject for t in context.tasks})
-        return pretrained
-
-    def adapt(self, pretrained, calibration, steps, lr, seed):
-        if os.environ.get("FEWSHOTGAIT_TEST_DIE") == "1" and "S03" not in pretrained.info["train"]:
-            os._exit(3)
-        return finetune(pretrained, calibration, steps, lr, bn="calibration")
-'''
+QUICK = ["--suite", "quick", "--seed", "5",
+         "--set", "maml.meta_epochs=1", "--set", "fomaml.meta_epochs=1", "--set", "maml.bn_stat_windows=2000",
+         "--set", "fomaml.bn_stat_windows=2000", "--set", "supervised.max_epochs=1",
+         "--set", "supervised.samples_per_epoch=1000", "--set", "supervised.bn_stat_windows=2000",
+         "--set", "supervised.validation_windows=1000"]
+THREADS = 2
+# The command line with the driver's thread count fixed, whatever the machine's core count.
+DRIVER = f"import sys, torch; torch.set_num_threads({THREADS}); from fewshotgait.cli import main; sys.exit(main())"
 
 
 def fewshotgait(*args, env=None):
@@ -48,32 +34,58 @@ def fewshotgait(*args, env=None):
                           text=True, env={**os.environ, **(env or {})}, timeout=600)
 
 
+def quick_run(out: Path, *executor: str) -> list[dict]:
+    env = {k: v for k, v in os.environ.items() if k not in ("OMP_NUM_THREADS", "MKL_NUM_THREADS")}
+    # Idle OpenMP threads sleep instead of spinning: on a loaded machine 2 spinning threads per
+    # process run many times slower. No arithmetic changes, and every executor gets it.
+    env.update(RAY_ENABLE_UV_RUN_RUNTIME_ENV="0", OMP_WAIT_POLICY="PASSIVE")
+    proc = subprocess.run([sys.executable, "-c", DRIVER, "run", *QUICK, *executor, "--out", str(out)],
+                          capture_output=True, text=True, env=env, timeout=1200)
+    assert proc.returncode == 0, proc.stderr
+    manifest = RunFolder(out).read_manifest()
+    assert manifest["machine"]["torch_threads"] == THREADS  # the driver computed with THREADS threads
+    return RunFolder(out).read_records()
+
+
 @pytest.fixture(scope="module")
 def local_records(tmp_path_factory):
-    out = tmp_path_factory.mktemp("local") / "run"
-    proc = fewshotgait("run", *COMMON, "--out", out)
-    assert proc.returncode == 0, proc.stderr
-    return metric_view(RunFolder(out).read_records())
+    records = quick_run(tmp_path_factory.mktemp("local") / "run")
+    assert {r["method"] for r in records} == {"maml", "fomaml", "ri", "de", "tl", "sft"}
+    assert {r["status"] for r in records} == {"ok"}
+    return metric_view(records)
 
 
 def test_process_pool_gives_the_local_records(tmp_path, local_records):
     out = tmp_path / "run"
-    proc = fewshotgait("run", *COMMON, "--executor", "processes", "--workers", "2", "--out", out)
-    assert proc.returncode == 0, proc.stderr
-    assert metric_view(RunFolder(out).read_records()) == local_records
-    # Each artifact was computed once (by a worker) and saved by the driver.
-    assert sorted(p.name.split("-")[0] for p in (out / "artifacts").glob("*.pt")) == ["ri", "ri", "supervised",
-                                                                                       "supervised"]
+    assert metric_view(quick_run(out, "--executor", "processes", "--workers", "2")) == local_records
+    # Each artifact was computed once (by a worker) and saved by the driver: per fold, one each of
+    # MAML, FOMAML, RI and the supervised model that DE, TL and SFT share.
+    kinds = sorted(p.name.split("-")[0] for p in (out / "artifacts").glob("*.pt"))
+    assert kinds == sorted(["maml", "fomaml", "ri", "supervised"] * 4)
 
 
 def test_ray_gives_the_local_records(tmp_path, local_records):
     if os.environ.get("CI") != "true":
         pytest.importorskip("ray")  # CI installs the [ray] extra, so there this cannot skip
-    out = tmp_path / "run"
-    proc = fewshotgait("run", *COMMON, "--executor", "ray", "--workers", "2", "--out", out,
-                       env={"RAY_ENABLE_UV_RUN_RUNTIME_ENV": "0"})
-    assert proc.returncode == 0, proc.stderr
-    assert metric_view(RunFolder(out).read_records()) == local_records
+    assert metric_view(quick_run(tmp_path / "run", "--executor", "ray", "--workers", "2")) == local_records
+
+
+def test_every_job_applies_the_drivers_compute_environment():
+    import torch
+
+    from fewshotgait.executors import apply_compute_environment, compute_environment
+
+    before = compute_environment()
+    try:
+        wanted = {**before, "threads": before["threads"] + 1, "flush_denormal": not before["flush_denormal"]}
+        apply_compute_environment(wanted)
+        assert torch.get_num_threads() == wanted["threads"]
+        # Flush-to-zero, measured independently: 1e-40 is below float32's smallest normal number.
+        assert (float(torch.tensor([1e-20]) * torch.tensor([1e-20])) == 0.0) == wanted["flush_denormal"]
+        assert compute_environment() == wanted
+    finally:
+        apply_compute_environment(before)
+    assert compute_environment() == before
 
 
 def test_a_dying_worker_is_retried_then_reported(tmp_path):
