@@ -28,6 +28,31 @@ THREADS = 2
 # The command line with the driver's thread count fixed, whatever the machine's core count.
 DRIVER = f"import sys, torch; torch.set_num_threads({THREADS}); from fewshotgait.cli import main; sys.exit(main())"
 
+DIES = '''
+import os
+from fewshotgait.method import Method
+from fewshotgait.training import finetune, random_init
+
+
+class DiesOnS03(Method):
+    name = "dies"
+    description = "kills its worker process when adapting to S03"
+    default_lr = 1e-3
+    pretraining = "dies"
+    settings_section = "dies"
+    settings_defaults = {}
+
+    def pretrain(self, context):
+        pretrained = random_init(context)
+        pretrained.info["train"] = sorted({t.subject for t in context.tasks})
+        return pretrained
+
+    def adapt(self, pretrained, calibration, steps, lr, seed):
+        if os.environ.get("FEWSHOTGAIT_TEST_DIE") == "1" and "S03" not in pretrained.info["train"]:
+            os._exit(3)
+        return finetune(pretrained, calibration, steps, lr, bn="calibration")
+'''
+
 
 def fewshotgait(*args, env=None):
     return subprocess.run([sys.executable, "-m", "fewshotgait.cli", *map(str, args)], capture_output=True,
