@@ -59,7 +59,8 @@ TEMPLATE_STANCE_PCT = {"LW": 59.0, "RA": 59.0, "RD": 59.0, "SA": 66.0, "SD": 67.
 
 @lru_cache(maxsize=1)
 def reference() -> dict:
-    """The reference file shipped as package data (a copy of shared/reference/kinematics.json)."""
+    """The reference file shipped as package data (fewshotgait/reference/kinematics.json: the curves and
+    timing, each with its source)."""
     text = files("fewshotgait").joinpath("reference/kinematics.json").read_text(encoding="utf-8")
     return json.loads(text)
 
