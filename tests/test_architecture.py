@@ -252,3 +252,56 @@ def test_nothing_cites_the_shared_folder_users_do_not_have():
     cites = [f"{path.relative_to(REPO)}:{number}" for path in cited_files()
              for number, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1) if SHARED.search(line)]
     assert not cites, cites
+
+
+# fewshotgait.<module>[.<name>]; not a file name such as "fewshotgait.json" (the export's extra file)
+DOTTED = re.compile(r"(?<![\w.])fewshotgait\.(?!(?:json|toml|md|csv|png|html|lock|pt)\b)([A-Za-z_]\w*)"
+                    r"(?:\.([A-Za-z_]\w*))?")
+
+
+def top_level_names(path: Path) -> set[str]:
+    """What a module defines or imports at its top level (functions, classes, assignments, imports)."""
+    names = set()
+    for node in ast.parse(path.read_text(encoding="utf-8")).body:
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+            names.add(node.name)
+        elif isinstance(node, (ast.Assign, ast.AnnAssign)):
+            targets = node.targets if isinstance(node, ast.Assign) else [node.target]
+            names.update(t.id for t in targets if isinstance(t, ast.Name))
+        elif isinstance(node, (ast.Import, ast.ImportFrom)):
+            names.update((a.asname or a.name).split(".")[0] for a in node.names)
+    return names
+
+
+def package_attributes() -> set[str]:
+    """Names the package itself offers: its modules, and the string constants of __init__ (the lazy API)."""
+    init = ROOT / "__init__.py"
+    constants = {n.value for n in ast.walk(ast.parse(init.read_text(encoding="utf-8")))
+                 if isinstance(n, ast.Constant) and isinstance(n.value, str) and n.value.isidentifier()}
+    return {name.split(".")[1] for name in modules() if name.count(".") == 1} | top_level_names(init) | constants
+
+
+def missing_names(text: str) -> list[str]:
+    """The fewshotgait.<module>[.<name>] references in `text` that name nothing."""
+    from fewshotgait.registry import GROUP
+
+    offered = package_attributes() | {GROUP.split(".", 1)[1]}  # the entry-point group fewshotgait.methods
+    missing = []
+    for match in DOTTED.finditer(text):
+        module, attribute = match.groups()
+        source = ROOT / f"{module}.py"
+        if module not in offered or (attribute and source.is_file() and attribute not in top_level_names(source)):
+            missing.append(match.group(0))
+    return missing
+
+
+def test_the_name_checker_sees_a_renamed_module_and_a_lost_function():
+    assert missing_names("fewshotgait.jobs.run_suite, fewshotgait.simulate, fewshotgait.json") == []
+    assert missing_names("fewshotgait.run.run_suite and fewshotgait.jobs.nothing_here") == [
+        "fewshotgait.run.run_suite", "fewshotgait.jobs.nothing_here"]
+
+
+def test_every_module_and_name_the_docs_cite_exists():
+    missing = [f"{path.relative_to(REPO)}: {name}" for path in cited_files()
+               for name in missing_names(path.read_text(encoding="utf-8"))]
+    assert not missing, missing
