@@ -26,6 +26,7 @@ a subject's parameters, and the first seconds of a trial do not depend on its le
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import zlib
 from dataclasses import asdict, dataclass, field, fields
@@ -46,11 +47,17 @@ _CHANNEL_LEG = (0, 1, 0, 1)  # 0 left, 1 right
 _OTHER_JOINT_CHANNEL = (2, 3, 0, 1)  # knee_l for hip_l, ...
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class SimulatorConfig:
     """Every knob of the simulator. Defaults and their sources: docs/SIMULATOR.md (parameter table).
 
-    Units: s, m/s, deg, % of gait cycle ("pct"), steps/min, strain (dimensionless), C/C0."""
+    Units: s, m/s, deg, % of gait cycle ("pct"), steps/min, strain (dimensionless), C/C0, pF.
+
+    The defaults are the "calibrated" preset. ``SimulatorConfig(preset="clean")`` starts from the
+    simulator as it was before realism was added (PRESETS); keywords given explicitly beat the preset.
+    ``dataclasses.replace`` keeps every current value (it does not re-apply a preset)."""
+
+    preset: str = "calibrated"  # the base the values below came from (PRESETS)
 
     # ---- protocol (paper)
     subjects: int = 9
@@ -127,6 +134,44 @@ class SimulatorConfig:
     wander_tau_s: float = 10.0
     noise_sd: float = 0.002
 
+    # ---- realism (issue 16); the "clean" preset switches all of it off
+    # tails of subject- and session-level draws: "soft2" (2 tanh(z/2), bounded) or "student_t"
+    subject_tails: str = "student_t"
+    tail_df: float = 4.0  # degrees of freedom of the unit-variance Student-t
+    # anthropometrics (paper: 7 M / 2 F, 1.70 +/- 0.11 m, 60 +/- 16 kg) -> sensor geometry r/L0
+    anthropometrics: bool = True
+    height_mean_m: float = 1.70
+    height_sd_m: float = 0.11
+    mass_mean_kg: float = 60.0
+    mass_sd_kg: float = 16.0
+    female_share: float = 2 / 9
+    sex_height_difference_m: float = 0.13
+    thigh_girth_ref_m: float = 0.50  # at the reference body (height_mean_m, mass_mean_kg)
+    shank_girth_ref_m: float = 0.34
+    girth_residual_cv: float = 0.05
+    # raw capacitance output (pF): per-sensor baseline C0 and gauge-factor spread, one garment per subject
+    raw_capacitance: bool = True
+    c0_pf: float = 100.0
+    c0_cv: float = 0.10
+    gauge_factor_cv: float = 0.05
+    # non-steady stair trials: the first and last strides are slower and closer to level walking
+    stair_end_strides: float = 1.5  # length of the start and stop ramps, strides
+    stair_start_slowdown: float = 0.25  # stride time +25 % at the very first stride
+    stair_stop_slowdown: float = 0.20
+    stair_end_level_blend: float = 0.5  # share of the level-walking curve at the very first / last stride
+    # motion artefacts (C/C0 units unless stated)
+    slip_rate_per_min: float = 0.5  # per channel
+    slip_sd_deg: float = 2.0  # sudden placement-offset step
+    spike_rate_per_min: float = 1.0  # per channel, single-frame spikes at the board
+    spike_size: float = 0.03
+    dropout_rate_per_min: float = 1.0  # per trial, all channels hold their last sample
+    dropout_max_frames: int = 5
+    cable_motion_amp: float = 0.002  # parasitic capacitance of the swinging cable, at the step frequency
+    # label noise (labels only, never the kinematics)
+    treadmill_label_jitter_s: float = 0.005  # force-plate event detection, SD
+    stair_label_jitter_s: float = 0.015  # accelerometer FSM, SD
+    stair_label_bias_sd_s: float = 0.010  # per-subject, per-event-type FSM delay, SD
+
     def __post_init__(self) -> None:
         problems = []
         if self.subjects < 1 or self.subjects > 99:
@@ -149,8 +194,81 @@ class SimulatorConfig:
                 problems.append(f"{f.name} must be a finite number >= 0, got {v}")
         if not -1 < self.cadence_intercept_slope_corr < 1:
             problems.append("cadence_intercept_slope_corr must be in (-1, 1)")
+        if self.preset not in PRESETS:
+            problems.append(f"preset must be one of {', '.join(PRESETS)}, got {self.preset!r}")
+        if self.subject_tails not in TAILS:
+            problems.append(f"subject_tails must be one of {', '.join(TAILS)}, got {self.subject_tails!r}")
+        if not self.tail_df > 2:
+            problems.append(f"tail_df must be > 2 (finite variance), got {self.tail_df}")
+        if self.female_share > 1:
+            problems.append(f"female_share must be in [0, 1], got {self.female_share}")
+        if self.dropout_max_frames < 1:
+            problems.append(f"dropout_max_frames must be >= 1, got {self.dropout_max_frames}")
         if problems:
             raise ConfigError("SimulatorConfig: " + "; ".join(problems))
+
+
+TAILS = ("soft2", "student_t")
+
+#: Named starting points for SimulatorConfig. "calibrated" is the dataclass defaults (the package
+#: default, calibrated on the zero-shot DE baseline: docs/SIMULATOR.md, "Calibration"). "clean" is
+#: the simulator before issue 16, value for value, so that old datasets regenerate bit-identically
+#: (tested): every realism feature off, C/C0 output, draws bounded at +/-2 SD.
+PRESETS: dict[str, dict] = {
+    "calibrated": {},
+    "clean": {
+        "cadence_intercept": 48.73, "cadence_intercept_sd": 8.59, "cadence_slope": 55.03, "cadence_slope_sd": 9.71,
+        "cadence_intercept_slope_corr": -0.872, "sa_cycle_s": 1.41, "sd_cycle_s": 0.97, "stair_cycle_cv": 0.186,
+        "trial_cadence_cv": 0.01, "stride_time_cv": 0.02, "stride_time_ar": 0.5, "stance_subject_sd": 1.85,
+        "stance_lr_asym_sd": 0.5, "stance_stride_sd": 0.8, "contra_offset_sd": 1.0, "contra_stride_sd": 0.8,
+        "subject_hip_offset_sd": 4.0, "subject_knee_offset_sd": 3.0, "subject_amplitude_cv": 0.08,
+        "subject_shape_rms_deg": 2.5, "subject_timing_sd_pct": 2.0, "lr_amplitude_cv": 0.03, "lr_offset_sd": 1.0,
+        "trial_offset_sd": 1.0, "trial_amplitude_cv": 0.02, "stride_amplitude_cv": 0.03, "stride_offset_sd": 0.7,
+        "hip_r_over_l0": 0.4, "knee_r_over_l0": 0.4, "prestretch": 0.1, "prestretch_subject_sd": 0.03,
+        "prestretch_day_sd": 0.01, "placement_gain_cv_subject": 0.15, "placement_gain_cv_day": 0.05,
+        "placement_gain_cv_trial": 0.02, "placement_offset_sd_subject_deg": 5.0, "placement_offset_sd_day_deg": 2.0,
+        "placement_offset_sd_trial_deg": 1.0, "crosstalk_mean": 0.05, "crosstalk_sd": 0.03, "slack_softness": 0.02,
+        "saturation_strain": 1.0, "hysteresis_fs": 0.039, "hysteresis_operators": 4, "hysteresis_max_radius_fs": 0.25,
+        "response_time_s": 0.05, "fatigue_drift_per_10k_cycles": 0.033, "settle_drift_sd": 0.01, "settle_tau_s": 40.0,
+        "wander_sd": 0.0015, "wander_tau_s": 10.0, "noise_sd": 0.002,
+        # realism off
+        "subject_tails": "soft2", "anthropometrics": False, "raw_capacitance": False,
+        "stair_start_slowdown": 0.0, "stair_stop_slowdown": 0.0, "stair_end_level_blend": 0.0,
+        "slip_rate_per_min": 0.0, "spike_rate_per_min": 0.0, "dropout_rate_per_min": 0.0, "cable_motion_amp": 0.0,
+        "treadmill_label_jitter_s": 0.0, "stair_label_jitter_s": 0.0, "stair_label_bias_sd_s": 0.0,
+    },
+}
+
+_dataclass_init = SimulatorConfig.__init__
+
+
+def _init_from_preset(self, **values) -> None:
+    """Values not given explicitly come from the named preset (explicit beats preset)."""
+    preset = values.get("preset", "calibrated")
+    base = PRESETS.get(preset, {}) if isinstance(preset, str) else {}
+    _dataclass_init(self, **{**base, **values})
+
+
+_init_from_preset.__doc__ = SimulatorConfig.__init__.__doc__
+SimulatorConfig.__init__ = _init_from_preset  # type: ignore[method-assign]
+
+
+def preset_values(name: str) -> dict:
+    """Every field of SimulatorConfig as the preset `name` sets it (ConfigError for an unknown name)."""
+    if name not in PRESETS:
+        raise ConfigError(f"data.simulator.preset: expected one of {', '.join(PRESETS)}, got {name!r}")
+    return asdict(SimulatorConfig(preset=name))
+
+
+def apply_preset(values: dict, explicit) -> dict:
+    """The [data.simulator] table with every key not in `explicit` replaced by the preset's value
+    (the preset named in `values`): what config.resolve records as the effective simulator settings."""
+    base = preset_values(values.get("preset", "calibrated"))
+    out = dict(values)
+    for key, default in base.items():
+        if key not in explicit and key in out:
+            out[key] = list(default) if isinstance(out[key], list) else default
+    return out
 
 
 @dataclass(frozen=True)
@@ -178,6 +296,9 @@ class TrialTruth:
     cadence_steps_min: float
     stance_pct: dict[str, float]  # the trial's mean stance share per leg
     recording_index: int  # position in the subject's recording order (both days)
+    # onset times of the labelled phases G1, G2, G3, G4, G1, ... as the labelling saw them (the true
+    # events plus the labelling's jitter and bias); equal to the true events without label noise
+    label_onsets_s: np.ndarray | None = None
 
 
 @dataclass
@@ -221,6 +342,23 @@ def _soft2(z):
     """Standard normal draws softly bounded to +/-2 SD (2 tanh(z/2)): keeps the middle of the
     distribution, removes unphysiological extremes without point masses or rejection loops."""
     return 2.0 * np.tanh(np.asarray(z) / 2.0)
+
+
+class _Tails:
+    """Standard draws for subject- and session-level effects: "soft2" bounds z at +/-2 SD (the clean
+    simulator); "student_t" divides z by an independent sqrt(chi2_df / df) from its own stream and
+    rescales to unit variance, so the same z give the same middle of the distribution, with heavier
+    tails (an outlier subject or donning is possible)."""
+
+    def __init__(self, config: "SimulatorConfig", scale_rng: np.random.Generator):
+        self.kind, self.df, self.rng = config.subject_tails, float(config.tail_df), scale_rng
+
+    def __call__(self, z):
+        z = np.asarray(z)
+        if self.kind == "soft2":
+            return _soft2(z)
+        chi2 = self.rng.chisquare(self.df, size=z.shape)
+        return z * np.sqrt((self.df - 2.0) / chi2)
 
 
 def _ar1(e: np.ndarray, phi: float) -> np.ndarray:
@@ -288,32 +426,71 @@ def _subject_params(config: SimulatorConfig, seed: int, s: int) -> dict:
     p["stance_offset_pct"] = c.stance_subject_sd * float(_soft2(rng.standard_normal()))
     p["stance_lr_asym_pct"] = c.stance_lr_asym_sd * float(_soft2(rng.standard_normal()))
     p["contra_offset_pct"] = c.contra_offset_sd * float(_soft2(rng.standard_normal()))
+    # Timing draws above stay bounded (soft2): cadence and stance come from measured populations.
+    # Kinematic style and sensor fit are where an outlier subject comes from: heavier tails there.
+    tail = _Tails(c, _rng(seed, s, 5))
     # kinematics per joint (hip, knee)
     off_sd = np.array([c.subject_hip_offset_sd, c.subject_knee_offset_sd])
-    p["angle_offset_deg"] = (off_sd * _soft2(rng.standard_normal(2))).tolist()
-    p["angle_gain"] = (1 + c.subject_amplitude_cv * _soft2(rng.standard_normal(2))).tolist()
+    p["angle_offset_deg"] = (off_sd * tail(rng.standard_normal(2))).tolist()
+    p["angle_gain"] = (1 + c.subject_amplitude_cv * tail(rng.standard_normal(2))).tolist()
     p["shape_coef_deg"] = (c.subject_shape_rms_deg / math.sqrt(3) * rng.standard_normal((2, 3, 2))).tolist()
     p["timing_warp_pct"] = (c.subject_timing_sd_pct * _soft2(rng.standard_normal((2, 2)))).tolist()  # [joint][stance, swing]
-    p["lr_gain"] = (1 + c.lr_amplitude_cv * _soft2(rng.standard_normal(2))).tolist()  # right / left, per joint
-    p["lr_offset_deg"] = (c.lr_offset_sd * _soft2(rng.standard_normal(2))).tolist()
+    p["lr_gain"] = (1 + c.lr_amplitude_cv * tail(rng.standard_normal(2))).tolist()  # right / left, per joint
+    p["lr_offset_deg"] = (c.lr_offset_sd * tail(rng.standard_normal(2))).tolist()
     # sensor per channel
-    p["placement_gain"] = np.exp(c.placement_gain_cv_subject * _soft2(rng.standard_normal(4))).tolist()
-    p["placement_offset_deg"] = (c.placement_offset_sd_subject_deg * _soft2(rng.standard_normal(4))).tolist()
-    p["prestretch"] = np.maximum(0.02, c.prestretch + c.prestretch_subject_sd * _soft2(rng.standard_normal(4))).tolist()
-    p["crosstalk"] = np.maximum(0.0, c.crosstalk_mean + c.crosstalk_sd * _soft2(rng.standard_normal(4))).tolist()
+    p["placement_gain"] = np.exp(c.placement_gain_cv_subject * tail(rng.standard_normal(4))).tolist()
+    p["placement_offset_deg"] = (c.placement_offset_sd_subject_deg * tail(rng.standard_normal(4))).tolist()
+    p["prestretch"] = np.maximum(0.02, c.prestretch + c.prestretch_subject_sd * tail(rng.standard_normal(4))).tolist()
+    p["crosstalk"] = np.maximum(0.0, c.crosstalk_mean + c.crosstalk_sd * tail(rng.standard_normal(4))).tolist()
     p["fatigue_factor"] = rng.uniform(0.5, 1.5, 4).tolist()
     p["settle_factor"] = rng.uniform(0.5, 1.5, 4).tolist()
     p["stairs_day_first"] = bool(_rng(seed, s, 3, 0).random() < 0.5)
+    body = _rng(seed, s, 4)  # anthropometrics, garment and labelling: their own stream
+    if c.anthropometrics:
+        p.update(_anthropometrics(c, body))
+    if c.raw_capacitance:
+        p["c0_pf"] = (c.c0_pf * np.exp(c.c0_cv * body.standard_normal(4))).tolist()
+        p["gauge_factor"] = np.exp(c.gauge_factor_cv * body.standard_normal(4)).tolist()
+    # the stair FSM's systematic delay of each event type (G1..G4 onsets) for this subject's boots
+    p["stair_label_bias_s"] = (c.stair_label_bias_sd_s * _rng(seed, s, 4, 1).standard_normal(4)).tolist()
     return p
+
+
+def _anthropometrics(c: "SimulatorConfig", rng: np.random.Generator) -> dict:
+    """Sex, height, mass and girths of one subject, and the r/L0 factor of each channel.
+
+    Height: a two-sex mixture whose pooled mean and SD are the paper's (female_share, a fixed
+    difference between the sexes). Mass: mass_mean (h / h_mean)^2 exp(b), a constant-BMI scaling with
+    a lognormal residual b whose SD makes the pooled SD mass_sd. Girths scale as sqrt(mass / height)
+    (segment volume ~ mass, length ~ height), with a residual. Sensor geometry: r (joint axis to
+    skin) ~ girth, gauge length L0 ~ segment length ~ height, so r/L0 scales by
+    (girth / girth_ref) / (height / height_mean); the reference body keeps hip_r_over_l0, knee_r_over_l0.
+    """
+    female = bool(rng.random() < c.female_share)
+    d, q = c.sex_height_difference_m, c.female_share
+    within = math.sqrt(max(c.height_sd_m ** 2 - q * (1 - q) * d * d, 1e-12))
+    mean = c.height_mean_m + (-(1 - q) * d if female else q * d)
+    height = mean + within * float(rng.standard_normal())
+    cv_h = c.height_sd_m / c.height_mean_m
+    bmi_sd = math.sqrt(max((c.mass_sd_kg / c.mass_mean_kg) ** 2 - (2 * cv_h) ** 2, 0.0))
+    mass = c.mass_mean_kg * (height / c.height_mean_m) ** 2 * math.exp(bmi_sd * float(rng.standard_normal()))
+    bulk = math.sqrt((mass / height) / (c.mass_mean_kg / c.height_mean_m))
+    thigh = c.thigh_girth_ref_m * bulk * math.exp(c.girth_residual_cv * float(rng.standard_normal()))
+    shank = c.shank_girth_ref_m * bulk * math.exp(c.girth_residual_cv * float(rng.standard_normal()))
+    stature = height / c.height_mean_m
+    hip, knee = thigh / c.thigh_girth_ref_m / stature, shank / c.shank_girth_ref_m / stature
+    return {"sex": "F" if female else "M", "height_m": height, "mass_kg": mass, "thigh_girth_m": thigh,
+            "shank_girth_m": shank, "geometry_factor": [hip, hip, knee, knee]}
 
 
 def _day_params(config: SimulatorConfig, seed: int, s: int, day: int) -> dict:
     """Re-donning the pants on another day shifts every sensor a little (zero-mean)."""
     rng = _rng(seed, s, 1, day)
     c = config
-    return {"gain": np.exp(c.placement_gain_cv_day * _soft2(rng.standard_normal(4))),
-            "offset_deg": c.placement_offset_sd_day_deg * _soft2(rng.standard_normal(4)),
-            "prestretch": c.prestretch_day_sd * _soft2(rng.standard_normal(4))}
+    tail = _Tails(c, _rng(seed, s, 6, day))
+    return {"gain": np.exp(c.placement_gain_cv_day * tail(rng.standard_normal(4))),
+            "offset_deg": c.placement_offset_sd_day_deg * tail(rng.standard_normal(4)),
+            "prestretch": c.prestretch_day_sd * tail(rng.standard_normal(4))}
 
 
 def _trial_key(trial_id: str) -> int:
@@ -400,6 +577,63 @@ def _leg_pct(t, hs, stance_frac, stance_ref_frac):
     return 100.0 * p, k + u
 
 
+def _end_weights(centres: np.ndarray, duration: float, ramp_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """Weights 1 -> 0 over `ramp_s` seconds from the trial's start and towards its end, per stride centre."""
+    return np.clip(1 - centres / ramp_s, 0, 1), np.clip(1 - (duration - centres) / ramp_s, 0, 1)
+
+
+def _events(rng: np.random.Generator, duration_s: float, rate_per_min: float, channels: int) -> list[np.ndarray]:
+    """Poisson event times (s) in [0, duration) per channel."""
+    counts = rng.poisson(rate_per_min * duration_s / 60.0, channels)
+    return [np.sort(rng.uniform(0.0, duration_s, k)) for k in counts]
+
+
+def _slip_steps(rng: np.random.Generator, t: np.ndarray, fs: float, rate_per_min: float, sd_deg: float) -> np.ndarray:
+    """Fabric slip: the garment shifts over the skin at random moments and stays there, a sudden
+    step of the placement offset (deg), per channel."""
+    out = np.zeros((len(t), 4))
+    for ch, times in enumerate(_events(rng, len(t) / fs, rate_per_min, 4)):
+        sizes = sd_deg * rng.standard_normal(len(times))
+        idx = np.searchsorted(t, times)
+        step = np.zeros(len(t) + 1)
+        np.add.at(step, idx, sizes)
+        out[:, ch] = np.cumsum(step)[: len(t)]
+    return out
+
+
+def _cable_motion(rng: np.random.Generator, t: np.ndarray, cycle_s: float, amp: float) -> np.ndarray:
+    """The cable to the board swings with the body and changes its parasitic capacitance: a
+    narrow-band term at the step frequency (two steps per stride) with a random phase that
+    wanders (1 rad/sqrt(s)) and a per-channel amplitude U(0.5, 1.5) x amp, in C/C0 units."""
+    dt = t[1] - t[0] if len(t) > 1 else 0.01
+    phase0 = rng.uniform(0, 2 * np.pi, 4)
+    walk = np.cumsum(rng.standard_normal((len(t), 4)) * math.sqrt(dt), axis=0)
+    size = amp * rng.uniform(0.5, 1.5, 4)
+    return size * np.sin(2 * np.pi * 2 * t[:, None] / cycle_s + phase0 + walk)
+
+
+def _spikes(rng: np.random.Generator, frames: int, fs: float, rate_per_min: float, size: float) -> np.ndarray:
+    """Single-frame spikes at the acquisition board: random sign, magnitude size x U(0.5, 1.5), C/C0."""
+    out = np.zeros((frames, 4))
+    for ch, times in enumerate(_events(rng, frames / fs, rate_per_min, 4)):
+        idx = np.minimum((times * fs).astype(np.int64), frames - 1)
+        out[idx, ch] += size * rng.uniform(0.5, 1.5, len(idx)) * rng.choice((-1.0, 1.0), len(idx))
+    return out
+
+
+def _dropouts(rng: np.random.Generator, signals: np.ndarray, fs: float, rate_per_min: float,
+              max_frames: int) -> np.ndarray:
+    """Dropped samples: the board misses 1..max_frames samples of every channel at once and the
+    logger repeats the last one received (sample and hold)."""
+    frames = len(signals)
+    (times,) = _events(rng, frames / fs, rate_per_min, 1)
+    out = signals.copy()
+    for start, length in zip((times * fs).astype(np.int64), rng.integers(1, max_frames + 1, len(times))):
+        if start >= 1:
+            out[start:start + length] = out[start - 1]
+    return out
+
+
 def _simulate_trial(config: SimulatorConfig, seed: int, s: int, subject: str, subj: dict, day: dict,
                     plan: _Plan) -> tuple[Trial, TrialTruth]:
     c = config
@@ -426,6 +660,14 @@ def _simulate_trial(config: SimulatorConfig, seed: int, s: int, subject: str, su
     n = int(math.ceil((duration + 4 * T) / T * 1.1)) + 4
     stride = T * (1 + c.stride_time_cv * _soft2(_ar1(stream(2).standard_normal(n), c.stride_time_ar)))
     t0 = -(1.5 + start_frac) * T
+    stair = spec.mode in ("SA", "SD")
+    ramp_s = c.stair_end_strides * T
+    if stair and ramp_s > 0 and (c.stair_start_slowdown > 0 or c.stair_stop_slowdown > 0):
+        # Start and stop (12 steps in ~10 s): the strides near either end of the trial are slower,
+        # fading linearly over stair_end_strides (weights on the steady timeline).
+        steady = t0 + np.concatenate([[0.0], np.cumsum(stride)])
+        w_start, w_stop = _end_weights((steady[:-1] + steady[1:]) / 2, duration, ramp_s)
+        stride = stride * (1 + c.stair_start_slowdown * w_start + c.stair_stop_slowdown * w_stop)
     hs_l = t0 + np.concatenate([[0.0], np.cumsum(stride)])  # n + 1 left heel strikes
     if hs_l[-1] < duration + T:
         raise RuntimeError("internal: not enough strides generated")
@@ -441,7 +683,18 @@ def _simulate_trial(config: SimulatorConfig, seed: int, s: int, subject: str, su
     ev = np.column_stack([hs_l[1:n - 1], to_r[0:n - 2], hs_r[1:n - 1], to_l[1:n - 1]]).ravel()
     if not np.all(np.diff(ev) > 0) or ev[0] > 0 or ev[-1] <= t[-1]:
         raise RuntimeError("internal: gait events out of order")
-    phase = (np.searchsorted(ev, t, side="right") - 1) % 4
+    # Labels come from the labelling's view of the events: force plates on the treadmill, the
+    # ExoBoots' accelerometer FSM on stairs (jitter per event, plus a per-subject delay per event type).
+    jitter_sd = c.stair_label_jitter_s if stair else c.treadmill_label_jitter_s
+    bias = np.asarray(subj["stair_label_bias_s"]) if stair else np.zeros(4)
+    if jitter_sd > 0 or np.any(bias != 0):
+        err = jitter_sd * stream(10).standard_normal(len(ev)) + np.tile(bias, len(ev) // 4)
+        gaps = np.diff(ev)  # keep the order: an onset moves at most 40 % of the way to a neighbour
+        err = np.clip(err, -0.4 * np.concatenate([[np.inf], gaps]), 0.4 * np.concatenate([gaps, [np.inf]]))
+        ev_label = ev + err
+    else:
+        ev_label = ev
+    phase = (np.searchsorted(ev_label, t, side="right") - 1) % 4
 
     # ---- joint angles
     tmpl = _subject_templates(c, subj, spec, plan.speed_mps, trial_offset, trial_gain)
@@ -451,20 +704,40 @@ def _simulate_trial(config: SimulatorConfig, seed: int, s: int, subject: str, su
     amp_jit = 1 + c.stride_amplitude_cv * _soft2(stream(6).standard_normal((n, 4))).T
     off_jit = c.stride_offset_sd * _soft2(stream(7).standard_normal((n, 4))).T
     centres = np.arange(n) + 0.5
+    level_blend = None
+    if stair and ramp_s > 0 and c.stair_end_level_blend > 0:
+        # The first step leaves the floor and the last lands on it: those strides are partly level
+        # walking (same subject, same stride timing, the level template's own toe-off point).
+        level = _subject_templates(c, subj, dataclasses.replace(spec, mode="LW", incline_deg=0.0), plan.speed_mps,
+                                   trial_offset, trial_gain)
+        lw_frac = kin.TEMPLATE_STANCE_PCT["LW"] / 100
+        lvl_pct = (_leg_pct(t, hs_l, st_l / 100, lw_frac)[0], _leg_pct(t, hs_r, st_r / 100, lw_frac)[0])
+        w_start, w_stop = _end_weights((hs_l[:-1] + hs_l[1:]) / 2, duration, ramp_s)
+        level_blend = c.stair_end_level_blend * np.maximum(w_start, w_stop)
     angles = np.empty((n_frames, 4))
     for ch in range(4):
         pct, coord = (pct_r, coord_r) if _CHANNEL_LEG[ch] else (pct_l, coord_l)
         m = tmpl[ch].mean()
         shape = np.interp(pct, kin.GRID, tmpl[ch] - m, period=100.0)
         angles[:, ch] = m + shape * np.interp(coord, centres, amp_jit[ch]) + np.interp(coord, centres, off_jit[ch])
+        if level_blend is not None:
+            m2 = level[ch].mean()
+            shape2 = np.interp(lvl_pct[_CHANNEL_LEG[ch]], kin.GRID, level[ch] - m2, period=100.0)
+            flat = m2 + shape2 * np.interp(coord, centres, amp_jit[ch]) + np.interp(coord, centres, off_jit[ch])
+            b = np.interp(coord, centres, level_blend)
+            angles[:, ch] = (1 - b) * angles[:, ch] + b * flat
 
     # ---- sensor
     joint_gain = np.array([c.hip_r_over_l0, c.knee_r_over_l0])[list(_CHANNEL_JOINT)]
+    if c.anthropometrics:
+        joint_gain = joint_gain * np.asarray(subj["geometry_factor"])
     subj_gain = joint_gain * np.asarray(subj["placement_gain"])
     gain = subj_gain * day["gain"] * place_gain
     offset = np.asarray(subj["placement_offset_deg"]) + day["offset_deg"] + place_offset
     pre = np.maximum(0.02, np.asarray(subj["prestretch"]) + day["prestretch"])
     theta = angles + np.asarray(subj["crosstalk"]) * angles[:, list(_OTHER_JOINT_CHANNEL)] + offset
+    if c.slip_rate_per_min > 0 and c.slip_sd_deg > 0:
+        theta = theta + _slip_steps(stream(11), t, fs, c.slip_rate_per_min, c.slip_sd_deg)
     strain = pre + gain * np.deg2rad(theta)
     if c.slack_softness > 0:
         strain = c.slack_softness * np.logaddexp(0.0, strain / c.slack_softness)
@@ -498,7 +771,18 @@ def _simulate_trial(config: SimulatorConfig, seed: int, s: int, subject: str, su
             wander[1:], _ = lfilter([math.sqrt(1 - aw * aw)], [1.0, -aw], e_w[1:], axis=0, zi=(aw * e_w[0])[None, :])
         drift = drift + c.wander_sd * wander
     noise = c.noise_sd * stream(9).standard_normal((n_frames, 4))
-    signals = (1.0 + strain + drift + noise).astype(np.float32)
+    if c.raw_capacitance:
+        strain = strain * np.asarray(subj["gauge_factor"])  # each sensor's own sensitivity
+    signals = 1.0 + strain + drift + noise  # C/C0
+    if c.cable_motion_amp > 0:
+        signals = signals + _cable_motion(stream(12), t, T, c.cable_motion_amp)
+    if c.spike_rate_per_min > 0 and c.spike_size > 0:
+        signals = signals + _spikes(stream(13), n_frames, fs, c.spike_rate_per_min, c.spike_size)
+    if c.raw_capacitance:
+        signals = signals * np.asarray(subj["c0_pf"])  # pF
+    if c.dropout_rate_per_min > 0:
+        signals = _dropouts(stream(14), signals, fs, c.dropout_rate_per_min, c.dropout_max_frames)
+    signals = signals.astype(np.float32)
 
     trial = Trial(
         subject=subject, trial=spec.trial_id, signals=signals,
@@ -516,6 +800,7 @@ def _simulate_trial(config: SimulatorConfig, seed: int, s: int, subject: str, su
         cycle_s=T, cadence_steps_min=120.0 / T,
         stance_pct={"left": plan.stance_pct[0], "right": plan.stance_pct[1]},
         recording_index=plan.recording_index,
+        label_onsets_s=inside(ev_label),
     )
     return trial, truth
 
@@ -556,7 +841,8 @@ def simulate_with_truth(config: SimulatorConfig = SimulatorConfig(), seed: int =
         "simulator_version": 1,
         "seed": seed,
         "config": asdict(config),
-        "units": "signals: relative capacitance C/C0 (dimensionless); incline_deg signed (RA, SA > 0; RD, SD < 0)",
+        "units": ("signals: raw capacitance, pF" if config.raw_capacitance else
+                  "signals: relative capacitance C/C0 (dimensionless)") + "; incline_deg signed (RA, SA > 0; RD, SD < 0)",
         "stair_incline_deg": stair_incline_deg(config),
         "recording_order": order_meta,
     }
