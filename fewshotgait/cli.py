@@ -110,15 +110,31 @@ def summary(data_dir: str | None, window: int, seed: int, as_json: bool) -> None
 @click.option("--treadmill-seconds", type=click.FloatRange(min=2.0), default=120.0, show_default=True)
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--format", "fmt", type=click.Choice(["csv", "parquet"]), default="csv", show_default=True)
-def synth(out_dir: str, subjects: int, treadmill_seconds: float, seed: int, fmt: str) -> None:
+@click.option("--preset", default="calibrated", show_default=True,
+              help="Simulator preset: 'calibrated' (the default) or 'clean' (the simulator before realism).")
+def synth(out_dir: str, subjects: int, treadmill_seconds: float, seed: int, fmt: str, preset: str) -> None:
     """Export the simulator's dataset in the recordings contract (CSV or Parquet + dataset.json)."""
     from .datasets import load_data
     from .recordings import write_recordings
+    from .simulator import preset_values
 
-    dataset = load_data(None, simulator_overrides={"subjects": subjects, "treadmill_seconds": treadmill_seconds},
-                        seed=seed)
+    preset_values(preset)  # refuses an unknown preset before anything is written
+    dataset = load_data(None, simulator_overrides={"preset": preset, "subjects": subjects,
+                                                   "treadmill_seconds": treadmill_seconds}, seed=seed)
     written = write_recordings(dataset, out_dir, fmt=fmt)
     stdout.print(f"wrote {len(written)} files ({dataset.frames} frames, {len(dataset.trials)} trials) to {out_dir}")
+
+
+@data.command()
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), required=True,
+              help="Directory for the candidates' run folders and calibration.json (an interrupted fit resumes).")
+def calibrate(out_dir: str) -> None:
+    """Refit the simulator's cross-subject shift on the zero-shot DE baseline (docs/SIMULATOR.md)."""
+    from .calibration import fit
+
+    result = fit(out_dir, log=stdout.print)
+    best = result["best"]
+    stdout.print(f"best: {best['candidate']} (loss {best['loss']:.1f}); written {out_dir}/calibration.json")
 
 
 @data.command()

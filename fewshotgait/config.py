@@ -194,11 +194,27 @@ def nest(path: list[str], value) -> dict:
 def resolve(suite: dict, overrides: list[str], registry: dict, source: str = "suite") -> dict:
     """The fully resolved configuration: defaults < suite < --set, then checked."""
     config = merge(defaults(registry), suite, source)
+    layers = [suite]
     for text in overrides:
         path, value = parse_assignment(text)
-        config = merge(config, nest(path, value), f"--set {text}")
+        layers.append(nest(path, value))
+        config = merge(config, layers[-1], f"--set {text}")
+    _apply_simulator_preset(config, layers)
     validate(config, registry)
     return config
+
+
+def _apply_simulator_preset(config: dict, layers: list[dict]) -> None:
+    """[data.simulator] keys no layer set take the value of the chosen preset (explicit beats
+    preset), so the resolved config, and with it the manifest, holds the effective values."""
+    from .simulator import apply_preset
+
+    explicit: set[str] = set()
+    for layer in layers:
+        table = layer.get("data", {}) if isinstance(layer, dict) else {}
+        table = table.get("simulator", {}) if isinstance(table, dict) else {}
+        explicit.update(table if isinstance(table, dict) else {})
+    config["data"]["simulator"] = apply_preset(config["data"]["simulator"], explicit)
 
 
 def validate(config: dict, registry: dict) -> None:

@@ -461,7 +461,7 @@ def _anthropometrics(c: "SimulatorConfig", rng: np.random.Generator) -> dict:
 
     Height: a two-sex mixture whose pooled mean and SD are the paper's (female_share, a fixed
     difference between the sexes). Mass: mass_mean (h / h_mean)^2 exp(b), a constant-BMI scaling with
-    a lognormal residual b whose SD makes the pooled SD mass_sd. Girths scale as sqrt(mass / height)
+    a lognormal residual b, normalised so that the pooled mean and SD are mass_mean and mass_sd. Girths scale as sqrt(mass / height)
     (segment volume ~ mass, length ~ height), with a residual. Sensor geometry: r (joint axis to
     skin) ~ girth, gauge length L0 ~ segment length ~ height, so r/L0 scales by
     (girth / girth_ref) / (height / height_mean); the reference body keeps hip_r_over_l0, knee_r_over_l0.
@@ -471,9 +471,13 @@ def _anthropometrics(c: "SimulatorConfig", rng: np.random.Generator) -> dict:
     within = math.sqrt(max(c.height_sd_m ** 2 - q * (1 - q) * d * d, 1e-12))
     mean = c.height_mean_m + (-(1 - q) * d if female else q * d)
     height = mean + within * float(rng.standard_normal())
-    cv_h = c.height_sd_m / c.height_mean_m
-    bmi_sd = math.sqrt(max((c.mass_sd_kg / c.mass_mean_kg) ** 2 - (2 * cv_h) ** 2, 0.0))
-    mass = c.mass_mean_kg * (height / c.height_mean_m) ** 2 * math.exp(bmi_sd * float(rng.standard_normal()))
+    # mass = mean x A x B with E[A] = E[B] = 1: A = (h / h_mean)^2 / (1 + cv_h^2), B lognormal
+    # exp(b - sd_b^2 / 2); sd_b solves CV_mass^2 = E[A^2] E[B^2] - 1 (h taken normal for E[A^2]).
+    cv_h, cv_m = c.height_sd_m / c.height_mean_m, c.mass_sd_kg / c.mass_mean_kg
+    ea2 = (1 + 6 * cv_h ** 2 + 3 * cv_h ** 4) / (1 + cv_h ** 2) ** 2
+    bmi_var = max(math.log((1 + cv_m ** 2) / ea2), 0.0)
+    mass = (c.mass_mean_kg * (height / c.height_mean_m) ** 2 / (1 + cv_h ** 2)
+            * math.exp(math.sqrt(bmi_var) * float(rng.standard_normal()) - bmi_var / 2))
     bulk = math.sqrt((mass / height) / (c.mass_mean_kg / c.height_mean_m))
     thigh = c.thigh_girth_ref_m * bulk * math.exp(c.girth_residual_cv * float(rng.standard_normal()))
     shank = c.shank_girth_ref_m * bulk * math.exp(c.girth_residual_cv * float(rng.standard_normal()))
@@ -664,10 +668,14 @@ def _simulate_trial(config: SimulatorConfig, seed: int, s: int, subject: str, su
     ramp_s = c.stair_end_strides * T
     if stair and ramp_s > 0 and (c.stair_start_slowdown > 0 or c.stair_stop_slowdown > 0):
         # Start and stop (12 steps in ~10 s): the strides near either end of the trial are slower,
-        # fading linearly over stair_end_strides (weights on the steady timeline).
+        # fading linearly over stair_end_strides. The stop weights are taken on the timeline after
+        # the start slowdown, which moves every later stride.
         steady = t0 + np.concatenate([[0.0], np.cumsum(stride)])
-        w_start, w_stop = _end_weights((steady[:-1] + steady[1:]) / 2, duration, ramp_s)
-        stride = stride * (1 + c.stair_start_slowdown * w_start + c.stair_stop_slowdown * w_stop)
+        stride = stride * (1 + c.stair_start_slowdown * _end_weights((steady[:-1] + steady[1:]) / 2, duration,
+                                                                     ramp_s)[0])
+        started = t0 + np.concatenate([[0.0], np.cumsum(stride)])
+        stride = stride * (1 + c.stair_stop_slowdown * _end_weights((started[:-1] + started[1:]) / 2, duration,
+                                                                    ramp_s)[1])
     hs_l = t0 + np.concatenate([[0.0], np.cumsum(stride)])  # n + 1 left heel strikes
     if hs_l[-1] < duration + T:
         raise RuntimeError("internal: not enough strides generated")

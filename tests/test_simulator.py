@@ -4,6 +4,7 @@ operator, and the sensor with its non-idealities switched off."""
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import math
 
 import numpy as np
@@ -14,10 +15,12 @@ from fewshotgait import kinematics as kin
 from fewshotgait.errors import DataError
 from fewshotgait.schema import MODES, Dataset
 from fewshotgait.plots import plot_trial
-from fewshotgait.simulator import (CHANNELS, DATASET_NAME, SimulatorConfig, play_operators,
+from fewshotgait.simulator import (CHANNELS, DATASET_NAME, SimulatorConfig, _subject_params, play_operators,
+                                   preset_values,
                                    protocol, simulate, simulate_with_truth)
 
 SMALL = SimulatorConfig(subjects=2, treadmill_seconds=10.0)
+CLEAN_SMALL = SimulatorConfig(preset="clean", subjects=2, treadmill_seconds=10.0)
 NINE = SimulatorConfig(subjects=9, treadmill_seconds=12.0)  # the paper's subject count, short trials
 G1, G2, G3, G4 = range(4)
 
@@ -107,10 +110,11 @@ def test_phases_cycle_g1_g2_g3_g4_in_every_trial(small):
             assert _runs(t.phase[a:b].astype(int)).tolist() == [G1, G2, G3, G4]
 
 
-def test_phase_labels_agree_with_gait_events(small):
-    """G1 starts at each left heel strike, G2 at each right toe-off, G3 at each right heel strike,
-    G4 at each left toe-off (the events are kept as ground truth next to the labels)."""
-    ds, truth = small
+def test_phase_labels_agree_with_gait_events():
+    """Without label noise (clean preset), G1 starts at each left heel strike, G2 at each right
+    toe-off, G3 at each right heel strike, G4 at each left toe-off (the events are kept as ground
+    truth next to the labels)."""
+    ds, truth = simulate_with_truth(CLEAN_SMALL, seed=0)
     for t in ds.trials[:6] + ds.trials[-4:]:
         tt = truth.trials[(t.subject, t.trial)]
         for label, times in ((G1, tt.heel_strikes_s["left"]), (G2, tt.toe_offs_s["right"]),
@@ -120,6 +124,17 @@ def test_phase_labels_agree_with_gait_events(small):
             assert len(frames) >= 2
             assert np.all(t.phase[frames] == label)
             assert np.all(t.phase[frames[frames > 0] - 1] == (label - 1) % 4)
+
+
+def test_labels_follow_the_labelling_onsets(small):
+    """With label noise the labels change exactly at the recorded labelling onsets."""
+    ds, truth = small
+    for t in ds.trials[:4] + ds.trials[-4:]:
+        onsets = truth.trials[(t.subject, t.trial)].label_onsets_s
+        frames = np.ceil(onsets * ds.fs_hz - 1e-9).astype(int)
+        frames = frames[(frames > 0) & (frames < t.frames)]
+        changes = np.flatnonzero(np.diff(t.phase.astype(int))) + 1
+        np.testing.assert_array_equal(np.unique(frames), changes)
 
 
 def _normal_double_support_band() -> tuple[float, float]:
@@ -221,12 +236,13 @@ def _branch_gap(angle: np.ndarray, signal: np.ndarray) -> float:
 IDEAL_SENSOR = dict(hysteresis_fs=0.0, response_time_s=0.0, crosstalk_mean=0.0, crosstalk_sd=0.0)
 
 
-def test_knee_channel_monotone_in_knee_angle_but_not_perfect(small):
-    ds, truth = small
-    ideal, ideal_truth = simulate_with_truth(dataclasses.replace(SMALL, **IDEAL_SENSOR), seed=0)
+def test_knee_channel_monotone_in_knee_angle_but_not_perfect():
+    """Sensor physics in C/C0 units, so the clean preset (no pF scaling, no artefacts)."""
+    ds, truth = simulate_with_truth(CLEAN_SMALL, seed=0)
+    ideal, ideal_truth = simulate_with_truth(dataclasses.replace(CLEAN_SMALL, **IDEAL_SENSOR), seed=0)
     lw = [t for t in ds.trials if t.main_mode == "LW"]
     lw_ideal = [t for t in ideal.trials if t.main_mode == "LW"]
-    noise_se = SMALL.noise_sd / math.sqrt(20)
+    noise_se = CLEAN_SMALL.noise_sd / math.sqrt(20)
     for t, ti in zip(lw, lw_ideal):
         for ch in (2, 3):  # knee_l, knee_r
             angle = truth.trials[(t.subject, t.trial)].angles_deg[:, ch]
@@ -300,3 +316,226 @@ def test_invalid_config_is_refused():
         SimulatorConfig(noise_sd=-1.0)
     with pytest.raises(ConfigError):
         simulate(SMALL, seed=-1)
+
+
+# ------------------------------------------------------------------------- presets and realism
+def _fingerprint(ds) -> str:
+    h = hashlib.sha256()
+    for t in ds.trials:
+        h.update(f"{t.subject}|{t.trial}|{t.frames}".encode())
+        for a in (t.signals, t.mode, t.phase, t.incline_deg, t.speed_mps, t.time_s):
+            h.update(np.ascontiguousarray(a).tobytes())
+    return h.hexdigest()
+
+
+# Recorded from the simulator before issue 16 (commit 72dcde4), same configurations and seed.
+BEFORE_REALISM = {
+    "small": "71c34bf520a1fede236098d6275ca763cbcff59339d2ef1904c94c552ff154b0",
+    "quick": "e83c8dbde512351a8c5341bb6cad951875276e2edab7509aea220f6f285ebc64",
+}
+
+
+def test_clean_preset_reproduces_the_simulator_before_realism_bit_for_bit():
+    small = simulate(SimulatorConfig(preset="clean", subjects=2, treadmill_seconds=10), seed=0)
+    quick = simulate(SimulatorConfig(preset="clean", subjects=4, treadmill_seconds=20.0,
+                                     treadmill_trials_per_condition=1, stair_trials=2), seed=0)
+    assert _fingerprint(small) == BEFORE_REALISM["small"]
+    assert _fingerprint(quick) == BEFORE_REALISM["quick"]
+    assert _fingerprint(simulate(SMALL, seed=0)) != BEFORE_REALISM["small"]  # the default is not clean
+
+
+def test_explicit_values_beat_the_preset_and_the_resolved_config_holds_effective_values():
+    from fewshotgait.config import read_suite, resolve
+    from fewshotgait.errors import ConfigError
+    from fewshotgait.registry import discover
+
+    assert SimulatorConfig(preset="clean").raw_capacitance is False
+    assert SimulatorConfig(preset="clean", raw_capacitance=True).raw_capacitance is True
+    assert SimulatorConfig().preset == "calibrated" and SimulatorConfig().raw_capacitance is True
+    kept = dataclasses.replace(SimulatorConfig(preset="clean"), subjects=3)
+    assert kept.subject_tails == "soft2" and kept.subjects == 3
+    registry = discover()
+    suite, _ = read_suite("quick")
+    config = resolve(suite, ["data.simulator.preset='clean'", "data.simulator.spike_rate_per_min=2.0"], registry)
+    sim = config["data"]["simulator"]
+    clean = preset_values("clean")
+    assert sim["preset"] == "clean" and sim["spike_rate_per_min"] == 2.0
+    assert sim["subjects"] == 4  # the suite's explicit value beats the preset's
+    assert all(sim[k] == clean[k] for k in ("raw_capacitance", "subject_tails", "noise_sd", "c0_cv"))
+    assert dataclasses.asdict(SimulatorConfig(**sim)) == sim | {k: tuple(v) for k, v in sim.items()
+                                                                if isinstance(v, list)}
+    with pytest.raises(ConfigError, match="preset"):
+        resolve(suite, ["data.simulator.preset='muddy'"], registry)
+    with pytest.raises(ConfigError, match="subject_tails"):
+        SimulatorConfig(subject_tails="cauchy")
+
+
+def test_student_t_subject_effects_have_heavier_tails_than_the_soft_cap():
+    """Placement offsets over many subject draws (seeds x subjects): the soft cap never passes 2 SD;
+    Student-t passes 3 SD about as often as its closed form says, far more than a normal would."""
+    from scipy.stats import norm, t as student_t
+
+    def standardised(config):
+        z = [np.asarray(_subject_params(config, seed, s)["placement_offset_deg"]) / config.placement_offset_sd_subject_deg
+             for seed in range(40) for s in range(1, 51)]
+        return np.abs(np.concatenate(z))
+
+    capped = standardised(SimulatorConfig(subject_tails="soft2"))
+    heavy_config = SimulatorConfig(subject_tails="student_t", tail_df=4.0)
+    heavy = standardised(heavy_config)  # 8000 draws
+    assert capped.max() < 2.0
+    assert (heavy > 2.0).mean() > 0.02
+    nu = heavy_config.tail_df
+    expected = 2 * student_t.sf(3.0 * math.sqrt(nu / (nu - 2)), nu)  # P(|unit-variance t| > 3)
+    share = (heavy > 3.0).mean()
+    assert abs(share - expected) < 4 * math.sqrt(expected / len(heavy))
+    assert share > 3 * 2 * norm.sf(3.0)
+    assert 0.9 < np.sqrt(np.mean(heavy[heavy < 10] ** 2)) < 1.1  # unit variance (bar the far tail)
+
+
+def test_anthropometrics_follow_the_papers_distribution_and_set_the_sensor_geometry():
+    from fewshotgait.simulator import _anthropometrics
+
+    c = SimulatorConfig()
+    rng = np.random.default_rng(0)
+    people = [_anthropometrics(c, rng) for _ in range(20000)]
+    height = np.array([p["height_m"] for p in people])
+    mass = np.array([p["mass_kg"] for p in people])
+    assert abs(height.mean() - 1.70) < 0.005 and abs(height.std() - 0.11) < 0.005
+    assert abs(mass.mean() - 60) < 1.0 and abs(mass.std() - 16) < 1.0
+    assert abs(np.mean([p["sex"] == "F" for p in people]) - 2 / 9) < 0.01
+    for p in people[:50]:  # r ~ girth, L0 ~ height, relative to the reference body
+        stature = p["height_m"] / c.height_mean_m
+        assert p["geometry_factor"][0] == pytest.approx(p["thigh_girth_m"] / c.thigh_girth_ref_m / stature)
+        assert p["geometry_factor"][2] == pytest.approx(p["shank_girth_m"] / c.shank_girth_ref_m / stature)
+
+
+def test_raw_capacitance_baselines_differ_across_sensors_and_subjects():
+    base = dataclasses.replace(SMALL, gauge_factor_cv=0.0, spike_rate_per_min=0.0, dropout_rate_per_min=0.0)
+    raw, truth = simulate_with_truth(base, seed=2)
+    ratio = simulate(dataclasses.replace(base, raw_capacitance=False), seed=2)
+    c0 = np.array([truth.subjects[s]["c0_pf"] for s in raw.subjects])  # (subjects, channels)
+    for t, r in zip(raw.trials, ratio.trials):  # pF = C0 x (C/C0), sensor by sensor
+        np.testing.assert_allclose(t.signals, r.signals * c0[raw.subjects.index(t.subject)], rtol=2e-6)
+    assert len(np.unique(np.round(c0, 6))) == c0.size  # every sensor its own baseline
+    # the data show it: each sensor's median level in pF differs across subjects by more than the
+    # relative levels do (which share the population's pre-stretch)
+    level = np.array([[np.median(np.concatenate([t.signals[:, ch] for t in raw.trials_of(s)])) for ch in range(4)]
+                      for s in raw.subjects])
+    assert np.all(np.abs(level[0] - level[1]) > 0.5)  # pF; noise is ~0.2 pF
+    assert raw.metadata["units"].startswith("signals: raw capacitance, pF")
+
+
+def _left_strides(tt):
+    hs = tt.heel_strikes_s["left"]
+    return np.diff(hs), (hs[:-1] + hs[1:]) / 2
+
+
+def test_first_and_last_stair_strides_are_slower_and_closer_to_level_walking():
+    config = dataclasses.replace(SMALL, subjects=3, stair_trials=5, stride_time_cv=0.0)
+    ds, truth = simulate_with_truth(config, seed=4)
+    _, steady = simulate_with_truth(dataclasses.replace(config, stair_start_slowdown=0.0, stair_stop_slowdown=0.0,
+                                                        stair_end_level_blend=0.0), seed=4)
+    first, last, knee_end, knee_mid = [], [], [], []
+    for (subject, trial), tt in truth.trials.items():
+        if not trial.startswith(("SA", "SD")):
+            continue
+        durations, _ = _left_strides(tt)
+        middle = np.median(durations[2:-2])
+        assert middle == pytest.approx(tt.cycle_s, rel=1e-6)  # the steady strides keep the cycle
+        first.append(durations[0] / middle)
+        last.append(durations[-1] / middle)
+        # knee range over the first full stride and a middle one, against the steady version
+        hs = np.ceil(tt.heel_strikes_s["left"] * ds.fs_hz).astype(int)
+        knee = tt.angles_deg[:, 2]
+        k = len(hs) // 2
+        knee_end.append(np.ptp(knee[hs[0]:hs[1]]))
+        knee_mid.append(np.ptp(knee[hs[k]:hs[k + 1]]))
+        st = steady.trials[(subject, trial)]
+        assert np.allclose(np.diff(st.heel_strikes_s["left"]), st.cycle_s)
+    # +25 % / +20 % at the very ends, fading over 1.5 strides; the last complete stride ends before
+    # the trial does, so it sees less of the stop ramp than the first does of the start ramp
+    assert np.mean(first) > 1.1 and np.mean(last) > 1.03
+    # SA and SD knees flex more than level walking (Riener vs Winter), so the end strides flex less
+    assert np.mean(knee_end) < np.mean(knee_mid) - 3
+
+
+def _onset_errors(ds, truth, modes):
+    """(label onset frame / fs) - (true event), per event, with the event type (0..3)."""
+    errors, kinds, subjects = [], [], []
+    for t in ds.trials:
+        if t.main_mode not in modes:
+            continue
+        tt = truth.trials[(t.subject, t.trial)]
+        change_frames = np.flatnonzero(np.diff(t.phase.astype(int))) + 1
+        changes = change_frames / ds.fs_hz
+        for kind, times in enumerate((tt.heel_strikes_s["left"], tt.toe_offs_s["right"],
+                                      tt.heel_strikes_s["right"], tt.toe_offs_s["left"])):
+            own = changes[t.phase[change_frames] == kind]
+            for e in times[(times > 0.2) & (times < t.time_s[-1] - 0.2)]:
+                errors.append(own[np.argmin(np.abs(own - e))] - e)
+                kinds.append(kind)
+                subjects.append(t.subject)
+    return np.array(errors), np.array(kinds), np.array(subjects)
+
+
+def test_label_jitter_moves_phase_boundaries_by_the_stated_spread_and_never_the_kinematics():
+    config = dataclasses.replace(SMALL, subjects=3, treadmill_seconds=30.0, stair_trials=5)
+    ds, truth = simulate_with_truth(config, seed=5)
+    quantisation = 1 / ds.fs_hz / math.sqrt(12)  # a boundary falls on the next frame
+    errors, _, _ = _onset_errors(ds, truth, ("LW", "RA", "RD"))
+    expected = math.hypot(config.treadmill_label_jitter_s, quantisation)
+    assert abs(errors.mean() - 1 / ds.fs_hz / 2) < 0.001  # ceil to the next frame: +5 ms on average
+    assert errors.std() == pytest.approx(expected, rel=0.1)
+    # stairs: jitter around a per-subject delay of each event type
+    errors, kinds, subjects = _onset_errors(ds, truth, ("SA", "SD"))
+    for s in ds.subjects:
+        for k in range(4):
+            own = errors[(subjects == s) & (kinds == k)]
+            bias = truth.subjects[s]["stair_label_bias_s"][k]
+            assert abs(own.mean() - 1 / ds.fs_hz / 2 - bias) < 4 * config.stair_label_jitter_s / math.sqrt(len(own))
+    within = np.concatenate([errors[(subjects == s) & (kinds == k)] - errors[(subjects == s) & (kinds == k)].mean()
+                             for s in ds.subjects for k in range(4)])
+    assert within.std() == pytest.approx(math.hypot(config.stair_label_jitter_s, quantisation), rel=0.15)
+    # labels only: the same draws without label noise give the same angles and signals
+    quiet, quiet_truth = simulate_with_truth(dataclasses.replace(config, treadmill_label_jitter_s=0.0,
+                                                                 stair_label_jitter_s=0.0, stair_label_bias_sd_s=0.0),
+                                             seed=5)
+    for a, b in zip(ds.trials, quiet.trials):
+        np.testing.assert_array_equal(a.signals, b.signals)
+        np.testing.assert_array_equal(truth.trials[(a.subject, a.trial)].angles_deg,
+                                      quiet_truth.trials[(b.subject, b.trial)].angles_deg)
+    assert any(not np.array_equal(a.phase, b.phase) for a, b in zip(ds.trials, quiet.trials))
+
+
+def test_day_shift_moves_every_sensor():
+    """Re-donning for the stair day shifts the gain and offset of each of the four sensors."""
+    from fewshotgait.simulator import _day_params
+
+    c = SimulatorConfig()
+    for s in (1, 2, 3):
+        d0, d1 = _day_params(c, 0, s, 0), _day_params(c, 0, s, 1)
+        assert np.all(d0["gain"] != d1["gain"]) and np.all(d0["offset_deg"] != d1["offset_deg"])
+        assert len(d0["gain"]) == len(d0["offset_deg"]) == len(CHANNELS)
+
+
+def test_artefacts_spikes_dropouts_and_slip_show_in_the_data():
+    quiet = dataclasses.replace(SMALL, subjects=1, spike_rate_per_min=0.0, dropout_rate_per_min=0.0,
+                                slip_rate_per_min=0.0, cable_motion_amp=0.0)
+    base = simulate(quiet, seed=6)
+    spiky = simulate(dataclasses.replace(quiet, spike_rate_per_min=30.0), seed=6)
+    held = simulate(dataclasses.replace(quiet, dropout_rate_per_min=30.0, dropout_max_frames=3), seed=6)
+    slipped = simulate(dataclasses.replace(quiet, slip_rate_per_min=30.0, slip_sd_deg=5.0), seed=6)
+    lw = [i for i, t in enumerate(base.trials) if t.main_mode == "LW"]
+    spikes = sum(int(np.count_nonzero(np.abs(spiky.trials[i].signals - base.trials[i].signals) > 1e-3))
+                 for i in lw)
+    seconds = sum(base.trials[i].frames for i in lw) / base.fs_hz
+    assert spikes == pytest.approx(30.0 * seconds / 60 * 4, rel=0.25)  # 30 per minute per channel
+    repeats = sum(int(np.all(np.diff(held.trials[i].signals, axis=0) == 0, axis=1).sum()) for i in lw)
+    assert repeats > 0.5 * 30.0 * seconds / 60  # frames where every channel repeats the last sample
+    assert sum(int(np.all(np.diff(base.trials[i].signals, axis=0) == 0, axis=1).sum()) for i in lw) == 0
+    # slip: the offset between the slipped and the clean signal changes in steps, so it is far from
+    # constant over a trial, unlike a gain or offset change drawn once
+    spread = [np.ptp(np.median((slipped.trials[i].signals - base.trials[i].signals).reshape(10, -1, 4), axis=1),
+                     axis=0) for i in lw]
+    assert np.median(spread) > 1.0  # pF

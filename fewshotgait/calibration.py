@@ -1,0 +1,162 @@
+"""The one fit the simulator allows: its cross-subject and cross-session shift, set so that the
+zero-shot baseline (DE: supervised pre-training on eight subjects, no adaptation) scores on the
+held-out subject about as the paper's DE row of S3 does. No adapted method's numbers are used.
+
+`fit(out)` (CLI: `fewshotgait data calibrate --out DIR`) runs DE through the ordinary harness at a
+reduced scale (FIT_SCALE) for every candidate of a small seeded grid over FREE_PARAMETERS, scores
+each with the paper's pooled metrics (`pooled_de`), and writes `calibration.json` (every candidate,
+its metrics and loss, and the best). Each candidate is a normal run folder under DIR, so an
+interrupted fit resumes. docs/SIMULATOR.md ("Calibration") has the result and the reasoning.
+"""
+from __future__ import annotations
+
+import itertools
+import json
+import math
+from collections import defaultdict
+from pathlib import Path
+
+from .atomic import atomic_write_text
+from .errors import ConfigError
+from .schema import MODES
+
+#: Paper, S3 (3.5 s calibration, 4 steps), the DE row: averages (Table I, per-subject table) and the
+#: per-mode values of Table II. Incline RMSE in degrees.
+PAPER_DE = {
+    "average": {"phase_accuracy": 0.78, "mode_accuracy": 0.75, "incline_rmse": 9.51},
+    "modes": {
+        "phase_accuracy": {"LW": 0.87, "RA": 0.82, "RD": 0.82, "SA": 0.73, "SD": 0.66},
+        "mode_accuracy": {"LW": 0.49, "RA": 0.95, "RD": 0.62, "SA": 0.76, "SD": 0.82},
+        "incline_rmse": {"LW": 3.89, "RA": 3.55, "RD": 5.64, "SA": 17.79, "SD": 18.47},
+    },
+}
+
+#: The scale of one fit evaluation: all nine subjects and folds (the paper's averages are over nine
+#: held-out subjects), every stair trial, but one 30 s treadmill trial per condition, one calibration
+#: draw, and a smaller supervised budget. Suite: `paper`, DE only.
+FIT_SCALE = [
+    "run.methods=['de']",
+    "run.repeats=1",
+    "run.eval_stride=5",
+    "grid.calibration_seconds=[3.5]",
+    "grid.steps=[4]",
+    "data.simulator.treadmill_seconds=30.0",
+    "data.simulator.treadmill_trials_per_condition=1",
+    "supervised.max_epochs=4",
+    "supervised.samples_per_epoch=15000",
+]
+
+#: The parameters the fit may move: ASSUMPTION values that set how far a held-out subject (and its
+#: other day) lies from the training subjects. Candidate values per parameter (a coarse grid).
+FREE_PARAMETERS: dict[str, tuple[float, ...]] = {
+    "c0_cv": (0.03, 0.06, 0.10),
+    "subject_style_scale": (1.0, 2.0),
+}
+
+#: "subject_style_scale" is not a simulator field: it multiplies these ASSUMPTION SDs together (each
+#: subject's own curve shape and peak timing), from their values before the fit (the clean preset's).
+STYLE_SCALED = ("subject_shape_rms_deg", "subject_timing_sd_pct")
+
+#: Loss: squared distance in these units (about the paper's 95 % half-widths), averages weighted 1,
+#: the 15 per-mode values 1/5 each (their pattern matters, their noise is larger).
+LOSS_SCALE = {"phase_accuracy": 0.03, "mode_accuracy": 0.05, "incline_rmse": 1.5}
+MODE_WEIGHT = 0.2
+
+
+def pooled_de(records: list[dict], method: str = "de") -> dict:
+    """The paper's aggregation: per held-out subject, accuracy = correct / total over all its
+    evaluation windows and incline RMSE pooled over them (sqrt(sum rmse^2 n / sum n)); per mode the
+    same within the mode; then the plain mean across subjects. Records of other methods, failed
+    records and duplicate step counts (DE scores every step count the same) are ignored: one step
+    count, the largest, is used."""
+    chosen = [r for r in records if r.get("method") == method and r.get("status") == "ok"]
+    if not chosen:
+        raise ConfigError(f"no ok records of method {method!r} to score")
+    step = max(r["steps"] for r in chosen)
+    chosen = [r for r in chosen if r["steps"] == step]
+    sums: dict = defaultdict(lambda: [0.0, 0.0, 0.0, 0])  # (subject, mode|None) -> phase, mode, se, n
+    for r in chosen:
+        m, n = r["metrics"], int(r["metrics"]["n"])
+        for key in ((r["subject"], None), (r["subject"], r["mode"])):
+            acc = sums[key]
+            acc[0] += m["phase_accuracy"] * n
+            acc[1] += m["mode_accuracy"] * n
+            acc[2] += m["incline_rmse"] ** 2 * n
+            acc[3] += n
+
+    def per_subject(mode):
+        rows = [(v[0] / v[3], v[1] / v[3], math.sqrt(v[2] / v[3])) for (s, md), v in sums.items() if md == mode]
+        return {k: sum(r[i] for r in rows) / len(rows) for i, k in
+                enumerate(("phase_accuracy", "mode_accuracy", "incline_rmse"))} if rows else None
+
+    out = {"average": per_subject(None), "modes": {k: {} for k in LOSS_SCALE},
+           "subjects": sorted({s for s, _ in sums}), "step": step}
+    for mode in MODES:
+        values = per_subject(mode)
+        if values:
+            for k, v in values.items():
+                out["modes"][k][mode] = v
+    return out
+
+
+def loss(pooled: dict, target: dict = PAPER_DE) -> float:
+    total = sum(((pooled["average"][k] - target["average"][k]) / s) ** 2 for k, s in LOSS_SCALE.items())
+    for k, s in LOSS_SCALE.items():
+        for mode, want in target["modes"][k].items():
+            if mode in pooled["modes"][k]:
+                total += MODE_WEIGHT * ((pooled["modes"][k][mode] - want) / s) ** 2
+    return float(total)
+
+
+def candidate_overrides(candidate: dict) -> list[str]:
+    """--set lines for one candidate (subject_style_scale expanded onto STYLE_SCALED)."""
+    from .simulator import preset_values
+
+    before = preset_values("clean")
+    lines = []
+    for name, value in candidate.items():
+        if name == "subject_style_scale":
+            lines += [f"data.simulator.{p}={before[p] * value!r}" for p in STYLE_SCALED]
+        else:
+            lines.append(f"data.simulator.{name}={float(value)!r}")
+    return lines
+
+
+def grid(parameters: dict = FREE_PARAMETERS) -> list[dict]:
+    names = list(parameters)
+    return [dict(zip(names, values)) for values in itertools.product(*(parameters[n] for n in names))]
+
+
+def evaluate(candidate: dict, out: Path, extra: list[str] = (), progress=None) -> dict:
+    """DE at FIT_SCALE on the simulator with `candidate`, in run folder `out` (resumes)."""
+    from .progress import Progress
+    from .registry import discover
+    from .run import resolve_run, run_suite
+
+    registry = discover()
+    config = resolve_run("paper", FIT_SCALE + candidate_overrides(candidate) + list(extra), None, None, registry)
+    folder, failures = run_suite(config, registry, out, progress=progress or Progress(enabled=False),
+                                 pinned_lr=("de",))
+    if failures:
+        raise ConfigError(f"{out}: {len(failures)} DE cells failed during calibration")
+    return pooled_de(folder.read_records())
+
+
+def fit(out: str | Path, parameters: dict = FREE_PARAMETERS, extra: list[str] = (), log=print) -> dict:
+    """Evaluate every grid candidate; write DIR/calibration.json; return it."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for i, candidate in enumerate(grid(parameters)):
+        pooled = evaluate(candidate, out / f"candidate-{i:02d}", extra)
+        row = {"candidate": candidate, "overrides": candidate_overrides(candidate), "loss": loss(pooled),
+               "pooled": pooled}
+        rows.append(row)
+        a = pooled["average"]
+        log(f"[{i + 1}/{len(grid(parameters))}] {candidate}: phase {a['phase_accuracy']:.3f}"
+            f" mode {a['mode_accuracy']:.3f} incline {a['incline_rmse']:.2f} deg  loss {row['loss']:.1f}")
+        result = {"scale": FIT_SCALE + list(extra), "target": PAPER_DE, "loss_scale": LOSS_SCALE,
+                  "mode_weight": MODE_WEIGHT, "candidates": rows,
+                  "best": min(rows, key=lambda r: r["loss"])}
+        atomic_write_text(out / "calibration.json", json.dumps(result, indent=2) + "\n")
+    return result
