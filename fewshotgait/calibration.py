@@ -49,8 +49,9 @@ FIT_SCALE = [
 #: The parameters the fit may move: ASSUMPTION values that set how far a held-out subject (and its
 #: other day) lies from the training subjects. Candidate values per parameter (a coarse grid).
 FREE_PARAMETERS: dict[str, tuple[float, ...]] = {
-    "c0_cv": (0.03, 0.06, 0.10),
-    "subject_style_scale": (1.0, 2.0),
+    "c0_cv": (0.03, 0.06),
+    "subject_style_scale": (1.5, 2.0),
+    "subject_stair_style_rms_deg": (0.0, 6.0),
 }
 
 #: "subject_style_scale" is not a simulator field: it multiplies these ASSUMPTION SDs together (each
@@ -148,7 +149,8 @@ def fit(out: str | Path, parameters: dict = FREE_PARAMETERS, extra: list[str] = 
     out.mkdir(parents=True, exist_ok=True)
     rows = []
     for i, candidate in enumerate(grid(parameters)):
-        pooled = evaluate(candidate, out / f"candidate-{i:02d}", extra)
+        # named by its values, so a grid grown later reuses the candidates already run
+        pooled = evaluate(candidate, out / ",".join(f"{k}={v:g}" for k, v in candidate.items()), extra)
         row = {"candidate": candidate, "overrides": candidate_overrides(candidate), "loss": loss(pooled),
                "pooled": pooled}
         rows.append(row)

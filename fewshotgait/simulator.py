@@ -98,6 +98,8 @@ class SimulatorConfig:
     subject_amplitude_cv: float = 0.08
     subject_shape_rms_deg: float = 2.5  # random smooth (harmonics 1-3) shape change
     subject_timing_sd_pct: float = 2.0  # within-stance and within-swing time warp amplitude
+    # a stair strategy of one's own: extra per-subject shape (harmonics 0-3) on SA and SD only
+    subject_stair_style_rms_deg: float = 0.0
     lr_amplitude_cv: float = 0.03
     lr_offset_sd: float = 1.0  # deg
     trial_offset_sd: float = 1.0  # deg
@@ -223,7 +225,7 @@ PRESETS: dict[str, dict] = {
         "stance_lr_asym_sd": 0.5, "stance_stride_sd": 0.8, "contra_offset_sd": 1.0, "contra_stride_sd": 0.8,
         "subject_hip_offset_sd": 4.0, "subject_knee_offset_sd": 3.0, "subject_amplitude_cv": 0.08,
         "subject_shape_rms_deg": 2.5, "subject_timing_sd_pct": 2.0, "lr_amplitude_cv": 0.03, "lr_offset_sd": 1.0,
-        "trial_offset_sd": 1.0, "trial_amplitude_cv": 0.02, "stride_amplitude_cv": 0.03, "stride_offset_sd": 0.7,
+        "subject_stair_style_rms_deg": 0.0, "trial_offset_sd": 1.0, "trial_amplitude_cv": 0.02, "stride_amplitude_cv": 0.03, "stride_offset_sd": 0.7,
         "hip_r_over_l0": 0.4, "knee_r_over_l0": 0.4, "prestretch": 0.1, "prestretch_subject_sd": 0.03,
         "prestretch_day_sd": 0.01, "placement_gain_cv_subject": 0.15, "placement_gain_cv_day": 0.05,
         "placement_gain_cv_trial": 0.02, "placement_offset_sd_subject_deg": 5.0, "placement_offset_sd_day_deg": 2.0,
@@ -451,6 +453,9 @@ def _subject_params(config: SimulatorConfig, seed: int, s: int) -> dict:
     if c.raw_capacitance:
         p["c0_pf"] = (c.c0_pf * np.exp(c.c0_cv * body.standard_normal(4))).tolist()
         p["gauge_factor"] = np.exp(c.gauge_factor_cv * body.standard_normal(4)).tolist()
+    if c.subject_stair_style_rms_deg > 0:  # [mode SA, SD][joint][harmonic 0-3][cos, sin]
+        p["stair_style_coef_deg"] = (c.subject_stair_style_rms_deg / 2
+                                     * _rng(seed, s, 7).standard_normal((2, 2, 4, 2))).tolist()
     # the stair FSM's systematic delay of each event type (G1..G4 onsets) for this subject's boots
     p["stair_label_bias_s"] = (c.stair_label_bias_sd_s * _rng(seed, s, 4, 1).standard_normal(4)).tolist()
     return p
@@ -563,6 +568,10 @@ def _subject_templates(config: SimulatorConfig, subj: dict, spec: TrialSpec, spe
         curve = np.interp(warp, g, base[j], period=100.0)
         coef = np.asarray(subj["shape_coef_deg"][j])
         shape = sum(coef[h, 0] * np.cos((h + 1) * w) + coef[h, 1] * np.sin((h + 1) * w) for h in range(3))
+        if "stair_style_coef_deg" in subj and spec.mode in ("SA", "SD"):
+            extra = np.asarray(subj["stair_style_coef_deg"][("SA", "SD").index(spec.mode)][j])
+            shape = shape + extra[0, 0] + sum(extra[h, 0] * np.cos(h * w) + extra[h, 1] * np.sin(h * w)
+                                              for h in range(1, 4))
         gain = subj["angle_gain"][j] * (subj["lr_gain"][j] if leg else 1.0) * trial_gain[ch]
         offset = subj["angle_offset_deg"][j] + (subj["lr_offset_deg"][j] if leg else 0.0) + trial_offset[ch]
         m = curve.mean()
@@ -609,11 +618,13 @@ def _cable_motion(rng: np.random.Generator, t: np.ndarray, cycle_s: float, amp: 
     """The cable to the board swings with the body and changes its parasitic capacitance: a
     narrow-band term at the step frequency (two steps per stride) with a random phase that
     wanders (1 rad/sqrt(s)) and a per-channel amplitude U(0.5, 1.5) x amp, in C/C0 units."""
-    dt = t[1] - t[0] if len(t) > 1 else 0.01
+    knot_dt = 0.1  # the phase walk is drawn at 10 Hz and interpolated (it is slow; per-frame draws cost)
+    knots = np.arange(int(t[-1] / knot_dt) + 2) * knot_dt
     phase0 = rng.uniform(0, 2 * np.pi, 4)
-    walk = np.cumsum(rng.standard_normal((len(t), 4)) * math.sqrt(dt), axis=0)
+    walk = np.cumsum(rng.standard_normal((len(knots), 4)) * math.sqrt(knot_dt), axis=0)
     size = amp * rng.uniform(0.5, 1.5, 4)
-    return size * np.sin(2 * np.pi * 2 * t[:, None] / cycle_s + phase0 + walk)
+    phase = np.column_stack([np.interp(t, knots, walk[:, ch]) for ch in range(4)])
+    return size * np.sin(2 * np.pi * 2 * t[:, None] / cycle_s + phase0 + phase)
 
 
 def _spikes(rng: np.random.Generator, frames: int, fs: float, rate_per_min: float, size: float) -> np.ndarray:

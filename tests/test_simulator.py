@@ -539,3 +539,18 @@ def test_artefacts_spikes_dropouts_and_slip_show_in_the_data():
     spread = [np.ptp(np.median((slipped.trials[i].signals - base.trials[i].signals).reshape(10, -1, 4), axis=1),
                      axis=0) for i in lw]
     assert np.median(spread) > 1.0  # pF
+
+
+def test_stair_style_changes_stair_kinematics_only():
+    config = dataclasses.replace(SMALL, subjects=2, subject_stair_style_rms_deg=0.0)
+    _, plain = simulate_with_truth(config, seed=7)
+    _, styled = simulate_with_truth(dataclasses.replace(config, subject_stair_style_rms_deg=6.0), seed=7)
+    moved = []
+    for key, tt in plain.trials.items():
+        a, b = tt.angles_deg.astype(float), styled.trials[key].angles_deg.astype(float)
+        if key[1].startswith(("SA", "SD")):
+            moved.append(np.sqrt(np.mean((a - b) ** 2)))
+        else:
+            np.testing.assert_array_equal(a, b)
+    # harmonics 0-3 with 6 deg RMS in all: a per-subject, per-mode curve change of about that size
+    assert 3.0 < np.median(moved) < 12.0

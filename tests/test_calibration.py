@@ -1,0 +1,66 @@
+"""The simulator's calibration: the paper's pooled DE metrics and the fit's candidates."""
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from fewshotgait.calibration import (FIT_SCALE, FREE_PARAMETERS, PAPER_DE, STYLE_SCALED, candidate_overrides, grid,
+                                     loss, pooled_de)
+from fewshotgait.config import read_suite, resolve
+from fewshotgait.errors import ConfigError
+from fewshotgait.registry import discover
+from fewshotgait.simulator import preset_values
+
+
+def _record(subject, mode, phase, mode_acc, rmse, n, method="de", steps=4, status="ok"):
+    return {"subject": subject, "mode": mode, "method": method, "steps": steps, "status": status,
+            "metrics": {"phase_accuracy": phase, "mode_accuracy": mode_acc, "incline_rmse": rmse, "n": n}}
+
+
+def test_pooled_metrics_weight_windows_not_trials():
+    records = [
+        _record("S01", "LW", 0.9, 1.0, 2.0, 300), _record("S01", "SA", 0.5, 0.0, 20.0, 100),
+        _record("S02", "LW", 0.8, 0.5, 4.0, 100), _record("S02", "LW", 0.6, 0.5, 0.0, 100),
+        # ignored: another method, a failed record, a smaller step count of DE
+        _record("S02", "LW", 0.0, 0.0, 90.0, 1000, method="maml"),
+        _record("S02", "LW", 0.0, 0.0, 90.0, 1000, status="failed"),
+        _record("S02", "LW", 0.0, 0.0, 90.0, 1000, steps=0),
+    ]
+    pooled = pooled_de(records)
+    s1_phase = (0.9 * 300 + 0.5 * 100) / 400  # correct / total over the subject's windows
+    s2_phase = (0.8 * 100 + 0.6 * 100) / 200
+    assert pooled["average"]["phase_accuracy"] == pytest.approx((s1_phase + s2_phase) / 2)
+    assert pooled["average"]["mode_accuracy"] == pytest.approx((300 / 400 + 0.5) / 2)
+    s1_rmse = math.sqrt((2.0 ** 2 * 300 + 20.0 ** 2 * 100) / 400)
+    s2_rmse = math.sqrt((4.0 ** 2 * 100 + 0.0) / 200)
+    assert pooled["average"]["incline_rmse"] == pytest.approx((s1_rmse + s2_rmse) / 2)
+    # per mode: pooled within the mode, then the mean over the subjects that have it
+    assert pooled["modes"]["phase_accuracy"]["LW"] == pytest.approx((0.9 + 0.7) / 2)
+    assert pooled["modes"]["incline_rmse"]["LW"] == pytest.approx((2.0 + math.sqrt(8.0)) / 2)
+    assert pooled["modes"]["phase_accuracy"]["SA"] == pytest.approx(0.5)
+    assert pooled["subjects"] == ["S01", "S02"]
+    with pytest.raises(ConfigError, match="no ok records"):
+        pooled_de(records, method="tl")
+
+
+def test_loss_is_zero_at_the_paper_and_grows_away_from_it():
+    at_paper = {"average": dict(PAPER_DE["average"]), "modes": {k: dict(v) for k, v in PAPER_DE["modes"].items()}}
+    assert loss(at_paper) == 0.0
+    off = {"average": {**PAPER_DE["average"], "phase_accuracy": 0.81}, "modes": at_paper["modes"]}
+    assert loss(off) == pytest.approx((0.03 / 0.03) ** 2)
+
+
+def test_every_candidate_resolves_to_a_valid_de_run():
+    registry = discover()
+    suite, _ = read_suite("paper")
+    clean = preset_values("clean")
+    candidates = grid()
+    assert len(candidates) == math.prod(len(v) for v in FREE_PARAMETERS.values())
+    for candidate in candidates:
+        config = resolve(suite, FIT_SCALE + candidate_overrides(candidate), registry)
+        sim = config["data"]["simulator"]
+        assert config["run"]["methods"] == ["de"]
+        assert sim["c0_cv"] == candidate["c0_cv"]
+        for name in STYLE_SCALED:
+            assert sim[name] == pytest.approx(clean[name] * candidate["subject_style_scale"])
