@@ -96,10 +96,10 @@ class SimulatorConfig:
     subject_hip_offset_sd: float = 4.0  # deg
     subject_knee_offset_sd: float = 3.0  # deg
     subject_amplitude_cv: float = 0.08
-    subject_shape_rms_deg: float = 2.5  # random smooth (harmonics 1-3) shape change
-    subject_timing_sd_pct: float = 2.0  # within-stance and within-swing time warp amplitude
+    subject_shape_rms_deg: float = 3.75  # random smooth (harmonics 1-3) shape change; fitted (clean 2.5)
+    subject_timing_sd_pct: float = 3.0  # within-stance and within-swing time warp amplitude; fitted (clean 2)
     # a stair strategy of one's own: extra per-subject shape (harmonics 0-3) on SA and SD only
-    subject_stair_style_rms_deg: float = 0.0
+    subject_stair_style_rms_deg: float = 0.0  # fitted: 0 and 6 tried, 0 won
     lr_amplitude_cv: float = 0.03
     lr_offset_sd: float = 1.0  # deg
     trial_offset_sd: float = 1.0  # deg
@@ -154,7 +154,7 @@ class SimulatorConfig:
     # raw capacitance output (pF): per-sensor baseline C0 and gauge-factor spread, one garment per subject
     raw_capacitance: bool = True
     c0_pf: float = 100.0
-    c0_cv: float = 0.10
+    c0_cv: float = 0.03  # fitted on DE (docs/SIMULATOR.md, Calibration)
     gauge_factor_cv: float = 0.05
     # non-steady stair trials: the first and last strides are slower and closer to level walking
     stair_end_strides: float = 1.5  # length of the start and stop ramps, strides

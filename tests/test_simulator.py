@@ -418,12 +418,12 @@ def test_raw_capacitance_baselines_differ_across_sensors_and_subjects():
     for t, r in zip(raw.trials, ratio.trials):  # pF = C0 x (C/C0), sensor by sensor
         np.testing.assert_allclose(t.signals, r.signals * c0[raw.subjects.index(t.subject)], rtol=2e-6)
     assert len(np.unique(np.round(c0, 6))) == c0.size  # every sensor its own baseline
-    # the data show it: each sensor's median level in pF differs across subjects by more than the
-    # relative levels do (which share the population's pre-stretch)
-    level = np.array([[np.median(np.concatenate([t.signals[:, ch] for t in raw.trials_of(s)])) for ch in range(4)]
-                      for s in raw.subjects])
-    assert np.all(np.abs(level[0] - level[1]) > 0.5)  # pF; noise is ~0.2 pF
     assert raw.metadata["units"].startswith("signals: raw capacitance, pF")
+    # over many garments: lognormal around c0_pf with log-SD c0_cv, independent across sensors
+    many = np.log([_subject_params(base, seed, s)["c0_pf"] for seed in range(10) for s in range(1, 51)])
+    assert np.std(many) == pytest.approx(base.c0_cv, rel=0.06)
+    assert np.mean(many) == pytest.approx(math.log(base.c0_pf), abs=3 * base.c0_cv / math.sqrt(many.size))
+    assert abs(np.corrcoef(many.T)[0, 1]) < 0.1
 
 
 def _left_strides(tt):
