@@ -125,6 +125,22 @@ def synth(out_dir: str, subjects: int, treadmill_seconds: float, seed: int, fmt:
     stdout.print(f"wrote {len(written)} files ({dataset.frames} frames, {len(dataset.trials)} trials) to {out_dir}")
 
 
+@data.command("import")
+@click.argument("src", type=click.Path())
+@click.option("--map", "map_file", type=click.Path(dir_okay=False), required=True,
+              help="TOML map: source columns, label values and where the phase comes from (README).")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), required=True,
+              help="Recordings directory to write (must not exist, or be empty).")
+@click.option("--format", "fmt", type=click.Choice(["csv", "parquet"]), default="csv", show_default=True)
+def data_import(src: str, map_file: str, out_dir: str, fmt: str) -> None:
+    """Convert CSV/Parquet recordings (phases from events or contacts) into the recordings contract."""
+    from .importer import import_recordings
+
+    done = import_recordings(src, map_file, out_dir, fmt=fmt)
+    stdout.print(f"wrote {done['trials']} trials of {done['subjects']} subjects ({done['frames']} frames) to"
+                 f" {done['out']}; {done['trimmed_frames']} leading frames without a determinable phase trimmed")
+
+
 @data.command()
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), required=True,
               help="Directory for the candidates' run folders and calibration.json (an interrupted fit resumes).")
@@ -187,24 +203,13 @@ def with_precision(overrides, precision) -> list[str]:
 @precision_option
 def run(suite, overrides, data_dir, seed, out_dir, force, tuned_dir, executor, workers, address, precision) -> None:
     """Run a suite: pre-train, adapt and score every fold x method x repeat; print the tables."""
-    from pathlib import Path
-
-    from .registry import discover
+    from .api import run_suite
     from .reporting import print_result_tables
-    from .run import default_out, report, resolve_run, run_suite, write_outputs
-    from .tuning import pinned_methods
 
-    from .executors import make_executor
-
-    registry = discover()
-    config = resolve_run(suite, with_precision(overrides, precision), data_dir, seed, registry)
-    pool = make_executor(executor, workers, address)
-    out = Path(out_dir) if out_dir else default_out(config)
-    folder, failures = run_suite(config, registry, out, force=force, pinned_lr=pinned_methods(overrides),
-                                 tuned_dir=tuned_dir, executor=pool)
-    built = report(folder)
-    write_outputs(folder, built)
-    print_result_tables(stdout, built, config["run"]["protocol"])
+    result = run_suite(suite, data=data_dir, out=out_dir, overrides=with_precision(overrides, precision), seed=seed,
+                       force=force, executor=executor, workers=workers, address=address, tuned_dir=tuned_dir)
+    out, failures = result.path, result.failures
+    print_result_tables(stdout, result.built(), result.config["run"]["protocol"])
     stdout.print(f"results in {out}")
     if failures:
         for failure in failures:
@@ -251,15 +256,19 @@ def tune_lr(method, suite, budget, overrides, data_dir, seed, out_dir, force, tu
 
 @main.command("report")
 @click.argument("run_dir", type=click.Path(file_okay=False))
-@click.option("--format", "fmt", type=click.Choice(["rich", "markdown", "latex", "csv", "json"]), default="rich",
-              show_default=True)
+@click.option("--format", "fmt", type=click.Choice(["rich", "markdown", "latex", "csv", "json", "html"]), default="rich",
+              show_default=True, help="html: one self-contained file (tables and figures embedded), RUN/report.html.")
+@click.option("--out", "out_file", type=click.Path(dir_okay=False), default=None,
+              help="With --format html: where to write the page (default RUN/report.html).")
 @click.option("--no-files", is_flag=True, help="Only print; do not rewrite the run folder's tables and figures.")
-def report_command(run_dir: str, fmt: str, no_files: bool) -> None:
+def report_command(run_dir: str, fmt: str, out_file: str | None, no_files: bool) -> None:
     """Rebuild every table and figure of a run from its records.jsonl."""
     from .reporting import export_table, print_result_tables
     from .results import RunFolder
     from .run import as_json, report, write_outputs
 
+    if out_file and fmt != "html":
+        raise click.UsageError("--out is for --format html")
     folder = RunFolder(run_dir)
     built = report(folder)
     if not no_files:
@@ -268,9 +277,122 @@ def report_command(run_dir: str, fmt: str, no_files: bool) -> None:
         print_result_tables(stdout, built, folder.read_manifest()["config"]["run"]["protocol"])
     elif fmt == "json":
         click.echo(json.dumps(as_json(built), indent=2))
+    elif fmt == "html":
+        from .html_report import write
+
+        click.echo(f"wrote {write(folder, built, out_file)}")
     else:
         for table in built["tables"].values():
             click.echo(export_table(table, fmt))
+        if fmt == "markdown" and built.get("deployment"):
+            from .deployment import markdown
+
+            click.echo(markdown(built["deployment"]))
+
+
+@main.command("export")
+@click.argument("run_dir", type=click.Path(file_okay=False))
+@click.option("--method", required=True, help="A method of the run.")
+@click.option("--subject", required=True, help="A held-out subject of the run (one of its folds).")
+@click.option("--steps", type=int, default=None, help="Fine-tuning steps (default: report.s3_steps).")
+@click.option("--out", "out_file", type=click.Path(dir_okay=False), required=True, help="TorchScript file to write.")
+@click.option("--data", "data_dir", type=click.Path(file_okay=False), default=None,
+              help="The run's recordings directory, when the run was made on data in memory.")
+def export_command(run_dir, method, subject, steps, out_file, data_dir) -> None:
+    """Adapt one held-out subject's model as the run did and write it as TorchScript (ONNX too when possible)."""
+    from .export import export
+
+    written = export(run_dir, method, subject, out_file, steps=steps, data=data_dir)
+    info = written["info"]
+    stdout.print(f"wrote {written['torchscript']}: {info['method']} adapted to {info['subject']},"
+                 f" {info['steps']} steps on {info['calibration_windows']} calibration windows"
+                 f" ({info['calibration_seconds']:g} s of each trial)")
+    if written["onnx"]:
+        stdout.print(f"wrote {written['onnx']}")
+    else:
+        print(f"fewshotgait: {written['onnx_note']}", file=sys.stderr)
+
+
+@main.command("compare")
+@click.argument("runs", nargs=-1, required=True, type=click.Path(file_okay=False))
+@click.option("--paper", is_flag=True, help="Compare one run with the paper's Tables I and II, and check the"
+              " paper's claims.")
+@click.option("--format", "fmt", type=click.Choice(["rich", "markdown", "csv", "json"]), default="rich",
+              show_default=True, help="csv holds the comparison rows; the claims are in the other formats.")
+def compare_command(runs: tuple[str, ...], paper: bool, fmt: str) -> None:
+    """Compare RUN with the paper (--paper), or RUN_A with RUN_B (paired tests across subjects)."""
+    from .compare import against_paper, between_runs, load_run, render
+    from .errors import ConfigError
+
+    if paper and len(runs) != 1:
+        raise ConfigError(f"compare --paper takes one run folder, got {len(runs)}")
+    if not paper and len(runs) != 2:
+        raise ConfigError(f"compare takes two run folders (RUN_A RUN_B), or one with --paper; got {len(runs)}")
+    if paper:
+        from .paper import load
+
+        comparison = against_paper(load_run(runs[0]), load())
+    else:
+        comparison = between_runs(load_run(runs[0]), load_run(runs[1]))
+    text = render(comparison, fmt, stdout)
+    if text is not None:
+        click.echo(text, nl=False)
+
+
+@main.command("reproduce")
+@click.option("--suite", default="paper", show_default=True, help="A suite name (see `fewshotgait suites`) or a .toml path.")
+@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",
+              help="Override a suite key, for both the tuning and the run. Repeatable.")
+@click.option("--budget", type=click.IntRange(min=1), default=None,
+              help="tune-lr probes per method (tune.budget, default 12).")
+@click.option("--data", "data_dir", type=click.Path(file_okay=False), default=None,
+              help="Use a recordings directory instead of the suite's data.")
+@click.option("--seed", type=int, default=None, help="The suite seed (run.seed).")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None,
+              help="Folder (default results/reproduce-<suite>-<UTC time>) with tune/, tuned/, run/ and compare.md;"
+                   " re-running on it resumes.")
+@click.option("--force", is_flag=True, help="Reuse --out even if its stages hold another configuration.")
+@click.option("--executor", type=click.Choice(["local", "processes", "ray"]), default="local", show_default=True,
+              help="Where the run stage's cells run (tuning runs in this process).")
+@click.option("--workers", type=click.IntRange(min=1), default=None,
+              help="Workers for --executor processes/ray (default: the CPU count).")
+@click.option("--address", default=None, help="Ray cluster address for --executor ray.")
+@click.option("--format", "fmt", type=click.Choice(["rich", "markdown", "json"]), default="rich", show_default=True,
+              help="How the comparison with the paper is printed.")
+@precision_option
+def reproduce_command(suite, overrides, budget, data_dir, seed, out_dir, force, executor, workers, address, fmt,
+                      precision) -> None:
+    """Tune every method's lr on inner folds, run the suite with them, and compare with the paper."""
+    from pathlib import Path
+
+    from .compare import render
+    from .executors import make_executor
+    from .registry import discover
+    from .reproduce import default_out, reproduce
+    from .run import resolve_run
+
+    registry = discover()
+    extra = with_precision(overrides, precision) + ([f"tune.budget={budget}"] if budget is not None else [])
+    config = resolve_run(suite, extra, data_dir, seed, registry)
+    out = Path(out_dir) if out_dir else default_out(config)
+    result = reproduce(config, registry, out, overrides=overrides, force=force,
+                       executor=make_executor(executor, workers, address))
+    for parameter, tuned in result.tuned:
+        stdout.print(f"tuned {tuned.method}: {parameter} {tuned.best.lr:.4g} (objective {tuned.best.objective:.4f},"
+                     f" {len(tuned.probes)} probes) in {tuned.files['json']}", markup=False, highlight=False)
+    for name, why in result.not_tuned.items():
+        stdout.print(f"not tuned {name}: {why}", markup=False, highlight=False)
+    text = render(result.comparison, fmt, stdout)
+    if text is not None:
+        click.echo(text, nl=False)
+    stdout.print(f"run in {result.folder.path}; comparison in {result.files['markdown']} and {result.files['json']}",
+                 markup=False, highlight=False)
+    if result.failures:
+        for failure in result.failures:
+            print(f"fewshotgait: failed: cell {failure['cell']}: {failure['error']}", file=sys.stderr)
+        print(f"fewshotgait: {len(result.failures)} cell(s) failed; re-run the same command to retry them",
+              file=sys.stderr)
+        sys.exit(1)
 
 
 @main.command("suites")
