@@ -101,6 +101,11 @@ def for_hashing(config: dict) -> dict:
     for (section, key), neutral in LATER_KEYS.items():
         if hashed.get(section, {}).get(key, neutral) == neutral:
             hashed.get(section, {}).pop(key, None)
+    simulator = hashed.get("data", {}).get("simulator")
+    if isinstance(simulator, dict):  # the clean preset hashes as the simulator before presets
+        from .simulator import for_hashing as simulator_for_hashing
+
+        hashed["data"]["simulator"] = simulator_for_hashing(simulator)
     return hashed
 
 

@@ -241,6 +241,12 @@ PRESETS: dict[str, dict] = {
     },
 }
 
+#: Fields added with the realism work (and `preset`): in a clean-preset configuration each holds a
+#: value that behaves as its absence, so config.for_hashing leaves them out there and run folders
+#: and tuned lrs made before them still match.
+REALISM_FIELDS = ("preset", "subject_stair_style_rms_deg") + tuple(
+    f.name for f in fields(SimulatorConfig)[[f.name for f in fields(SimulatorConfig)].index("subject_tails"):])
+
 _dataclass_init = SimulatorConfig.__init__
 
 
@@ -260,6 +266,15 @@ def preset_values(name: str) -> dict:
     if name not in PRESETS:
         raise ConfigError(f"data.simulator.preset: expected one of {', '.join(PRESETS)}, got {name!r}")
     return asdict(SimulatorConfig(preset=name))
+
+
+def for_hashing(values: dict) -> dict:
+    """`values` without the REALISM_FIELDS that hold the clean preset's value, when the preset is
+    clean (the configuration then describes the simulator before those fields existed)."""
+    if values.get("preset") != "clean":
+        return values
+    clean = preset_values("clean")
+    return {k: v for k, v in values.items() if not (k in REALISM_FIELDS and v == clean[k])}
 
 
 def apply_preset(values: dict, explicit) -> dict:

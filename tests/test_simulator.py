@@ -16,7 +16,7 @@ from fewshotgait.errors import DataError
 from fewshotgait.schema import MODES, Dataset
 from fewshotgait.plots import plot_trial
 from fewshotgait.simulator import (CHANNELS, DATASET_NAME, SimulatorConfig, _subject_params, play_operators,
-                                   preset_values,
+                                   PRESETS, REALISM_FIELDS, preset_values,
                                    protocol, simulate, simulate_with_truth)
 
 SMALL = SimulatorConfig(subjects=2, treadmill_seconds=10.0)
@@ -554,3 +554,23 @@ def test_stair_style_changes_stair_kinematics_only():
             np.testing.assert_array_equal(a, b)
     # harmonics 0-3 with 6 deg RMS in all: a per-subject, per-mode curve change of about that size
     assert 3.0 < np.median(moved) < 12.0
+
+
+def test_a_clean_configuration_hashes_as_before_the_realism_fields():
+    """config.for_hashing drops the new fields of a clean configuration (run folders and tuned lrs
+    made before them still match) and keeps any that was set away from the clean value."""
+    from fewshotgait.config import for_hashing, read_suite, resolve
+    from fewshotgait.registry import discover
+
+    before = {"subjects", "treadmill_seconds", "treadmill_trials_per_condition", "stair_trials", "stair_seconds",
+              "stair_seconds_sd", "fs_hz", "lw_speeds_mps", "ramp_speeds_mps", "ramp_angles_deg", "stair_rise_m",
+              "stair_run_m", "stair_speed_range_mps"} | (set(PRESETS["clean"]) - set(REALISM_FIELDS))
+    assert len(before) == 65  # the fields of the simulator before presets (commit 72dcde4)
+    registry = discover()
+    suite, _ = read_suite("quick")
+    clean = resolve(suite, ["data.simulator.preset='clean'"], registry)
+    assert set(for_hashing(clean)["data"]["simulator"]) == before
+    raw = resolve(suite, ["data.simulator.preset='clean'", "data.simulator.raw_capacitance=true"], registry)
+    assert set(for_hashing(raw)["data"]["simulator"]) == before | {"raw_capacitance"}
+    calibrated = resolve(suite, [], registry)
+    assert for_hashing(calibrated)["data"]["simulator"] == calibrated["data"]["simulator"]
