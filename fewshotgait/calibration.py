@@ -128,14 +128,23 @@ def grid(parameters: dict = FREE_PARAMETERS) -> list[dict]:
     return [dict(zip(names, values)) for values in itertools.product(*(parameters[n] for n in names))]
 
 
+def resolve_candidate(candidate: dict, extra=(), registry: dict | None = None) -> dict:
+    """The resolved `paper` suite configuration of one candidate at FIT_SCALE (+ `extra`)."""
+    from .registry import discover
+    from .run import resolve_run
+
+    return resolve_run("paper", FIT_SCALE + candidate_overrides(candidate) + list(extra), None, None,
+                       registry or discover())
+
+
 def evaluate(candidate: dict, out: Path, extra: list[str] = (), progress=None) -> dict:
     """DE at FIT_SCALE on the simulator with `candidate`, in run folder `out` (resumes)."""
     from .progress import Progress
     from .registry import discover
-    from .run import resolve_run, run_suite
+    from .run import run_suite
 
     registry = discover()
-    config = resolve_run("paper", FIT_SCALE + candidate_overrides(candidate) + list(extra), None, None, registry)
+    config = resolve_candidate(candidate, extra, registry)
     folder, failures = run_suite(config, registry, out, progress=progress or Progress(enabled=False),
                                  pinned_lr=("de",))
     if failures:
@@ -146,6 +155,8 @@ def evaluate(candidate: dict, out: Path, extra: list[str] = (), progress=None) -
 def fit(out: str | Path, parameters: dict = FREE_PARAMETERS, extra: list[str] = (), log=print) -> dict:
     """Evaluate every grid candidate; write DIR/calibration.json; return it."""
     out = Path(out)
+    for candidate in grid(parameters):  # refuse a bad --set before anything is written
+        resolve_candidate(candidate, extra)
     out.mkdir(parents=True, exist_ok=True)
     rows = []
     for i, candidate in enumerate(grid(parameters)):

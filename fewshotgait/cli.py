@@ -144,11 +144,13 @@ def data_import(src: str, map_file: str, out_dir: str, fmt: str) -> None:
 @data.command()
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), required=True,
               help="Directory for the candidates' run folders and calibration.json (an interrupted fit resumes).")
-def calibrate(out_dir: str) -> None:
+@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",
+              help="Change the fit's evaluation scale (appended to calibration.FIT_SCALE), e.g. supervised.max_epochs=30.")
+def calibrate(out_dir: str, overrides: tuple[str, ...]) -> None:
     """Refit the simulator's cross-subject shift on the zero-shot DE baseline (docs/SIMULATOR.md)."""
     from .calibration import fit
 
-    result = fit(out_dir, log=stdout.print)
+    result = fit(out_dir, extra=list(overrides), log=stdout.print)
     best = result["best"]
     stdout.print(f"best: {best['candidate']} (loss {best['loss']:.1f}); written {out_dir}/calibration.json")
 

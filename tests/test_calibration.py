@@ -64,3 +64,15 @@ def test_every_candidate_resolves_to_a_valid_de_run():
         assert sim["c0_cv"] == candidate["c0_cv"]
         for name in STYLE_SCALED:
             assert sim[name] == pytest.approx(clean[name] * candidate["subject_style_scale"])
+
+
+def test_calibrate_refuses_a_bad_setting_before_writing(tmp_path):
+    from click.testing import CliRunner
+
+    from fewshotgait.cli import main
+
+    out = tmp_path / "fit"
+    result = CliRunner().invoke(main, ["data", "calibrate", "--out", str(out), "--set", "supervised.max_epoch=3"])
+    assert result.exit_code == 2
+    assert "unknown key 'supervised.max_epoch'" in result.output and "Traceback" not in result.output
+    assert not out.exists()
