@@ -35,8 +35,9 @@ def pinned_methods(overrides: Iterable[str]) -> set[str]:
     pinned = set()
     for text in overrides:
         path, value = parse_assignment(text)
-        if (len(path) == 2 and path[1] == "lr") or (len(path) == 1 and isinstance(value, dict) and "lr" in value):
-            pinned.add(path[0])
+        for key in ("lr", "inner_lr"):  # "maml" pins its lr, "maml.inner_lr" its alpha
+            if (len(path) == 2 and path[1] == key) or (len(path) == 1 and isinstance(value, dict) and key in value):
+                pinned.add(path[0] if key == "lr" else f"{path[0]}.inner_lr")
     return pinned
 
 
@@ -86,7 +87,12 @@ def resolve_lrs(config: dict, registry: dict, fingerprint: str, pinned: Collecti
             document = read_tuned(path)
             if document is not None:
                 why = mismatch(document, suite, name, entry.version, fingerprint)
-                if why is None and document.get("parameter", "lr") == "inner_lr":
+                if why is None and document.get("parameter", "lr") == "inner_lr" and \
+                        f"{entry.method.settings_section}.inner_lr" in pinned:
+                    why = f"--set pins {entry.method.settings_section}.inner_lr"
+                    item["ignored"] = {"file": str(path), "reason": why}
+                    ignored.append(f"{path} ({why})")
+                elif why is None and document.get("parameter", "lr") == "inner_lr":
                     # A tuned alpha: meta-training uses it, and the fine-tuning lr follows it when unset.
                     config[entry.method.settings_section]["inner_lr"] = float(document["lr"])
                     item = {"value": lr_of(config, name, entry.method), "source": "tuned", "file": str(path),

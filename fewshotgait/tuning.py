@@ -313,17 +313,17 @@ def methods_to_tune(config: dict, registry: dict, method: str) -> list[str]:
     if method == "all":  # broken plugins and methods without fine-tuning are left out
         names = [n for n in config["run"]["methods"]
                  if registry[n].method is not None and registry[n].method.fine_tunes]
+        if config["tune"]["parameter"] == "inner_lr":  # only the methods that have an alpha
+            names = [n for n in names if "inner_lr" in config.get(registry[n].method.settings_section, {})]
         if not names:
             raise ConfigError(f"no method of run.methods ({', '.join(config['run']['methods'])}) fine-tunes;"
                               " nothing to tune")
         return names
-    if config["tune"]["parameter"] == "inner_lr":
-        for name in ([n for n in config["run"]["methods"]] if method == "all" else [method]):
-            entry = registry.get(name)
-            if entry is not None and entry.method is not None and \
-                    "inner_lr" not in config.get(entry.method.settings_section, {}) and method != "all":
-                raise ConfigError(f"tune.parameter = 'inner_lr': method {name!r} has no inner_lr to tune"
-                                  " (only MAML-style methods do)")
+    entry = registry.get(method)
+    if config["tune"]["parameter"] == "inner_lr" and entry is not None and entry.method is not None and \
+            "inner_lr" not in config.get(entry.method.settings_section, {}):
+        raise ConfigError(f"tune.parameter = 'inner_lr': method {method!r} has no inner_lr to tune"
+                          " (only MAML-style methods do)")
     if not get_method(method, registry).fine_tunes:
         tunable = ", ".join(n for n, e in registry.items() if e.method is not None and e.method.fine_tunes)
         raise ConfigError(f"method {method!r} does not fine-tune, so it has no learning rate to tune"

@@ -264,3 +264,28 @@ def test_tune_lr_can_tune_maml_alpha_and_run_meta_trains_at_it(tmp_path, cli, re
     refused = cli("tune-lr", "--method", "tl", "--suite", TINY, "--data", recordings, "--set",
                   "tune.parameter='inner_lr'", "--out", tmp_path / "t2", "--tuned-dir", tuned)
     assert refused.exit_code == 2 and "no inner_lr" in refused.stderr
+
+
+def test_set_inner_lr_beats_a_tuned_alpha(tmp_path):
+    from fewshotgait.config import resolve
+    from fewshotgait.tuned import pinned_methods, resolve_lrs, tuned_path
+
+    registry = discover()
+    assert pinned_methods(["maml.inner_lr=0.02", "tl.lr=1e-3"]) == {"maml.inner_lr", "tl"}
+    config = resolve({}, ["maml.inner_lr=0.02", "run.methods=['maml']"], registry)
+    config["suite"]["name"] = "s"
+    path = tuned_path(tmp_path, "s", "maml")
+    path.write_text(json.dumps({"suite": "s", "method": "maml", "method_version": registry["maml"].version,
+                                "data": {"fingerprint": "f"}, "lr": 0.05, "parameter": "inner_lr"}))
+    block, note = resolve_lrs(config, registry, "f", pinned_methods(["maml.inner_lr=0.02"]), tmp_path)
+    assert config["maml"]["inner_lr"] == 0.02 and block["maml"]["value"] == 0.02
+    assert "--set pins maml.inner_lr" in note
+    free = resolve({}, ["run.methods=['maml']"], registry)
+    free["suite"]["name"] = "s"
+    block, _ = resolve_lrs(free, registry, "f", set(), tmp_path)
+    assert free["maml"]["inner_lr"] == 0.05 and block["maml"]["value"] == 0.05 and block["maml"]["source"] == "tuned"
+    # tune-lr all with parameter inner_lr picks the methods that have an alpha.
+    from fewshotgait.tuning import methods_to_tune
+
+    both = resolve({}, ["tune.parameter='inner_lr'", "run.methods=['maml','fomaml','tl','de']"], registry)
+    assert methods_to_tune(both, registry, "all") == ["maml", "fomaml"]
