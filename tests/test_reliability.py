@@ -192,7 +192,10 @@ def test_same_seed_same_records(tmp_path, harness_dataset):
 def test_interrupt_then_resume_equals_uninterrupted(tmp_path, harness_dataset, sig, after_lines):
     recordings = tmp_path / "rec"
     write_recordings(harness_dataset, recordings)
-    common = ["run", "--suite", TINY, "--data", recordings, "--set", "run.methods=['de','tl']"]
+    # Six repeats: after the first cell lands, 71 cells (and two pre-trainings) remain, so a watcher
+    # that a loaded machine schedules late still signals mid-run (with 2 repeats it once came too late).
+    common = ["run", "--suite", TINY, "--data", recordings, "--set", "run.methods=['de','tl']",
+              "--set", "run.repeats=6"]
     reference = fewshotgait(*common, "--out", tmp_path / "ref")
     assert reference.returncode == 0, reference.stderr
     out = tmp_path / "cut"
