@@ -2,9 +2,9 @@
 zero-shot baseline (DE: supervised pre-training on eight subjects, no adaptation) scores on the
 held-out subject about as the paper's DE row of S3 does. No adapted method's numbers are used.
 
-`fit(out)` (CLI: `fewshotgait data calibrate --out DIR`) runs DE through the ordinary harness at a
-reduced scale (FIT_SCALE) for every candidate of a small seeded grid over FREE_PARAMETERS, scores
-each with the paper's pooled metrics (`pooled_de`), and writes `calibration.json` (every candidate,
+`fit(out)` (CLI: `fewshotgait data calibrate --out DIR`) runs DE through the ordinary harness at the
+paper's scale (FIT_SCALE: the `paper` suite, DE only, one grid point) for every candidate of a small
+grid over FREE_PARAMETERS, scores each with the paper's pooled metrics (`pooled_de`), and writes `calibration.json` (every candidate,
 its metrics and loss, and the best). Each candidate is a normal run folder under DIR, so an
 interrupted fit resumes. docs/SIMULATOR.md ("Calibration") has the result and the reasoning.
 """
@@ -12,8 +12,6 @@ from __future__ import annotations
 
 import itertools
 import json
-import math
-from collections import defaultdict
 from pathlib import Path
 
 from .atomic import atomic_write_text
@@ -31,26 +29,30 @@ PAPER_DE = {
     },
 }
 
-#: The scale of one fit evaluation: all nine subjects and folds (the paper's averages are over nine
-#: held-out subjects), every stair trial, but one 30 s treadmill trial per condition, one calibration
-#: draw, and a smaller supervised budget. Suite: `paper`, DE only.
+#: The scale of one fit evaluation: the `paper` suite as it is (all nine subjects and folds, 120 s
+#: treadmill trials, every stair trial, the full supervised budget), DE only, at the one grid point
+#: the paper's DE row reports (3.5 s, 4 steps; DE scores every step count alike) and one calibration
+#: draw. A first fit at a reduced scale (30 s trials, 4 epochs of 15,000 windows) underestimated DE
+#: at the paper's scale by about 0.03 in gait phase and several degrees of incline
+#: (docs/SIMULATOR.md, "Calibration"), so the fit now evaluates at the scale it is judged at.
 FIT_SCALE = [
     "run.methods=['de']",
     "run.repeats=1",
     "run.eval_stride=5",
     "grid.calibration_seconds=[3.5]",
     "grid.steps=[4]",
-    "data.simulator.treadmill_seconds=30.0",
-    "data.simulator.treadmill_trials_per_condition=1",
-    "supervised.max_epochs=4",
-    "supervised.samples_per_epoch=15000",
 ]
 
 #: The parameters the fit may move: ASSUMPTION values that set how far a held-out subject (and its
-#: other day) lies from the training subjects. Candidate values per parameter (a coarse grid).
+#: other day) lies from the training subjects. Candidate values per parameter. c0_cv and the style
+#: scale keep the values the first (reduced-scale) fit chose over a 2 x 2 x 2 grid. The refit at the
+#: paper's scale adds the subject's event lag, the one shift that moves where the gait events fall on
+#: the subject's joint curves (the others leave gait phase nearly untouched: docs/SIMULATOR.md), at
+#: the value a first paper-scale pass pointed to, and tries the per-subject stair style again.
 FREE_PARAMETERS: dict[str, tuple[float, ...]] = {
-    "c0_cv": (0.03, 0.06),
-    "subject_style_scale": (1.5, 2.0),
+    "c0_cv": (0.03,),
+    "subject_style_scale": (1.5,),
+    "subject_event_lag_sd_pct": (5.0,),
     "subject_stair_style_rms_deg": (0.0, 6.0),
 }
 
@@ -64,36 +66,35 @@ LOSS_SCALE = {"phase_accuracy": 0.03, "mode_accuracy": 0.05, "incline_rmse": 1.5
 MODE_WEIGHT = 0.2
 
 
-def pooled_de(records: list[dict], method: str = "de") -> dict:
-    """The paper's aggregation: per held-out subject, accuracy = correct / total over all its
-    evaluation windows and incline RMSE pooled over them (sqrt(sum rmse^2 n / sum n)); per mode the
-    same within the mode; then the plain mean across subjects. Records of other methods, failed
-    records and duplicate step counts (DE scores every step count the same) are ignored: one step
-    count, the largest, is used."""
+def pooled_de(records: list[dict], method: str = "de", how: str = "mode_mean") -> dict:
+    """The paper's aggregation (`tables.aggregate`, report.aggregate `how`): per held-out subject,
+    accuracy = correct / total over its evaluation windows of a mode and incline RMSE pooled over
+    them; a subject's average is, by the default "mode_mean", the mean over its modes ("pooled": over
+    all its windows); then the plain mean across subjects, per mode and on average. Records of other
+    methods, failed records and duplicate step counts (DE scores every step count the same) are
+    ignored: one step count, the largest, is used."""
+    from .tables import aggregate
+
     chosen = [r for r in records if r.get("method") == method and r.get("status") == "ok"]
     if not chosen:
         raise ConfigError(f"no ok records of method {method!r} to score")
     step = max(r["steps"] for r in chosen)
     chosen = [r for r in chosen if r["steps"] == step]
-    sums: dict = defaultdict(lambda: [0.0, 0.0, 0.0, 0])  # (subject, mode|None) -> phase, mode, se, n
-    for r in chosen:
-        m, n = r["metrics"], int(r["metrics"]["n"])
-        for key in ((r["subject"], None), (r["subject"], r["mode"])):
-            acc = sums[key]
-            acc[0] += m["phase_accuracy"] * n
-            acc[1] += m["mode_accuracy"] * n
-            acc[2] += m["incline_rmse"] ** 2 * n
-            acc[3] += n
+    subjects = sorted({r["subject"] for r in chosen})
 
-    def per_subject(mode):
-        rows = [(v[0] / v[3], v[1] / v[3], math.sqrt(v[2] / v[3])) for (s, md), v in sums.items() if md == mode]
-        return {k: sum(r[i] for r in rows) / len(rows) for i, k in
-                enumerate(("phase_accuracy", "mode_accuracy", "incline_rmse"))} if rows else None
+    def across(rows, rule):
+        values = {k: [] for k in LOSS_SCALE}
+        for subject in subjects:
+            mine = [r for r in rows if r["subject"] == subject]
+            if mine:
+                for k in LOSS_SCALE:
+                    values[k].append(aggregate(mine, k, rule))
+        return {k: sum(v) / len(v) for k, v in values.items()} if values["phase_accuracy"] else None
 
-    out = {"average": per_subject(None), "modes": {k: {} for k in LOSS_SCALE},
-           "subjects": sorted({s for s, _ in sums}), "step": step}
+    out = {"average": across(chosen, how), "modes": {k: {} for k in LOSS_SCALE}, "subjects": subjects,
+           "step": step, "aggregate": how}
     for mode in MODES:
-        values = per_subject(mode)
+        values = across([r for r in chosen if r["mode"] == mode], "pooled")
         if values:
             for k, v in values.items():
                 out["modes"][k][mode] = v

@@ -171,7 +171,7 @@ def data_import(src: str, map_file: str, out_dir: str, fmt: str) -> None:
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), required=True,
               help="Directory for the candidates' run folders and calibration.json (an interrupted fit resumes).")
 @click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",
-              help="Change the fit's evaluation scale (appended to calibration.FIT_SCALE), e.g. supervised.max_epochs=30.")
+              help="Change the fit's evaluation scale (appended to calibration.FIT_SCALE), e.g. run.folds=['S01','S02'] for a quick look.")
 def calibrate(out_dir: str, overrides: tuple[str, ...]) -> None:
     """Refit the simulator's cross-subject shift on the zero-shot DE baseline (docs/SIMULATOR.md)."""
     from .calibration import fit

@@ -160,9 +160,9 @@ def against_paper(run: Run, reference: PaperResults) -> Comparison:
     if protocol != reference.protocol:
         notes.append(f"The run's protocol is '{protocol}'; the paper adapts to each trial on its own"
                      f" ('{reference.protocol}').")
-    if run.aggregate != "pooled":
-        notes.append(f"The run aggregates within a subject by '{run.aggregate}'; the paper pools (correct / total"
-                     " over a subject's windows).")
+    if run.aggregate != "mode_mean":
+        notes.append(f"The run aggregates within a subject by '{run.aggregate}'; the paper's tables weigh the"
+                     " five modes equally (each subject's Average is the mean of its per-mode values).")
     extra = [m for m in run.methods() if m not in reference.methods]
     if extra:
         notes.append(f"Not in the paper (no rows): {', '.join(extra)}.")

@@ -16,7 +16,7 @@ from .errors import ConfigError
 from .model import ModelConfig
 from .precision import PRECISIONS
 
-AGGREGATIONS = ("pooled", "per_task")  # report.aggregate; fewshotgait/tables.py implements them
+AGGREGATIONS = ("mode_mean", "pooled", "per_task")  # report.aggregate; fewshotgait/tables.py implements them
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -59,9 +59,10 @@ def core_defaults() -> dict:
         "grid": {"calibration_seconds": [3.5], "steps": [0, 1, 2, 3, 4]},
         "report": {"s1_steps": 4, "s2_calibration_seconds": 3.5, "s3_calibration_seconds": 3.5, "s3_steps": 4,
                    "confusion_steps": 2,
-                   # Within a subject: "pooled" (the paper: correct / total over all its evaluation windows,
+                   # Within a subject: "mode_mean" (pooled within each mode, then the mean over modes: what
+                   # the paper's tables imply), "pooled" (correct / total over all its evaluation windows,
                    # RMSE pooled over them) or "per_task" (mean of per-trial values). fewshotgait/tables.py.
-                   "aggregate": "pooled",
+                   "aggregate": "mode_mean",
                    # Across subjects: "bootstrap" (95% percentile, inside the values' range, so accuracy
                    # stays in [0, 1]) or "t" (Student-t, symmetric). fewshotgait/metrics.py.
                    "interval": "bootstrap"},

@@ -99,7 +99,10 @@ class SimulatorConfig:
     subject_shape_rms_deg: float = 3.75  # random smooth (harmonics 1-3) shape change; fitted (clean 2.5)
     subject_timing_sd_pct: float = 3.0  # within-stance and within-swing time warp amplitude; fitted (clean 2)
     # a stair strategy of one's own: extra per-subject shape (harmonics 0-3) on SA and SD only
-    subject_stair_style_rms_deg: float = 0.0  # fitted: 0 and 6 tried, 0 won
+    subject_stair_style_rms_deg: float = 6.0  # fitted at the paper's scale: 0 and 6 tried, 6 won
+    # where a subject's joint curve sits against its own gait events: a constant shift along the
+    # cycle per joint (the time warp above leaves heel strike and toe-off fixed; this moves them)
+    subject_event_lag_sd_pct: float = 5.0  # % cycle, per subject and joint; fitted (clean 0)
     lr_amplitude_cv: float = 0.03
     lr_offset_sd: float = 1.0  # deg
     trial_offset_sd: float = 1.0  # deg
@@ -225,7 +228,7 @@ PRESETS: dict[str, dict] = {
         "stance_lr_asym_sd": 0.5, "stance_stride_sd": 0.8, "contra_offset_sd": 1.0, "contra_stride_sd": 0.8,
         "subject_hip_offset_sd": 4.0, "subject_knee_offset_sd": 3.0, "subject_amplitude_cv": 0.08,
         "subject_shape_rms_deg": 2.5, "subject_timing_sd_pct": 2.0, "lr_amplitude_cv": 0.03, "lr_offset_sd": 1.0,
-        "subject_stair_style_rms_deg": 0.0, "trial_offset_sd": 1.0, "trial_amplitude_cv": 0.02, "stride_amplitude_cv": 0.03, "stride_offset_sd": 0.7,
+        "subject_stair_style_rms_deg": 0.0, "subject_event_lag_sd_pct": 0.0, "trial_offset_sd": 1.0, "trial_amplitude_cv": 0.02, "stride_amplitude_cv": 0.03, "stride_offset_sd": 0.7,
         "hip_r_over_l0": 0.4, "knee_r_over_l0": 0.4, "prestretch": 0.1, "prestretch_subject_sd": 0.03,
         "prestretch_day_sd": 0.01, "placement_gain_cv_subject": 0.15, "placement_gain_cv_day": 0.05,
         "placement_gain_cv_trial": 0.02, "placement_offset_sd_subject_deg": 5.0, "placement_offset_sd_day_deg": 2.0,
@@ -244,7 +247,7 @@ PRESETS: dict[str, dict] = {
 #: Fields added with the realism work (and `preset`): in a clean-preset configuration each holds a
 #: value that behaves as its absence, so config.for_hashing leaves them out there and run folders
 #: and tuned lrs made before them still match.
-REALISM_FIELDS = ("preset", "subject_stair_style_rms_deg") + tuple(
+REALISM_FIELDS = ("preset", "subject_stair_style_rms_deg", "subject_event_lag_sd_pct") + tuple(
     f.name for f in fields(SimulatorConfig)[[f.name for f in fields(SimulatorConfig)].index("subject_tails"):])
 
 _dataclass_init = SimulatorConfig.__init__
@@ -471,6 +474,8 @@ def _subject_params(config: SimulatorConfig, seed: int, s: int) -> dict:
     if c.subject_stair_style_rms_deg > 0:  # [mode SA, SD][joint][harmonic 0-3][cos, sin]
         p["stair_style_coef_deg"] = (c.subject_stair_style_rms_deg / 2
                                      * _rng(seed, s, 7).standard_normal((2, 2, 4, 2))).tolist()
+    if c.subject_event_lag_sd_pct > 0:  # [joint]: its own stream, so the other draws stay put
+        p["event_lag_pct"] = (c.subject_event_lag_sd_pct * _soft2(_rng(seed, s, 8).standard_normal(2))).tolist()
     # the stair FSM's systematic delay of each event type (G1..G4 onsets) for this subject's boots
     p["stair_label_bias_s"] = (c.stair_label_bias_sd_s * _rng(seed, s, 4, 1).standard_normal(4)).tolist()
     return p
@@ -580,6 +585,8 @@ def _subject_templates(config: SimulatorConfig, subj: dict, spec: TrialSpec, spe
         a_st, a_sw = subj["timing_warp_pct"][j]
         warp = np.where(g < stance_ref, g + a_st * np.sin(np.pi * g / stance_ref),
                         g + a_sw * np.sin(np.pi * (g - stance_ref) / (100 - stance_ref)))
+        if "event_lag_pct" in subj:  # > 0: the joint's curve runs ahead of the subject's events
+            warp = warp + subj["event_lag_pct"][j]
         curve = np.interp(warp, g, base[j], period=100.0)
         coef = np.asarray(subj["shape_coef_deg"][j])
         shape = sum(coef[h, 0] * np.cos((h + 1) * w) + coef[h, 1] * np.sin((h + 1) * w) for h in range(3))

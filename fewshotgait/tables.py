@@ -3,10 +3,15 @@
 Within a held-out subject the records (one per trial, step count and repeat) are aggregated by
 `report.aggregate`:
 
-- "pooled" (the default, the paper's definition): accuracy = correct / total over all of the
-  subject's evaluation windows (the records' accuracies weighted by their window counts n), and the
-  incline RMSE pooled over the same windows (sqrt of the n-weighted mean squared error). A per-mode
-  cell pools within the mode.
+- "mode_mean" (the default): pooled within each locomotion mode (below), then the plain mean over
+  the modes the subject has, so that every mode weighs the same. The paper's tables imply it: for
+  every method and output, its per-subject Average equals the mean of its five per-mode values,
+  which window pooling cannot give when 98 % of a subject's windows are treadmill walking
+  (docs/PROTOCOL.md, "How a subject's value is formed").
+- "pooled": accuracy = correct / total over all of the subject's evaluation windows (the records'
+  accuracies weighted by their window counts n), and the incline RMSE pooled over the same windows
+  (sqrt of the n-weighted mean squared error). A per-mode cell pools within the mode (as do all
+  three rules: within one mode "mode_mean" is "pooled").
 - "per_task": the plain mean of the per-trial values (each trial weighs the same, so a short stair
   trial weighs as much as a 2-minute treadmill trial; a mean of RMSEs is never above the pooled one).
 
@@ -26,7 +31,7 @@ import numpy as np
 
 from . import deployment
 from .config import AGGREGATIONS
-from .metrics import (INTERVAL_TEXT, LOWER_IS_BETTER, METRIC_TITLES, METRICS, across_interval, bootstrap_interval,
+from .metrics import (BOOTSTRAP_RESAMPLES, BOOTSTRAP_SEED, INTERVAL_TEXT, LOWER_IS_BETTER, METRIC_TITLES, METRICS, across_interval, bootstrap_interval,
                       holm, t_interval, wilcoxon_min_p, wilcoxon_p)
 from .records import Record
 
@@ -60,6 +65,8 @@ def methods_in(records: list[dict]) -> list[str]:
 
 
 AGGREGATION_TEXT = {
+    "mode_mean": "within a subject, pooled within each locomotion mode (accuracy = correct / total, RMSE over"
+                 " its windows), then the mean over the modes (each mode weighs the same)",
     "pooled": "within a subject, pooled over all its evaluation windows (accuracy = correct / total,"
               " RMSE over all windows)",
     "per_task": "within a subject, the mean of its per-trial values",
@@ -75,7 +82,13 @@ def subject_values(records, metric) -> dict[tuple[str, str], list[float]]:
 
 
 def aggregate(records, metric: str, how: str) -> float:
-    """One subject's value of `metric` over `records` (module docstring: "pooled" or "per_task")."""
+    """One subject's value of `metric` over `records` (module docstring: "mode_mean", "pooled" or
+    "per_task")."""
+    if how == "mode_mean":
+        by_mode = defaultdict(list)
+        for r in records:
+            by_mode[r["mode"]].append(r)
+        return float(np.mean([aggregate(group, metric, "pooled") for group in by_mode.values()]))
     values = np.array([r["metrics"][metric] for r in records], dtype=np.float64)
     if how == "per_task":
         return float(values.mean())
@@ -104,11 +117,33 @@ def across_subjects(records, metric, how: str = "pooled", kind: str = "bootstrap
 
 
 def within_subject_bootstrap(records, metric, how: str) -> dict:
-    """A subject's aggregate with a percentile bootstrap over its records (tasks x repeats)."""
+    """A subject's aggregate with a percentile bootstrap over its records (tasks x repeats);
+    "mode_mean" resamples within each mode (a stratified bootstrap), so every draw keeps the modes."""
+    if how == "mode_mean" and len({r["mode"] for r in records}) > 1:
+        return _stratified_bootstrap(records, metric)
     values = [r["metrics"][metric] for r in records]
     pooled = how == "pooled"
     weights = [r["metrics"]["n"] for r in records] if pooled else None
     return bootstrap_interval(values, weights=weights, rms=pooled and metric in LOWER_IS_BETTER)
+
+
+def _stratified_bootstrap(records, metric) -> dict:
+    keep = [r for r in records if np.isfinite(r["metrics"][metric])]
+    centre = aggregate(keep, metric, "mode_mean")
+    rms = metric in LOWER_IS_BETTER
+    rng = np.random.default_rng(BOOTSTRAP_SEED)
+    per_mode = []
+    for mode in sorted({r["mode"] for r in keep}):
+        group = [r for r in keep if r["mode"] == mode]
+        values = np.array([r["metrics"][metric] for r in group], dtype=np.float64)
+        n = np.array([r["metrics"]["n"] for r in group], dtype=np.float64)
+        idx = rng.integers(0, len(group), size=(BOOTSTRAP_RESAMPLES, len(group)))
+        moment = values ** 2 if rms else values
+        pooled = (n[idx] * moment[idx]).sum(-1) / n[idx].sum(-1)
+        per_mode.append(np.sqrt(pooled) if rms else pooled)
+    draws = np.mean(per_mode, axis=0)
+    lo, hi = np.quantile(draws, [0.025, 0.975])
+    return {"mean": centre, "half_width": None, "lo": float(lo), "hi": float(hi), "n": len(keep)}
 
 
 def interval_note(kind: str) -> str:
@@ -235,8 +270,8 @@ def confusion_matrices(records, calibration_seconds, steps) -> dict[str, list[li
 def build(records: list[Record], report: dict) -> dict:
     """Every table the records support, keyed by name, plus summary and confusion matrices.
 
-    report.aggregate is absent in manifests written before it existed: those get the default, "pooled"
-    (records are the same either way; only the reduction over them differs)."""
+    report.aggregate is absent in manifests written before it existed: those get "pooled", what they
+    were reported with (records are the same either way; only the reduction over them differs)."""
     how = report.get("aggregate", "pooled")
     kind = report.get("interval", "bootstrap")  # absent in older manifests: the default
     s1 = curve_table(records, "s1", f"S1 data efficiency ({report['s1_steps']} fine-tuning steps)",

@@ -269,7 +269,8 @@ def fold_metrics(records: list[dict], how: str) -> dict:
 
     counts = [r["metrics"]["n"] for r in records if r.get("metrics")]
     fill = float(np.mean(counts)) if counts else 1.0
-    filled = [{"metrics": {**point_values(r), "n": (r.get("metrics") or {}).get("n", fill)}} for r in records]
+    filled = [{"mode": r.get("mode"), "metrics": {**point_values(r), "n": (r.get("metrics") or {}).get("n", fill)}}
+              for r in records]
     return {m: aggregate(filled, m, how) for m in METRICS}
 
 

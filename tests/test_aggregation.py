@@ -97,3 +97,27 @@ def test_unknown_aggregation_is_refused():
         resolve({}, ["report.aggregate=mean"], discover())
     with pytest.raises(ValueError):
         aggregate([{"metrics": {"phase_accuracy": 1.0, "n": 3}}], "phase_accuracy", "median")
+
+
+def test_mode_mean_weighs_every_mode_the_same(dataset):
+    """The default: pooled within each mode from the raw windows, then the plain mean over modes."""
+    records, raws = dataset
+    built = build(records, {**REPORT, "aggregate": "mode_mean"})
+    table = built["tables"]["s3_subjects"]
+    for (method, subject), raw in raws.items():
+        modes = np.unique(raw["trial_mode"])
+        phase = np.mean([raw["phase"][raw["trial_mode"] == m].mean() for m in modes])
+        rmse = np.mean([np.sqrt(np.mean(raw["err"][raw["trial_mode"] == m] ** 2)) for m in modes])
+        cell = table.cells["phase_accuracy"][method][subject]
+        assert cell["mean"] == pytest.approx(phase, abs=1e-12)
+        assert cell["lo"] <= cell["mean"] <= cell["hi"]
+        assert table.cells["incline_rmse"][method][subject]["mean"] == pytest.approx(rmse, abs=1e-9)
+    # the short, bad stair trials now weigh half: far below the window-pooled value
+    pooled = build(records, {**REPORT, "aggregate": "pooled"})["tables"]["s3_subjects"]
+    assert pooled.cells["phase_accuracy"]["de"]["S00"]["mean"] - table.cells["phase_accuracy"]["de"]["S00"]["mean"] > 0.2
+    # within one mode, mode_mean is pooled: the per-mode columns agree
+    other = build(records, {**REPORT, "aggregate": "pooled"})["tables"]["s3_modes"]
+    for mode in ("LW", "SA"):
+        assert other.cells["incline_rmse"]["tl"][mode]["mean"] == pytest.approx(
+            built["tables"]["s3_modes"].cells["incline_rmse"]["tl"][mode]["mean"], abs=1e-12)
+    assert built["aggregate"] == "mode_mean" and any("mean over the modes" in n for n in table.notes)

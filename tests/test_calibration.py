@@ -27,7 +27,7 @@ def test_pooled_metrics_weight_windows_not_trials():
         _record("S02", "LW", 0.0, 0.0, 90.0, 1000, status="failed"),
         _record("S02", "LW", 0.0, 0.0, 90.0, 1000, steps=0),
     ]
-    pooled = pooled_de(records)
+    pooled = pooled_de(records, how="pooled")
     s1_phase = (0.9 * 300 + 0.5 * 100) / 400  # correct / total over the subject's windows
     s2_phase = (0.8 * 100 + 0.6 * 100) / 200
     assert pooled["average"]["phase_accuracy"] == pytest.approx((s1_phase + s2_phase) / 2)
@@ -42,6 +42,18 @@ def test_pooled_metrics_weight_windows_not_trials():
     assert pooled["subjects"] == ["S01", "S02"]
     with pytest.raises(ConfigError, match="no ok records"):
         pooled_de(records, method="tl")
+
+
+def test_the_default_average_weighs_each_mode_equally():
+    records = [_record("S01", "LW", 0.9, 1.0, 2.0, 300), _record("S01", "SA", 0.5, 0.0, 20.0, 100),
+               _record("S01", "SA", 0.7, 1.0, 10.0, 100), _record("S02", "LW", 0.8, 0.5, 4.0, 100)]
+    result = pooled_de(records)
+    assert result["aggregate"] == "mode_mean"
+    s1 = (0.9 + (0.5 + 0.7) / 2) / 2  # LW pooled, SA pooled, then their mean: windows do not weigh
+    assert result["average"]["phase_accuracy"] == pytest.approx((s1 + 0.8) / 2)
+    s1_rmse = (2.0 + math.sqrt((20.0 ** 2 + 10.0 ** 2) / 2)) / 2
+    assert result["average"]["incline_rmse"] == pytest.approx((s1_rmse + 4.0) / 2)
+    assert result["modes"]["phase_accuracy"]["SA"] == pytest.approx(0.6)  # only S01 has SA
 
 
 def test_loss_is_zero_at_the_paper_and_grows_away_from_it():

@@ -574,3 +574,35 @@ def test_a_clean_configuration_hashes_as_before_the_realism_fields():
     assert set(for_hashing(raw)["data"]["simulator"]) == before | {"raw_capacitance"}
     calibrated = resolve(suite, [], registry)
     assert for_hashing(calibrated)["data"]["simulator"] == calibrated["data"]["simulator"]
+
+
+def test_event_lag_moves_the_joint_curves_against_the_events_by_the_drawn_shift():
+    """subject_event_lag_sd_pct shifts each subject's hip and knee curve along its own gait cycle:
+    the knee's swing peak comes earlier by the drawn lag (in % of the stride), while the events,
+    the labels and every other draw stay as they were."""
+    config = dataclasses.replace(SMALL, subjects=3, subject_event_lag_sd_pct=0.0)
+    plain_ds, plain = simulate_with_truth(config, seed=3)
+    lagged_ds, lagged = simulate_with_truth(dataclasses.replace(config, subject_event_lag_sd_pct=4.0), seed=3)
+    assert "event_lag_pct" not in plain.subjects["S01"]  # off draws nothing
+    for subject, params in lagged.subjects.items():
+        knee_lag = params["event_lag_pct"][1]
+        shifts = []
+        for key, tt in plain.trials.items():
+            if key[0] != subject or not key[1].startswith("LW"):
+                continue
+            lt = lagged.trials[key]
+            np.testing.assert_array_equal(tt.heel_strikes_s["left"], lt.heel_strikes_s["left"])
+            np.testing.assert_array_equal(tt.label_onsets_s, lt.label_onsets_s)
+            hs = np.round(tt.heel_strikes_s["left"] * plain_ds.fs_hz).astype(int)
+            for a, b in zip(hs[:-1], hs[1:]):
+                if a < 0 or b > len(tt.angles_deg):
+                    continue
+                peak_plain = np.argmax(tt.angles_deg[a:b, 2])  # knee_l
+                peak_lagged = np.argmax(lt.angles_deg[a:b, 2])
+                shifts.append(100.0 * (peak_plain - peak_lagged) / (b - a))
+        # the swing peak sits ahead of (or behind) the heel strike by the subject's knee lag
+        assert abs(np.median(shifts) - knee_lag) < 0.35 * abs(knee_lag) + 0.8, (subject, knee_lag, shifts)
+    # the labels of the datasets are identical: the lag moves the kinematics, never the labelling
+    for a, b in zip(plain_ds.trials, lagged_ds.trials):
+        np.testing.assert_array_equal(a.phase, b.phase)
+        np.testing.assert_array_equal(a.mode, b.mode)
