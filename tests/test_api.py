@@ -40,20 +40,24 @@ def test_load_run_is_the_records_file_as_columns(readme_run):
     assert set(table.column("method").to_pylist()) == {"de", "tl"}
 
 
-def test_summary_means_are_the_pooled_subject_means_computed_by_hand(readme_run):
+def test_summary_means_are_the_mode_mean_subject_means_computed_by_hand(readme_run):
     path = readme_run["where"] / "results" / "notebook"
     tables = fewshotgait.summary(path)
     assert {"s1", "s2", "s3_subjects", "s3_modes", "summary", "deployment", "confusion"} <= set(tables)
-    # S2 column "4" is 3.5 s of calibration and 4 steps: pool each subject's windows, then average subjects.
+    # S2 column "4" is 3.5 s of calibration and 4 steps: pool each subject's windows within each mode,
+    # average its modes (report.aggregate "mode_mean", the default), then average subjects.
     correct, total = defaultdict(float), defaultdict(float)
     for r in raw_records(path):
         if r["calibration_seconds"] == 3.5 and r["steps"] == 4:
-            key = (r["method"], r["subject"])
+            key = (r["method"], r["subject"], r["mode"])
             correct[key] += r["metrics"]["phase_accuracy"] * r["metrics"]["n"]
             total[key] += r["metrics"]["n"]
+    per_subject = defaultdict(list)
+    for (method, subject, _), c in correct.items():
+        per_subject[(method, subject)].append(c / total[(method, subject, _)])
     for row in tables["s2"].to_pylist():
         if row["metric"] == "phase_accuracy" and row["column"] == "4":
-            by_hand = np.mean([correct[k] / total[k] for k in correct if k[0] == row["method"]])
+            by_hand = np.mean([np.mean(v) for k, v in per_subject.items() if k[0] == row["method"]])
             assert row["mean"] == pytest.approx(by_hand, abs=1e-12)
             assert 0 <= row["lo"] <= row["mean"] <= row["hi"] <= 1
 
