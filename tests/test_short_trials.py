@@ -102,7 +102,9 @@ def test_quick_suite_runs_on_short_trials_leaving_subjects_out_of_points(short_d
     assert have == {(s, c) for s in folds for c in (1.5, 2.5, 3.5)} - want  # left out of those points only
     for subject, seconds in want:
         assert f"warning: subject {subject}: no trial is long enough for {seconds:g} s" in proc.stderr
-    assert "Left out (no trial long enough): 2.5 s calibration: S01; 3.5 s calibration: S01, S04" in proc.stdout
+    # the note sits in each table's caption, which rich wraps at the console width: compare words
+    assert ("Left out (no trial long enough): 2.5 s calibration: S01; 3.5 s calibration: S01, S04"
+            in " ".join(proc.stdout.split()))
     summary = json.loads((out / "summary.json").read_text())
     assert all("Left out" in " ".join(t["notes"]) for t in summary["tables"].values())
 
