@@ -4,8 +4,8 @@ held-out subject about as the paper's DE row of S3 does. No adapted method's num
 
 `fit(out)` (CLI: `fewshotgait data calibrate --out DIR`) runs DE through the ordinary harness at the
 paper's scale (FIT_SCALE: the `paper` suite, DE only, one grid point) for every candidate of a small
-grid over FREE_PARAMETERS, scores each with the paper's pooled metrics (`pooled_de`), and writes `calibration.json` (every candidate,
-its metrics and loss, and the best). Each candidate is a normal run folder under DIR, so an
+grid over FREE_PARAMETERS, scores each with the paper's metrics (`pooled_de`), and writes
+`calibration.json` (every candidate, its metrics and loss, and the best). Each candidate is a normal run folder under DIR, so an
 interrupted fit resumes. docs/SIMULATOR.md ("Calibration") has the result and the reasoning.
 """
 from __future__ import annotations

@@ -58,6 +58,13 @@ BOOTSTRAP_RESAMPLES = 10000
 BOOTSTRAP_SEED = 0  # a fixed stream: the same values always give the same interval
 
 
+def resampled_statistic(values: np.ndarray, weights: np.ndarray, rms: bool, idx: np.ndarray) -> np.ndarray:
+    """The weighted mean (rms: root of the weighted mean square) of values[idx] along the last axis."""
+    moment = values ** 2 if rms else values
+    out = (weights[idx] * moment[idx]).sum(-1) / weights[idx].sum(-1)
+    return np.sqrt(out) if rms else out
+
+
 def bootstrap_interval(values, weights=None, rms: bool = False, confidence: float = 0.95,
                        resamples: int = BOOTSTRAP_RESAMPLES) -> dict:
     """Point estimate and percentile-bootstrap interval, resampling the values with replacement.
@@ -74,11 +81,8 @@ def bootstrap_interval(values, weights=None, rms: bool = False, confidence: floa
     n = len(values)
     if n == 0:
         return {"mean": None, "half_width": None, "lo": None, "hi": None, "n": 0}
-    moment = values ** 2 if rms else values
-
     def statistic(idx):
-        out = (weights[idx] * moment[idx]).sum(-1) / weights[idx].sum(-1)
-        return np.sqrt(out) if rms else out
+        return resampled_statistic(values, weights, rms, idx)
 
     centre = float(statistic(np.arange(n)))
     if n == 1:

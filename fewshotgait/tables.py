@@ -31,8 +31,9 @@ import numpy as np
 
 from . import deployment
 from .config import AGGREGATIONS
-from .metrics import (BOOTSTRAP_RESAMPLES, BOOTSTRAP_SEED, INTERVAL_TEXT, LOWER_IS_BETTER, METRIC_TITLES, METRICS, across_interval, bootstrap_interval,
-                      holm, t_interval, wilcoxon_min_p, wilcoxon_p)
+from .metrics import (BOOTSTRAP_RESAMPLES, BOOTSTRAP_SEED, INTERVAL_TEXT, LOWER_IS_BETTER, METRIC_TITLES, METRICS,
+                      across_interval, bootstrap_interval, holm, resampled_statistic, t_interval, wilcoxon_min_p,
+                      wilcoxon_p)
 from .records import Record
 
 
@@ -130,7 +131,6 @@ def within_subject_bootstrap(records, metric, how: str) -> dict:
 def _stratified_bootstrap(records, metric) -> dict:
     keep = [r for r in records if np.isfinite(r["metrics"][metric])]
     centre = aggregate(keep, metric, "mode_mean")
-    rms = metric in LOWER_IS_BETTER
     rng = np.random.default_rng(BOOTSTRAP_SEED)
     per_mode = []
     for mode in sorted({r["mode"] for r in keep}):
@@ -138,9 +138,7 @@ def _stratified_bootstrap(records, metric) -> dict:
         values = np.array([r["metrics"][metric] for r in group], dtype=np.float64)
         n = np.array([r["metrics"]["n"] for r in group], dtype=np.float64)
         idx = rng.integers(0, len(group), size=(BOOTSTRAP_RESAMPLES, len(group)))
-        moment = values ** 2 if rms else values
-        pooled = (n[idx] * moment[idx]).sum(-1) / n[idx].sum(-1)
-        per_mode.append(np.sqrt(pooled) if rms else pooled)
+        per_mode.append(resampled_statistic(values, n, metric in LOWER_IS_BETTER, idx))  # pooled within the mode
     draws = np.mean(per_mode, axis=0)
     lo, hi = np.quantile(draws, [0.025, 0.975])
     return {"mean": centre, "half_width": None, "lo": float(lo), "hi": float(hi), "n": len(keep)}

@@ -53,8 +53,8 @@ def test_summary_means_are_the_mode_mean_subject_means_computed_by_hand(readme_r
             correct[key] += r["metrics"]["phase_accuracy"] * r["metrics"]["n"]
             total[key] += r["metrics"]["n"]
     per_subject = defaultdict(list)
-    for (method, subject, _), c in correct.items():
-        per_subject[(method, subject)].append(c / total[(method, subject, _)])
+    for (method, subject, mode), c in correct.items():
+        per_subject[(method, subject)].append(c / total[(method, subject, mode)])
     for row in tables["s2"].to_pylist():
         if row["metric"] == "phase_accuracy" and row["column"] == "4":
             by_hand = np.mean([np.mean(v) for k, v in per_subject.items() if k[0] == row["method"]])
