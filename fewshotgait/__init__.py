@@ -3,7 +3,7 @@
 The Python API (fewshotgait.api, README "Python API") is imported on first use, so that
 `import fewshotgait` and `fewshotgait --help` stay light (no torch).
 """
-from .version import __version__
+from fewshotgait.version import __version__
 
 API = ("simulate", "load_recordings", "run_suite", "load_run", "summary", "Run")
 __all__ = ["__version__", *API]
@@ -11,7 +11,7 @@ __all__ = ["__version__", *API]
 
 def __getattr__(name: str):
     if name in API:
-        from . import api
+        from fewshotgait import api
 
         return getattr(api, name)
     raise AttributeError(f"module 'fewshotgait' has no attribute {name!r}")

@@ -6,7 +6,7 @@
     records = fewshotgait.load_run("results/nb")              # a pyarrow Table (.to_pandas() with pandas)
     tables = fewshotgait.summary(run)                         # every table, as pyarrow Tables
 
-The command line is a thin layer over these; fewshotgait.jobs keeps the lower-level
+The command line is a thin layer over these; fewshotgait.workflows.run keeps the lower-level
 run_suite(config, registry, out, ...) that they build on.
 """
 from __future__ import annotations
@@ -18,9 +18,9 @@ from pathlib import Path
 
 import pyarrow as pa
 
-from .errors import ConfigError
-from .records import FIELDS, NESTED
-from .schema import PHASES, Dataset
+from fewshotgait.data.schema import PHASES, Dataset
+from fewshotgait.errors import ConfigError
+from fewshotgait.harness.records import FIELDS, NESTED
 
 
 # ---------------------------------------------------------------------------------------- data
@@ -29,7 +29,8 @@ def simulate(subjects: int = 9, treadmill_seconds: float = 120.0, seed: int = 0,
     e.g. stair_trials=2 (an unknown one is refused with the list of known ones)."""
     import dataclasses
 
-    from .simulator import SimulatorConfig, simulate as simulate_config
+    from fewshotgait.data.simulator.trial import SimulatorConfig
+    from fewshotgait.data.simulator.trial import simulate as simulate_config
 
     known = {f.name for f in dataclasses.fields(SimulatorConfig)}
     unknown = sorted(set(settings) - known)
@@ -42,7 +43,7 @@ def simulate(subjects: int = 9, treadmill_seconds: float = 120.0, seed: int = 0,
 def load_recordings(directory: str | Path, window: int = 100) -> Dataset:
     """A recordings directory (README "Bring your own recordings"), checked; `window` is the
     shortest acceptable trial, in frames."""
-    from .recordings import load_recordings as load
+    from fewshotgait.data.recordings import load_recordings as load
 
     return load(directory, min_frames=window)
 
@@ -85,7 +86,7 @@ class Run:
 
     @property
     def folder(self):
-        from .results import RunFolder
+        from fewshotgait.harness.run_folder import RunFolder
 
         return RunFolder(self.path)
 
@@ -104,8 +105,8 @@ class Run:
         return summary(self)
 
     def built(self) -> dict:
-        """The tables and figures' data as fewshotgait.tables.build gives them."""
-        from .jobs import report
+        """The tables and figures' data as fewshotgait.report.tables.build gives them."""
+        from fewshotgait.report.bundle import report
 
         if self._built is None:
             self._built = report(self.folder)
@@ -127,13 +128,14 @@ def run_suite(suite: str = "quick", data: Dataset | str | Path | None = None, ou
     as `--set`. write: also write the tables, figures and summary.json into the folder (as the
     CLI does).
     """
-    from .executors import make_executor
-    from .progress import Progress
-    from .registry import discover
-    from .config import resolve_run
-    from .jobs import run_suite as run_config, write_outputs
-    from .results import default_out
-    from .tuned import pinned_methods
+    from fewshotgait.harness.config import resolve_run
+    from fewshotgait.harness.executors import make_executor
+    from fewshotgait.harness.registry import discover
+    from fewshotgait.harness.run_folder import default_out
+    from fewshotgait.harness.tuned_lrs import pinned_methods
+    from fewshotgait.report.bundle import write_outputs
+    from fewshotgait.util.progress import Progress
+    from fewshotgait.workflows.run import run_suite as run_config
 
     sets = override_strings(overrides)
     registry = discover()
@@ -159,14 +161,14 @@ def _path_of(run) -> Path:
     return Path(getattr(run, "path", run))
 
 
-# The records' one-value fields (fewshotgait.records), the cell first; cell_records is bookkeeping.
+# The records' one-value fields (fewshotgait.harness.records), the cell first; cell_records is bookkeeping.
 RECORD_FIELDS = ("cell", *(f for f in FIELDS if f not in (*NESTED, "cell", "cell_records")))
 
 
 def flatten(record: dict) -> dict:
     """One record as flat columns: its fields, the metrics by name, confusion, timing_* and
     deploy_* (the deployment block)."""
-    from .metrics import METRICS  # here: importing the API stays light (no torch)
+    from fewshotgait.harness.metrics import METRICS  # here: importing the API stays light (no torch)
 
     row = {k: record.get(k) for k in RECORD_FIELDS}
     metrics = record.get("metrics") or {}
@@ -185,7 +187,7 @@ def flatten(record: dict) -> dict:
 def load_run(run) -> pa.Table:
     """The records of a run folder (complete cells only) as a pyarrow Table, one row per evaluated
     point; `.to_pandas()` gives a DataFrame when pandas is installed."""
-    from .results import RunFolder
+    from fewshotgait.harness.run_folder import RunFolder
 
     path = _path_of(run)
     folder = RunFolder(path)
@@ -215,8 +217,8 @@ def summary(run) -> dict[str, pa.Table]:
     "s3_modes" (those the records support; columns metric, method, column, mean, lo, hi,
     half_width, n, rank), "summary" (the S3 point: interval, Wilcoxon p raw and Holm-adjusted,
     best), "deployment" (per method) and "confusion" (method, true, predicted, count)."""
-    from .results import RunFolder
-    from .jobs import report
+    from fewshotgait.harness.run_folder import RunFolder
+    from fewshotgait.report.bundle import report
 
     built = report(RunFolder(_path_of(run)))
     out = {key: pa.Table.from_pylist(table_rows(table)) for key, table in built["tables"].items()}

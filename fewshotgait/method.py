@@ -29,10 +29,11 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from . import fused, model
-from .model import Buffers, BNStats, Labels, LossWeights, ModelConfig, Outputs, Params
-from .precision import full
-from .windows import Task, WindowedData
+from fewshotgait import model
+from fewshotgait.data.windows import Task, WindowedData
+from fewshotgait.engine import fused
+from fewshotgait.engine.precision import full
+from fewshotgait.model import BNStats, Buffers, Labels, LossWeights, ModelConfig, Outputs, Params
 
 
 @dataclass
@@ -118,7 +119,7 @@ class Predictor:
 
     @property
     def foldable(self) -> bool:
-        """True when fewshotgait.fused computes it (the DCNN with fixed BatchNorm statistics)."""
+        """True when fewshotgait.engine.fused computes it (the DCNN with fixed BatchNorm statistics)."""
         return not (isinstance(self.bn_stats, str) and self.bn_stats != "running") and fused.supports(self.params)
 
     @torch.no_grad()

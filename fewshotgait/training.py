@@ -11,10 +11,12 @@ from collections.abc import Collection
 import numpy as np
 import torch
 
-from . import engine, fused, model
-from .method import Calibration, FineTuning, Predictor, Pretrained, PretrainContext
-from .model import Labels, LossWeights
-from .windows import Task, WindowedData, sample_support_query
+from fewshotgait import model
+from fewshotgait.data.windows import Task, WindowedData, sample_support_query
+from fewshotgait.engine import fused
+from fewshotgait.engine import metagrad as engine
+from fewshotgait.method import Calibration, FineTuning, Predictor, PretrainContext, Pretrained
+from fewshotgait.model import Labels, LossWeights
 
 SUPERVISED_DEFAULTS = {
     "lr": 1e-3,  # Adam
@@ -32,7 +34,7 @@ SUPERVISED_DEFAULTS = {
     "validation_share": 0.15,
     "validation_windows": 5000,
     "bn_stat_windows": 20_000,  # windows for the deployment BatchNorm statistics
-    "fused": True,  # gradients by fewshotgait.fused (same values as autograd, faster)
+    "fused": True,  # gradients by fewshotgait.engine.fused (same values as autograd, faster)
 }
 
 MAML_DEFAULTS = {
@@ -47,7 +49,7 @@ MAML_DEFAULTS = {
     "inner_step": "mean",
     "meta_lr": 1e-3,  # beta (Adam)
     "batched": False,  # vmap over the meta-batch; no faster on CPU (docs/ENGINE_NOTES.md)
-    # The folded first-layer engine (fewshotgait.fused): same meta-gradient, several times
+    # The folded first-layer engine (fewshotgait.engine.fused): same meta-gradient, several times
     # faster; false runs the per-task autograd loop (or vmap with batched = true).
     "fused": True,
     "bn_stat_windows": 20_000,
@@ -195,7 +197,7 @@ def finetune_many(pretrained: Pretrained, calibrations: list[Calibration], steps
                   finetuning: FineTuning | None = None, *, bn: str | None = None,
                   trainable: Collection[str] | None = None,
                   weights: LossWeights | None = None) -> list[list[Predictor]]:
-    """`finetune` of every calibration set, all sets at once (fewshotgait.fused, sets of different
+    """`finetune` of every calibration set, all sets at once (fewshotgait.engine.fused, sets of different
     sizes padded and weighted); the same Predictors as one `finetune_reference` each, to float precision."""
     ft = _protocol(finetuning, bn, weights)
     if not calibrations:

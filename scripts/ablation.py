@@ -22,12 +22,13 @@ import sys
 import time
 from pathlib import Path
 
-from fewshotgait.config import resolve_run
-from fewshotgait.metrics import METRICS
-from fewshotgait.registry import discover
-from fewshotgait.jobs import report, run_suite
-from fewshotgait.tables import build
-from fewshotgait.tuned import pinned_methods
+from fewshotgait.harness.config import resolve_run
+from fewshotgait.harness.metrics import METRICS
+from fewshotgait.harness.registry import discover
+from fewshotgait.harness.tuned_lrs import pinned_methods
+from fewshotgait.report.bundle import report
+from fewshotgait.report.tables import build
+from fewshotgait.workflows.run import run_suite
 
 VARIANTS = {
     "base": [],

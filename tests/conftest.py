@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from fewshotgait.schema import Dataset, Trial
+from fewshotgait.data.schema import Dataset, Trial
 
 CHANNELS = ("hip_l", "hip_r", "knee_l", "knee_r")
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from fewshotgait.tables import aggregate, build
+from fewshotgait.report.tables import aggregate, build
 
 REPORT = {"s1_steps": 4, "s2_calibration_seconds": 3.5, "s3_calibration_seconds": 3.5, "s3_steps": 4,
           "confusion_steps": 2}
@@ -89,9 +89,9 @@ def test_per_task_is_the_plain_mean_and_differs_from_pooled(dataset):
 
 
 def test_unknown_aggregation_is_refused():
-    from fewshotgait.config import resolve
     from fewshotgait.errors import ConfigError
-    from fewshotgait.registry import discover
+    from fewshotgait.harness.config import resolve
+    from fewshotgait.harness.registry import discover
 
     with pytest.raises(ConfigError, match="report.aggregate"):
         resolve({}, ["report.aggregate=mean"], discover())

@@ -11,8 +11,8 @@ import pytest
 
 import fewshotgait
 from fewshotgait.api import override_strings
-from fewshotgait.config import parse_assignment
 from fewshotgait.errors import FewShotGaitError
+from fewshotgait.harness.config import parse_assignment
 
 
 def raw_records(path):
@@ -73,7 +73,7 @@ def test_overrides_become_set_strings_that_parse_back():
 def test_an_in_memory_dataset_is_named_in_the_manifest(readme_run):
     run = readme_run["run"]
     assert run.config["data"]["source"] == f"memory:{readme_run['data'].name}"
-    from fewshotgait.datasets import dataset_for
+    from fewshotgait.data.datasets import dataset_for
 
     with pytest.raises(FewShotGaitError, match="in-memory dataset"):
         dataset_for(run.config)

@@ -112,7 +112,7 @@ def test_the_cycle_finder_finds_a_lazy_import_cycle(tmp_path):
 # ----------------------------------------------------------------------------- the package
 def test_no_import_cycle_among_the_package_modules():
     graph = import_graph()
-    assert "fewshotgait.harness" in graph and "fewshotgait.results" in graph["fewshotgait.harness"]
+    assert "fewshotgait.harness.cells" in graph and "fewshotgait.harness.run_folder" in graph["fewshotgait.harness.cells"]
     cycle = find_cycle(graph)
     assert cycle is None, "import cycle: " + " -> ".join(cycle)
 
@@ -239,7 +239,7 @@ def test_the_checker_sees_pointers_of_every_kind(tmp_path):
     written = [w for w, _ in pointers(doc)]
     assert "ENGINE_NOTES.md" in written and "SIMULATOR.md" in written  # markdown links
     readme = [w for w, _ in pointers(REPO / "README.md")]
-    assert "fewshotgait/records.py" in readme and "docs/img/quick_s2.png" in readme
+    assert "fewshotgait/harness/records.py" in readme and "docs/img/quick_s2.png" in readme
     fake = tmp_path / "x.md"
     fake.write_text("see `docs/NOWHERE.md`, [a](gone.png) and MISSING.md\n")
     assert [exists(t) for _, t in pointers(fake)] == [False, False, False]
@@ -254,9 +254,10 @@ def test_nothing_cites_the_shared_folder_users_do_not_have():
     assert not cites, cites
 
 
-# fewshotgait.<module>[.<name>]; not a file name such as "fewshotgait.json" (the export's extra file)
-DOTTED = re.compile(r"(?<![\w.])fewshotgait\.(?!(?:json|toml|md|csv|png|html|lock|pt)\b)([A-Za-z_]\w*)"
-                    r"(?:\.([A-Za-z_]\w*))?")
+# fewshotgait.<module>[.<submodule>...][.<name>]; not a file name such as "fewshotgait.json" (the
+# export's extra file)
+DOTTED = re.compile(r"(?<![\w.])fewshotgait((?:\.[A-Za-z_]\w*)+)")
+FILE_SUFFIXES = {"json", "toml", "md", "csv", "png", "html", "lock", "pt"}
 
 
 def top_level_names(path: Path) -> set[str]:
@@ -281,24 +282,38 @@ def package_attributes() -> set[str]:
     return {name.split(".")[1] for name in modules() if name.count(".") == 1} | top_level_names(init) | constants
 
 
-def missing_names(text: str) -> list[str]:
-    """The fewshotgait.<module>[.<name>] references in `text` that name nothing."""
-    from fewshotgait.registry import GROUP
+def names_nothing(parts: list[str], found: dict[str, Path], offered: set[str]) -> bool:
+    """Whether fewshotgait.<parts> names nothing: the longest prefix that is a module must offer the
+    next part at its top level; anything after that (an attribute of a class) is not checked."""
+    if parts[0] in FILE_SUFFIXES and len(parts) == 1:
+        return False
+    if parts[0] not in offered:
+        return True
+    depth = max(i for i in range(1, len(parts) + 1) if ".".join([PACKAGE, *parts[:i]]) in found or i == 1)
+    module = ".".join([PACKAGE, *parts[:depth]])
+    if depth == len(parts) or module not in found:
+        return False
+    return parts[depth] not in top_level_names(found[module])
 
+
+def missing_names(text: str) -> list[str]:
+    """The fewshotgait.<module>[...][.<name>] references in `text` that name nothing."""
+    from fewshotgait.harness.registry import GROUP
+
+    found = modules()
     offered = package_attributes() | {GROUP.split(".", 1)[1]}  # the entry-point group fewshotgait.methods
-    missing = []
-    for match in DOTTED.finditer(text):
-        module, attribute = match.groups()
-        source = ROOT / f"{module}.py"
-        if module not in offered or (attribute and source.is_file() and attribute not in top_level_names(source)):
-            missing.append(match.group(0))
-    return missing
+    return [match.group(0) for match in DOTTED.finditer(text)
+            if names_nothing(match.group(1).lstrip(".").split("."), found, offered)]
 
 
 def test_the_name_checker_sees_a_renamed_module_and_a_lost_function():
-    assert missing_names("fewshotgait.jobs.run_suite, fewshotgait.simulate, fewshotgait.json") == []
-    assert missing_names("fewshotgait.run.run_suite and fewshotgait.jobs.nothing_here") == [
-        "fewshotgait.run.run_suite", "fewshotgait.jobs.nothing_here"]
+    assert missing_names("fewshotgait.workflows.run.run_suite, fewshotgait.simulate, fewshotgait.json") == []
+    assert missing_names("fewshotgait.run.run_suite and fewshotgait.report.bundle.nothing_here") == [
+        "fewshotgait.run.run_suite", "fewshotgait.report.bundle.nothing_here"]
+    # a module moved into a subpackage is found there, and only there
+    assert missing_names("fewshotgait.harness.cells.Harness.run_cells, fewshotgait.engine.fused") == []
+    assert missing_names("fewshotgait.harness.nowhere.Harness and fewshotgait.cells.Harness") == [
+        "fewshotgait.harness.nowhere.Harness", "fewshotgait.cells.Harness"]
 
 
 def test_every_module_and_name_the_docs_cite_exists():

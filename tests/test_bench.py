@@ -1,4 +1,4 @@
-"""`fewshotgait bench`: the naive references it measures against (fewshotgait.naive) agree with the
+"""`fewshotgait bench`: the naive references it measures against (fewshotgait.bench.naive) agree with the
 engine, and --smoke runs.
 
 The timings themselves are not tested (benchmarks are not timed tests); the figures are in the
@@ -10,8 +10,11 @@ import sys
 import pytest
 import torch
 
-from fewshotgait import bench, engine, model, naive
-from fewshotgait.engine import MetaConfig, TaskBatch
+from fewshotgait import model
+from fewshotgait.bench import naive
+from fewshotgait.bench import runner as bench
+from fewshotgait.engine import metagrad as engine
+from fewshotgait.engine.metagrad import MetaConfig, TaskBatch
 from fewshotgait.model import FEATURE_EXTRACTOR_FROZEN, ModelConfig
 
 SMALL = ModelConfig(window=16, conv_filters=5, kernel_size=5, feature_dim=10, head_hidden=8)

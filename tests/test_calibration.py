@@ -5,12 +5,20 @@ import math
 
 import pytest
 
-from fewshotgait.calibration import (FIT_SCALE, FREE_PARAMETERS, PAPER_DE, STYLE_SCALED, candidate_overrides, grid,
-                                     loss, pooled_de)
-from fewshotgait.config import read_suite, resolve
+from fewshotgait.data.simulator.trial import preset_values
 from fewshotgait.errors import ConfigError
-from fewshotgait.registry import discover
-from fewshotgait.simulator import preset_values
+from fewshotgait.harness.config import read_suite, resolve
+from fewshotgait.harness.registry import discover
+from fewshotgait.workflows.simfit import (
+    FIT_SCALE,
+    FREE_PARAMETERS,
+    PAPER_DE,
+    STYLE_SCALED,
+    candidate_overrides,
+    grid,
+    loss,
+    pooled_de,
+)
 
 
 def _record(subject, mode, phase, mode_acc, rmse, n, method="de", steps=4, status="ok"):

@@ -6,9 +6,9 @@ import copy
 
 import pytest
 
-from fewshotgait import claims, paper
-from fewshotgait.claims import FAIL, NOT_TESTABLE, PASS
-from fewshotgait.tables import Table
+from fewshotgait.report import claims, paper
+from fewshotgait.report.claims import FAIL, NOT_TESTABLE, PASS
+from fewshotgait.report.tables import Table
 
 TASK = {"run": {"protocol": "task"}, "report": {"s2_calibration_seconds": 3.5}}
 METRICS = ("phase_accuracy", "mode_accuracy", "incline_rmse")

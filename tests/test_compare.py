@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from fewshotgait import paper
-from fewshotgait.config import read_suite, resolve
-from fewshotgait.registry import discover
-from fewshotgait.results import RunFolder
+from fewshotgait.harness.config import read_suite, resolve
+from fewshotgait.harness.registry import discover
+from fewshotgait.harness.run_folder import RunFolder
+from fewshotgait.report import paper
 
 TINY = Path(__file__).parent / "suites" / "tiny.toml"
 SUBJECTS = [f"S0{i}" for i in range(1, 10)]

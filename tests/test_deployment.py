@@ -5,7 +5,7 @@ import json
 
 import torch
 
-from fewshotgait import deployment
+from fewshotgait.harness import deployment
 from fewshotgait.method import Calibration, Method, Predictor
 from fewshotgait.model import Labels, ModelConfig, init_buffers, init_params
 

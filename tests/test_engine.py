@@ -4,8 +4,10 @@ agreement of the batched (vmap) and per-task paths."""
 import pytest
 import torch
 
-from fewshotgait import engine, model, naive
-from fewshotgait.engine import MetaConfig, TaskBatch
+from fewshotgait import model
+from fewshotgait.bench import naive
+from fewshotgait.engine import metagrad as engine
+from fewshotgait.engine.metagrad import MetaConfig, TaskBatch
 from fewshotgait.model import FEATURE_EXTRACTOR_FROZEN, Labels, LossWeights, ModelConfig
 
 D64 = torch.float64

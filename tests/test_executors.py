@@ -16,7 +16,7 @@ import pytest
 from conftest import fake_distribution
 from test_harness import metric_view
 
-from fewshotgait.results import RunFolder
+from fewshotgait.harness.run_folder import RunFolder
 
 TINY = Path(__file__).resolve().parent / "suites" / "tiny.toml"
 QUICK = ["--suite", "quick", "--seed", "5",
@@ -98,7 +98,7 @@ def test_ray_gives_the_local_records(tmp_path, local_records):
 def test_every_job_applies_the_drivers_compute_environment():
     import torch
 
-    from fewshotgait.executors import apply_compute_environment, compute_environment
+    from fewshotgait.harness.executors import apply_compute_environment, compute_environment
 
     before = compute_environment()
     try:

@@ -11,11 +11,11 @@ import pytest
 import torch
 
 import fewshotgait
+from fewshotgait.data.recordings import write_recordings
 from fewshotgait.errors import FewShotGaitError
-from fewshotgait.export import adapted, export, load, windows
-from fewshotgait.metrics import point_metrics
+from fewshotgait.harness.metrics import point_metrics
 from fewshotgait.model import Labels, Outputs
-from fewshotgait.recordings import write_recordings
+from fewshotgait.workflows.export import adapted, export, load, windows
 
 EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "run_exported_model.py"
 TINY = {"data.window": 50, "run.methods": ["maml", "tl"], "run.repeats": 1, "run.protocol": "subject",

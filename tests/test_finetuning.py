@@ -160,9 +160,9 @@ def test_loss_weights_and_bn_statistics_reach_the_run(tmp_path):
 
 
 def test_bad_protocol_values_are_refused():
-    from fewshotgait.config import resolve
     from fewshotgait.errors import ConfigError
-    from fewshotgait.registry import discover
+    from fewshotgait.harness.config import resolve
+    from fewshotgait.harness.registry import discover
 
     registry = discover()
     for bad, message in [("finetune.step=epoch", "finetune.step"), ("finetune.batch_size=0", "finetune.batch_size"),
@@ -173,7 +173,7 @@ def test_bad_protocol_values_are_refused():
 
 
 def test_loss_weights_reach_meta_training(tmp_path):
-    from fewshotgait.results import RunFolder
+    from fewshotgait.harness.run_folder import RunFolder
 
     def meta_trained(name, *extra):
         run_tiny(tmp_path, "run.methods=['maml']", "maml.meta_epochs=2", "grid.steps=[0]", *extra, name=name)

@@ -1,10 +1,12 @@
-"""The folded first-layer path (fewshotgait.fused) against plain autograd on model.py: meta-gradients,
+"""The folded first-layer path (fewshotgait.engine.fused) against plain autograd on model.py: meta-gradients,
 fine-tuning trajectories (padded batches, both BatchNorm modes, frozen layers) and predictions."""
 import pytest
 import torch
 
-from fewshotgait import engine, fused, model
-from fewshotgait.engine import MetaConfig, TaskBatch
+from fewshotgait import model
+from fewshotgait.engine import fused
+from fewshotgait.engine import metagrad as engine
+from fewshotgait.engine.metagrad import MetaConfig, TaskBatch
 from fewshotgait.method import Calibration, Predictor, Pretrained, predict_many
 from fewshotgait.model import FEATURE_EXTRACTOR_FROZEN, Labels, ModelConfig
 from fewshotgait.training import finetune_many, finetune_reference

@@ -13,13 +13,13 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from fewshotgait.config import resolve
+from fewshotgait.data.recordings import write_recordings
 from fewshotgait.errors import ConfigError
-from fewshotgait.harness import Harness
-from fewshotgait.metrics import t_interval
-from fewshotgait.recordings import write_recordings
-from fewshotgait.registry import discover
-from fewshotgait.results import RunFolder
+from fewshotgait.harness.cells import Harness
+from fewshotgait.harness.config import resolve
+from fewshotgait.harness.metrics import t_interval
+from fewshotgait.harness.registry import discover
+from fewshotgait.harness.run_folder import RunFolder
 
 TINY = Path(__file__).parent / "suites" / "tiny.toml"
 
@@ -74,7 +74,7 @@ def test_cli_bad_set_exits_2_and_writes_nothing(tmp_path):
 
 
 def harness_for(tmp_path, dataset, overrides=(), name="run"):
-    from fewshotgait.config import read_suite
+    from fewshotgait.harness.config import read_suite
 
     registry = discover()
     suite, _ = read_suite(str(TINY))

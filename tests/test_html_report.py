@@ -12,8 +12,8 @@ from html.parser import HTMLParser
 import numpy as np
 import pytest
 
-from fewshotgait.results import RunFolder
-from fewshotgait.jobs import report
+from fewshotgait.harness.run_folder import RunFolder
+from fewshotgait.report.bundle import report
 
 BROWSERS = ("chromium", "chromium-browser", "google-chrome")
 

@@ -12,9 +12,9 @@ import pyarrow.csv as pacsv
 import pyarrow.parquet as pq
 import pytest
 
+from fewshotgait.data.importer import import_recordings
+from fewshotgait.data.recordings import load_recordings
 from fewshotgait.errors import DataError
-from fewshotgait.importer import import_recordings
-from fewshotgait.recordings import load_recordings
 
 CHANNELS = ("hip_l", "hip_r", "knee_l", "knee_r")
 

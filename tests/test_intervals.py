@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from fewshotgait.metrics import bootstrap_interval, holm, t_interval, wilcoxon_min_p
-from fewshotgait.tables import build
+from fewshotgait.harness.metrics import bootstrap_interval, holm, t_interval, wilcoxon_min_p
+from fewshotgait.report.tables import build
 
 REPORT = {"s1_steps": 4, "s2_calibration_seconds": 3.5, "s3_calibration_seconds": 3.5, "s3_steps": 4,
           "confusion_steps": 2}

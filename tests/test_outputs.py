@@ -4,7 +4,7 @@ from __future__ import annotations
 import pytest
 
 from fewshotgait.errors import DataError
-from fewshotgait.plots import plot_trial
+from fewshotgait.report.plots import plot_trial
 
 # What each format's file starts with (its magic bytes), independent of matplotlib.
 MAGIC = {"png": b"\x89PNG\r\n\x1a\n", "pdf": b"%PDF-", "svg": b"<?xml"}

@@ -12,8 +12,8 @@ from pathlib import Path
 
 import pytest
 
-from fewshotgait import paper
 from fewshotgait.errors import FewShotGaitError
+from fewshotgait.report import paper
 
 # The test's own name mapping (the paper's -> fewshotgait's), written from the paper's table headers.
 METHOD = {"MAML": "maml", "RI": "ri", "DE": "de", "TL": "tl", "SFT": "sft"}

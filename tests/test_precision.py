@@ -8,18 +8,19 @@ from __future__ import annotations
 
 import pytest
 import torch
+from test_harness import harness_for  # tests/ is on sys.path (pytest rootdir-relative import)
 
-from fewshotgait import engine, model, precision
-from fewshotgait.bench import random_labels, random_windows
-from fewshotgait.naive import grad_diff
-from fewshotgait.config import resolve
+from fewshotgait import model
+from fewshotgait.bench.naive import grad_diff
+from fewshotgait.bench.runner import random_labels, random_windows
+from fewshotgait.engine import metagrad as engine
+from fewshotgait.engine import precision
 from fewshotgait.errors import ConfigError
+from fewshotgait.harness.config import resolve
+from fewshotgait.harness.registry import discover
 from fewshotgait.method import Pretrained, predict_many
 from fewshotgait.model import ModelConfig
-from fewshotgait.registry import discover
 from fewshotgait.training import finetune_many
-
-from test_harness import harness_for  # tests/ is on sys.path (pytest rootdir-relative import)
 
 CFG = ModelConfig(window=40, conv_filters=8, kernel_size=5, feature_dim=16, head_hidden=8)
 
@@ -118,7 +119,7 @@ def test_unknown_precision_is_refused(cli, tmp_path):
 def test_batchnorm_statistics_stay_float32_under_bf16():
     # Regression: bf16 Gram products made a calibration-set variance negative (NaN predictions
     # of a meta-trained MAML model on the quick suite). The statistics must be the fp32 ones.
-    from fewshotgait import fused
+    from fewshotgait.engine import fused
 
     g = torch.Generator().manual_seed(6)
     params, buffers = model.init_params(CFG, g), model.init_buffers(CFG)

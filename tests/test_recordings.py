@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from fewshotgait.data.recordings import load_recordings, write_recordings
 from fewshotgait.errors import DataError
-from fewshotgait.recordings import load_recordings, write_recordings
 
 
 def assert_same_dataset(a, b):
@@ -34,7 +34,7 @@ def test_round_trip_is_exact(tiny_dataset, tmp_path, fmt):
 def test_many_trials_in_one_file_and_optional_columns_absent(tiny_dataset, tmp_path):
     import pyarrow.csv as pacsv
 
-    from fewshotgait.recordings import trial_table
+    from fewshotgait.data.recordings import trial_table
 
     table = trial_table(tiny_dataset.trials, tiny_dataset.channels).drop_columns(["speed_mps", "time_s"])
     pacsv.write_csv(table, tmp_path / "all.csv")

@@ -1,15 +1,15 @@
-"""records.jsonl has one schema (fewshotgait/records.py): the writer writes its fields, the README's
+"""records.jsonl has one schema (fewshotgait/harness/records.py): the writer writes its fields, the README's
 table lists exactly them, and every field has a meaning."""
 from __future__ import annotations
 
 import re
 from pathlib import Path
 
-from fewshotgait.config import read_suite, resolve
-from fewshotgait.harness import Harness, MethodFailure
-from fewshotgait.records import FIELDS, Record
-from fewshotgait.registry import discover
-from fewshotgait.results import RunFolder
+from fewshotgait.harness.cells import Harness, MethodFailure
+from fewshotgait.harness.config import read_suite, resolve
+from fewshotgait.harness.records import FIELDS, Record
+from fewshotgait.harness.registry import discover
+from fewshotgait.harness.run_folder import RunFolder
 
 ROOT = Path(__file__).resolve().parent.parent
 TINY = Path(__file__).parent / "suites" / "tiny.toml"

@@ -12,8 +12,8 @@ from pathlib import Path
 import pytest
 from conftest import fake_distribution
 
-from fewshotgait.recordings import write_recordings
-from fewshotgait.results import RunFolder
+from fewshotgait.data.recordings import write_recordings
+from fewshotgait.harness.run_folder import RunFolder
 
 ROOT = Path(__file__).resolve().parent.parent
 TINY = ROOT / "tests" / "suites" / "tiny.toml"
@@ -209,7 +209,7 @@ def test_interrupt_then_resume_equals_uninterrupted(tmp_path, harness_dataset, s
         time.sleep(0.02)
     os.killpg(proc.pid, sig)
     _, err = proc.communicate()
-    from fewshotgait.results import LOCK
+    from fewshotgait.harness.run_folder import LOCK
 
     assert (out / LOCK).exists()  # a killed run leaves its lock file: the resume below is not blocked by it
     total = len(RunFolder(tmp_path / "ref").read_records())
@@ -238,7 +238,7 @@ time.sleep(600)
 
 
 def test_a_folder_in_use_is_refused_and_a_killed_holder_blocks_nothing(tmp_path):
-    from fewshotgait.results import LOCK
+    from fewshotgait.harness.run_folder import LOCK
 
     out = tmp_path / "out"
     out.mkdir()

@@ -9,17 +9,17 @@ from pathlib import Path
 import pytest
 import torch
 from click.testing import CliRunner
-
-from fewshotgait import harness as harness_module
-from fewshotgait import tuned, tuning
-from fewshotgait.cli import main
-from fewshotgait.config import read_suite, resolve
-from fewshotgait.recordings import write_recordings
-from fewshotgait.registry import discover
-from fewshotgait.reproduce import unpinned_methods, tuning_stages
-from fewshotgait.results import RunFolder
-
 from conftest import CHANNELS, make_trial
+
+from fewshotgait.cli import main
+from fewshotgait.data.recordings import write_recordings
+from fewshotgait.harness import cells as harness_module
+from fewshotgait.harness import tuned_lrs as tuned
+from fewshotgait.harness.config import read_suite, resolve
+from fewshotgait.harness.registry import discover
+from fewshotgait.harness.run_folder import RunFolder
+from fewshotgait.tuning import job as tuning
+from fewshotgait.workflows.reproduce import tuning_stages, unpinned_methods
 
 TINY = Path(__file__).parent / "suites" / "tiny.toml"
 TUNED = ("maml", "ri", "tl")  # the tiny suite's fine-tuning methods (de has no lr)
@@ -28,7 +28,7 @@ TUNED = ("maml", "ri", "tl")  # the tiny suite's fine-tuning methods (de has no 
 @pytest.fixture(scope="module")
 def recordings(tmp_path_factory):
     """3 subjects x 4 trials (the conftest's harness dataset), long enough for 3.5 s of calibration."""
-    from fewshotgait.schema import Dataset
+    from fewshotgait.data.schema import Dataset
 
     trials = [make_trial(f"S0{s}", f"T{t}", 800 + 50 * t, mode=t % 5, seed=100 * s + t)
               for s in range(1, 4) for t in range(4)]

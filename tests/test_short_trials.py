@@ -15,9 +15,9 @@ import sys
 
 import pytest
 
-from fewshotgait.recordings import write_recordings
-from fewshotgait.results import RunFolder
-from fewshotgait.schema import Dataset
+from fewshotgait.data.recordings import write_recordings
+from fewshotgait.data.schema import Dataset
+from fewshotgait.harness.run_folder import RunFolder
 
 # Frames of each subject's three trials (100 Hz): S01-S03 about 5 s, S04-S06 6 s, S07-S09 7 s.
 LENGTHS = {**{f"S0{i}": [500, 520, 540] for i in (1, 2, 3)}, **{f"S0{i}": [600, 600, 620] for i in (4, 5, 6)},
@@ -32,7 +32,7 @@ def serves(frames: int, seconds: float, window: int = 100, min_eval: float = 1.0
 
 
 def short_walks(subjects=tuple(LENGTHS)) -> Dataset:
-    from fewshotgait.simulator import SimulatorConfig, simulate
+    from fewshotgait.data.simulator.trial import SimulatorConfig, simulate
 
     full = simulate(SimulatorConfig(subjects=9, treadmill_seconds=7.5, treadmill_trials_per_condition=1,
                                     stair_trials=1), seed=3)

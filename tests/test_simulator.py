@@ -11,13 +11,23 @@ import numpy as np
 import pytest
 from scipy.stats import spearmanr
 
-from fewshotgait import kinematics as kin
+from fewshotgait.data.schema import MODES, Dataset
+from fewshotgait.data.simulator import kinematics as kin
+from fewshotgait.data.simulator.trial import (
+    CHANNELS,
+    DATASET_NAME,
+    PRESETS,
+    REALISM_FIELDS,
+    SimulatorConfig,
+    _subject_params,
+    play_operators,
+    preset_values,
+    protocol,
+    simulate,
+    simulate_with_truth,
+)
 from fewshotgait.errors import DataError
-from fewshotgait.schema import MODES, Dataset
-from fewshotgait.plots import plot_trial
-from fewshotgait.simulator import (CHANNELS, DATASET_NAME, SimulatorConfig, _subject_params, play_operators,
-                                   PRESETS, REALISM_FIELDS, preset_values,
-                                   protocol, simulate, simulate_with_truth)
+from fewshotgait.report.plots import plot_trial
 
 SMALL = SimulatorConfig(subjects=2, treadmill_seconds=10.0)
 CLEAN_SMALL = SimulatorConfig(preset="clean", subjects=2, treadmill_seconds=10.0)
@@ -308,7 +318,7 @@ def test_plot_trial_writes_png(small, tmp_path):
 
 
 def test_invalid_config_is_refused():
-    from fewshotgait.errors import DataError, ConfigError
+    from fewshotgait.errors import ConfigError, DataError
 
     with pytest.raises(ConfigError):
         SimulatorConfig(subjects=0)
@@ -345,9 +355,9 @@ def test_clean_preset_reproduces_the_simulator_before_realism_bit_for_bit():
 
 
 def test_explicit_values_beat_the_preset_and_the_resolved_config_holds_effective_values():
-    from fewshotgait.config import read_suite, resolve
     from fewshotgait.errors import ConfigError
-    from fewshotgait.registry import discover
+    from fewshotgait.harness.config import read_suite, resolve
+    from fewshotgait.harness.registry import discover
 
     assert SimulatorConfig(preset="clean").raw_capacitance is False
     assert SimulatorConfig(preset="clean", raw_capacitance=True).raw_capacitance is True
@@ -373,7 +383,8 @@ def test_explicit_values_beat_the_preset_and_the_resolved_config_holds_effective
 def test_student_t_subject_effects_have_heavier_tails_than_the_soft_cap():
     """Placement offsets over many subject draws (seeds x subjects): the soft cap never passes 2 SD;
     Student-t passes 3 SD about as often as its closed form says, far more than a normal would."""
-    from scipy.stats import norm, t as student_t
+    from scipy.stats import norm
+    from scipy.stats import t as student_t
 
     def standardised(config):
         z = [np.asarray(_subject_params(config, seed, s)["placement_offset_deg"]) / config.placement_offset_sd_subject_deg
@@ -394,7 +405,7 @@ def test_student_t_subject_effects_have_heavier_tails_than_the_soft_cap():
 
 
 def test_anthropometrics_follow_the_papers_distribution_and_set_the_sensor_geometry():
-    from fewshotgait.simulator import _anthropometrics
+    from fewshotgait.data.simulator.trial import _anthropometrics
 
     c = SimulatorConfig()
     rng = np.random.default_rng(0)
@@ -510,7 +521,7 @@ def test_label_jitter_moves_phase_boundaries_by_the_stated_spread_and_never_the_
 
 def test_day_shift_moves_every_sensor():
     """Re-donning for the stair day shifts the gain and offset of each of the four sensors."""
-    from fewshotgait.simulator import _day_params
+    from fewshotgait.data.simulator.trial import _day_params
 
     c = SimulatorConfig()
     for s in (1, 2, 3):
@@ -559,8 +570,8 @@ def test_stair_style_changes_stair_kinematics_only():
 def test_a_clean_configuration_hashes_as_before_the_realism_fields():
     """config.for_hashing drops the new fields of a clean configuration (run folders and tuned lrs
     made before them still match) and keeps any that was set away from the clean value."""
-    from fewshotgait.config import for_hashing, read_suite, resolve
-    from fewshotgait.registry import discover
+    from fewshotgait.harness.config import for_hashing, read_suite, resolve
+    from fewshotgait.harness.registry import discover
 
     before = {"subjects", "treadmill_seconds", "treadmill_trials_per_condition", "stair_trials", "stair_seconds",
               "stair_seconds_sd", "fs_hz", "lw_speeds_mps", "ramp_speeds_mps", "ramp_angles_deg", "stair_rise_m",

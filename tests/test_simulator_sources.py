@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import pytest
 
-from fewshotgait import kinematics as kin
-from fewshotgait.simulator import SimulatorConfig
+from fewshotgait.data.simulator import kinematics as kin
+from fewshotgait.data.simulator.trial import SimulatorConfig
 
 DEFAULT = SimulatorConfig()
 

@@ -11,13 +11,13 @@ import numpy as np
 import pytest
 import torch
 
-from fewshotgait import tuning
-from fewshotgait.config import read_suite, resolve
-from fewshotgait.harness import Harness
-from fewshotgait.progress import Progress
-from fewshotgait.recordings import write_recordings
-from fewshotgait.registry import discover
-from fewshotgait.windows import WindowedData
+from fewshotgait.data.recordings import write_recordings
+from fewshotgait.data.windows import WindowedData
+from fewshotgait.harness.cells import Harness
+from fewshotgait.harness.config import read_suite, resolve
+from fewshotgait.harness.registry import discover
+from fewshotgait.tuning import job as tuning
+from fewshotgait.util.progress import Progress
 
 TINY = Path(__file__).parent / "suites" / "tiny.toml"
 
@@ -267,8 +267,8 @@ def test_tune_lr_can_tune_maml_alpha_and_run_meta_trains_at_it(tmp_path, cli, re
 
 
 def test_set_inner_lr_beats_a_tuned_alpha(tmp_path):
-    from fewshotgait.config import resolve
-    from fewshotgait.tuned import pinned_methods, resolve_lrs, tuned_path
+    from fewshotgait.harness.config import resolve
+    from fewshotgait.harness.tuned_lrs import pinned_methods, resolve_lrs, tuned_path
 
     registry = discover()
     assert pinned_methods(["maml.inner_lr=0.02", "tl.lr=1e-3"]) == {"maml.inner_lr", "tl"}
@@ -285,7 +285,7 @@ def test_set_inner_lr_beats_a_tuned_alpha(tmp_path):
     block, _ = resolve_lrs(free, registry, "f", set(), tmp_path)
     assert free["maml"]["inner_lr"] == 0.05 and block["maml"]["value"] == 0.05 and block["maml"]["source"] == "tuned"
     # tune-lr all with parameter inner_lr picks the methods that have an alpha.
-    from fewshotgait.tuning import methods_to_tune
+    from fewshotgait.tuning.job import methods_to_tune
 
     both = resolve({}, ["tune.parameter='inner_lr'", "run.methods=['maml','fomaml','tl','de']"], registry)
     assert methods_to_tune(both, registry, "all") == ["maml", "fomaml"]

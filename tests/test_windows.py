@@ -4,9 +4,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from fewshotgait.data.windows import WindowedData, calibration_split, leave_one_subject_out, sample_support_query
 from fewshotgait.errors import DataError
-from fewshotgait.windows import (WindowedData, calibration_split, leave_one_subject_out,
-                                 sample_support_query)
 
 K = 100
 

@@ -1,0 +1,1 @@
+"""Benchmarks of the engine and the suites, with the naive references they are measured against."""

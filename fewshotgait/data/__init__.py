@@ -1,0 +1,1 @@
+"""Recordings, the simulator, windows and tasks: everything before a model is trained."""

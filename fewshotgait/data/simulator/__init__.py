@@ -1,0 +1,1 @@
+"""The soft-sensor gait simulator, the default data."""

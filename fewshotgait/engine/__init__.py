@@ -1,0 +1,1 @@
+"""The functional core: meta-gradients, SGD, the fused kernels and the precision scope."""

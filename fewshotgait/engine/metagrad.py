@@ -1,0 +1,320 @@
+"""MAML / FOMAML meta-gradients and SGD fine-tuning, on torch.autograd and torch.func.
+
+Reads like learn2learn's `clone(); adapt(loss)`, without module state:
+
+    adapted = adapt(params, buffers, x_spt, y_spt, lr, steps, create_graph=True)
+    query_loss = model.loss(adapted, buffers, x_qry, y_qry)
+
+Two layers:
+- generic: `sgd` and `maml_grad` take any `loss_fn(params, data) -> scalar`, where data is a pytree
+  (for the DCNN, (x, Labels)).  The closed-form tests run through this same code.
+- DCNN: `adapt`, `meta_loss_and_grad`, `MetaLearner`, `finetune_trajectory` bind model.loss.
+
+Three paths behind one API, equal to float precision:
+- per task (the default): a loop with plain torch.autograd.grad(create_graph=True), one backward
+  per task (the learn2learn computation, and the reference the others are tested against);
+- batched (MetaConfig.batched): torch.func.vmap over tasks of torch.func.grad_and_value of the
+  per-task query loss, whose inner step uses torch.func.grad (autograd.grad does not work under
+  vmap);
+- fused (MetaConfig.fused): fewshotgait.engine.fused, the DCNN's conv + BatchNorm + Linear folded into
+  one affine map per task and the whole meta-batch computed at once with a hand-written inner
+  gradient (several times faster on CPU; `fewshotgait bench` measures it). It covers the DCNN
+  with one inner step and every parameter adapted; anything else runs the per-task loop.
+
+No input dict or tensor is ever written to.  First order takes the inner gradient at detached
+parameters, so theta' = theta - a * stopgrad(g), d theta'/d theta = I, and the meta-gradient is
+grad L_q(theta') (no double-backward graph is built).
+"""
+from __future__ import annotations
+
+from collections.abc import Callable, Collection
+from dataclasses import dataclass
+from typing import Any, NamedTuple
+
+import torch
+import torch.utils._pytree as pytree
+from torch import Tensor
+from torch.func import grad, grad_and_value, vmap
+
+from fewshotgait import model
+from fewshotgait.engine import fused
+from fewshotgait.model import BNStats, Buffers, Labels, LossWeights, Params
+
+LossFn = Callable[[Params, Any], Tensor]
+
+
+@dataclass(frozen=True)
+class MetaConfig:
+    inner_lr: float = 0.01  # alpha
+    inner_steps: int = 1
+    first_order: bool = False  # FOMAML: drop the Hessian term
+    batched: bool = False  # vmap over the meta-batch instead of a loop over tasks; same result
+    fused: bool = False  # fewshotgait.engine.fused (folded first layer, all tasks at once); same result
+
+
+class TaskBatch(NamedTuple):
+    x_support: Tensor  # (B, n, C, k)
+    y_support: Labels  # fields (B, n)
+    x_query: Tensor  # (B, m, C, k)
+    y_query: Labels  # fields (B, m)
+
+
+def _detach(params: Params) -> Params:
+    return {k: v.detach() for k, v in params.items()}
+
+
+def _trainable_names(params: Params, trainable: Collection[str] | None) -> list[str]:
+    if trainable is None:
+        return list(params)
+    unknown = set(trainable) - set(params)
+    if unknown:
+        raise KeyError(f"trainable names not in params: {sorted(unknown)}")
+    return [k for k in params if k in trainable]
+
+
+# ---------------------------------------------------------------------------------------------
+# Generic: any loss_fn(params, data)
+# ---------------------------------------------------------------------------------------------
+
+
+def sgd(
+    loss_fn: LossFn,
+    params: Params,
+    data: Any,
+    lr: float,
+    steps: int,
+    *,
+    create_graph: bool,
+    trainable: Collection[str] | None = None,
+    functional: bool = False,
+) -> Params:
+    """`steps` full-batch SGD steps on loss_fn(., data); returns a new dict.
+
+    create_graph=True keeps the result differentiable through the gradients (second order);
+    False stops gradients through them (first order; the result still depends on params as
+    params - lr * constant).  Names outside `trainable` are passed through as the same tensors.
+    functional=False takes gradients with torch.autograd.grad (plain autograd; ~25% faster on
+    CPU); True with torch.func.grad, which also works inside vmap / torch.func.grad.
+    """
+    names = _trainable_names(params, trainable)
+    for _ in range(steps):
+        # Without create_graph the gradient is a constant: take it at detached values so no
+        # double-backward graph is recorded.
+        at = params if create_graph else _detach(params)
+        if functional:
+            g = grad(lambda fast: loss_fn({**at, **fast}, data))({k: at[k] for k in names})
+        else:
+            g = _grad_at(loss_fn, at, data, names, create_graph)
+        params = {**params, **{k: params[k] - lr * g[k] for k in names}}
+    return dict(params)
+
+
+def _grad_at(loss_fn: LossFn, at: Params, data: Any, names: list[str], create_graph: bool) -> Params:
+    """d loss_fn(at, data) / d at[names] with torch.autograd.grad."""
+    # A tensor outside any graph cannot be differentiated: use a fresh leaf (never requires_grad_
+    # on the caller's tensor, which would modify it).
+    at = {k: v.detach().requires_grad_(True) if k in names and not v.requires_grad else v for k, v in at.items()}
+    with torch.enable_grad():  # also when called under torch.no_grad (e.g. evaluation code)
+        value = loss_fn(at, data)
+        gs = torch.autograd.grad(value, [at[k] for k in names], create_graph=create_graph)
+    return dict(zip(names, gs))
+
+
+def maml_grad(
+    loss_fn: LossFn,
+    params: Params,
+    support: Any,
+    query: Any,
+    *,
+    lr: float,
+    steps: int,
+    first_order: bool = False,
+    batched: bool = False,
+    trainable: Collection[str] | None = None,
+) -> tuple[Tensor, Params]:
+    """sum_i loss_fn(theta'_i, query_i), theta'_i = sgd(theta, support_i), and its grad w.r.t. theta.
+
+    support, query: pytrees whose leaves have the task index on dim 0.  The value is returned
+    detached.  batched=True vmaps the per-task function over tasks; False loops over them.
+    `trainable` restricts the inner step; every parameter still gets a meta-gradient.
+    """
+    def task_query_loss(p: Params, s: Any, q: Any, functional: bool) -> Tensor:
+        adapted = sgd(loss_fn, p, s, lr, steps, create_graph=not first_order, trainable=trainable,
+                      functional=functional)
+        return loss_fn(adapted, q)
+
+    params = _detach(params)  # a pure function of values: the graph lives in here
+    if batched:
+        grad_fn = grad_and_value(lambda p, s, q: task_query_loss(p, s, q, functional=True))
+        grads, losses = vmap(grad_fn, in_dims=(None, 0, 0))(params, support, query)
+        return losses.sum(), {k: g.sum(0) for k, g in grads.items()}
+
+    # Per task: plain autograd, one backward per task (frees each task's graph at once).
+    theta = {k: v.requires_grad_(True) for k, v in params.items()}  # fresh leaves from _detach
+    n_tasks = pytree.tree_leaves(support)[0].shape[0]
+    if n_tasks == 0:
+        raise ValueError("maml_grad needs at least one task")
+    like = next(iter(params.values()))
+    total = torch.zeros((), dtype=like.dtype, device=like.device)
+    acc = {k: torch.zeros_like(v) for k, v in params.items()}
+    with torch.enable_grad():
+        for i in range(n_tasks):
+            s_i = pytree.tree_map(lambda t: t[i], support)
+            q_i = pytree.tree_map(lambda t: t[i], query)
+            value = task_query_loss(theta, s_i, q_i, functional=False)
+            gs = torch.autograd.grad(value, list(theta.values()), allow_unused=True)
+            for k, g in zip(theta, gs):
+                if g is not None:
+                    acc[k] += g
+            total += value.detach()
+    return total, acc
+
+
+# ---------------------------------------------------------------------------------------------
+# The DCNN
+# ---------------------------------------------------------------------------------------------
+
+
+def dcnn_loss_fn(
+    buffers: Buffers, weights: LossWeights = LossWeights(), bn_stats: BNStats = "batch"
+) -> LossFn:
+    """model.loss as a loss_fn(params, (x, y))."""
+
+    def loss_fn(params: Params, data: tuple[Tensor, Labels]) -> Tensor:
+        x, y = data
+        return model.loss(params, buffers, x, y, weights, bn_stats)
+
+    return loss_fn
+
+
+def adapt(
+    params: Params,
+    buffers: Buffers,
+    x: Tensor,
+    y: Labels,
+    lr: float,
+    steps: int,
+    *,
+    weights: LossWeights = LossWeights(),
+    bn_stats: BNStats = "batch",
+    create_graph: bool,
+    trainable: Collection[str] | None = None,
+    functional: bool = False,
+) -> Params:
+    """theta' after `steps` full-batch SGD steps on (x, y); differentiable (second order) when
+    create_graph.  Call .backward() on a loss of the result to reach leaf params; pass
+    functional=True to use it inside torch.func transforms (vmap, grad)."""
+    return sgd(dcnn_loss_fn(buffers, weights, bn_stats), params, (x, y), lr, steps,
+               create_graph=create_graph, trainable=trainable, functional=functional)
+
+
+def meta_loss_and_grad(
+    params: Params,
+    buffers: Buffers,
+    tasks: TaskBatch,
+    cfg: MetaConfig = MetaConfig(),
+    weights: LossWeights = LossWeights(),
+    *,
+    trainable: Collection[str] | None = None,
+) -> tuple[Tensor, Params]:
+    """Summed query loss over the meta-batch and its meta-gradient.
+
+    BatchNorm uses batch statistics throughout, as in the MAML paper: the support windows' in the
+    inner step, the query windows' in the outer loss (per task, also under vmap).
+    """
+    if cfg.fused and fused_applies(params, cfg, trainable):
+        return fused.meta_loss_and_grad(params, buffers, tasks, cfg.inner_lr, cfg.first_order, weights)
+    return maml_grad(
+        dcnn_loss_fn(buffers, weights, "batch"),
+        params,
+        (tasks.x_support, tasks.y_support),
+        (tasks.x_query, tasks.y_query),
+        lr=cfg.inner_lr,
+        steps=cfg.inner_steps,
+        first_order=cfg.first_order,
+        batched=cfg.batched,
+        trainable=trainable,
+    )
+
+
+def fused_applies(params: Params, cfg: MetaConfig, trainable: Collection[str] | None = None) -> bool:
+    """Whether MetaConfig(fused=True) runs fewshotgait.engine.fused (else the per-task loop runs)."""
+    return cfg.inner_steps == 1 and (trainable is None or set(trainable) >= set(params)) and fused.supports(params)
+
+
+class MetaLearner:
+    """theta as leaf tensors plus Adam(beta); `step(tasks)` is one meta-update.
+
+    theta <- Adam(theta, grad sum_i L_qry(theta'_i)); `params` always holds the current values.
+    """
+
+    def __init__(
+        self,
+        params: Params,
+        buffers: Buffers,
+        cfg: MetaConfig,
+        meta_lr: float,
+        weights: LossWeights = LossWeights(),
+    ) -> None:
+        self.params = {k: v.detach().clone().requires_grad_(True) for k, v in params.items()}
+        self.buffers = buffers
+        self.cfg = cfg
+        self.weights = weights
+        self.optimizer = torch.optim.Adam(list(self.params.values()), lr=meta_lr)
+
+    def step(self, tasks: TaskBatch) -> float:
+        """One meta-update; returns the summed query loss before it."""
+        value, grads = meta_loss_and_grad(self.params, self.buffers, tasks, self.cfg, self.weights)
+        for k, p in self.params.items():
+            p.grad = grads[k].to(p.dtype)  # bf16 under autocast (run.precision); Adam keeps fp32
+        self.optimizer.step()
+        return float(value)
+
+    def state(self) -> Params:
+        """Detached copy of the current parameters."""
+        return {k: v.detach().clone() for k, v in self.params.items()}
+
+
+def finetune_trajectory(
+    params: Params,
+    buffers: Buffers,
+    x_cal: Tensor,
+    y_cal: Labels,
+    lr: float,
+    steps: int,
+    *,
+    weights: LossWeights = LossWeights(),
+    bn_stats: BNStats = "batch",
+    trainable: Collection[str] | None = None,
+    step: str = "mean",
+    batches: list[list] | None = None,
+) -> list[Params]:
+    """Parameters after 0, 1, ..., steps fine-tuning steps on the calibration set.
+
+    step (method.FineTuning): "mean" one full-batch SGD update on the mean loss; "sum" on the summed
+    loss (len(x_cal) times the mean); "minibatch" one epoch of SGD updates, on the mean loss of each
+    index array of batches[epoch]. With bn_stats="batch", BatchNorm uses the statistics of the whole
+    calibration set at the current parameters (differentiated), also for a mini-batch's loss.
+    Index 0 is a detached copy of the input. One run scores every step count (S2 reports 0..4).
+    No graph is kept. Names outside `trainable` are the same tensors in every entry.
+    """
+    def loss_fn(p: Params, data) -> Tensor:
+        x, y = data
+        stats = bn_stats
+        if isinstance(bn_stats, str) and bn_stats == "batch":
+            stats = model.batch_stats_of(p, buffers, x_cal)  # the whole set's, also for a mini-batch
+        return model.loss(p, buffers, x, y, weights, stats)
+
+    scale = float(len(x_cal)) if step == "sum" else 1.0
+    current = {k: v.detach().clone() for k, v in params.items()}
+    trajectory = [current]
+    for epoch in range(steps):
+        if step == "minibatch":
+            for idx in batches[epoch]:
+                idx = torch.as_tensor(idx, dtype=torch.int64)
+                data = (x_cal[idx], Labels(*(t[idx] for t in y_cal)))
+                current = sgd(loss_fn, current, data, lr, 1, create_graph=False, trainable=trainable)
+        else:
+            current = sgd(loss_fn, current, (x_cal, y_cal), lr * scale, 1, create_graph=False, trainable=trainable)
+        trajectory.append(current)
+    return trajectory

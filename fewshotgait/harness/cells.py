@@ -1,0 +1,423 @@
+"""The harness: folds x methods x repeats, each cell adapted and scored, records appended.
+
+Data flows one way: dataset -> windows and tasks -> folds -> methods (pre-train once per fold and
+pre-training key, adapt per calibration set) -> records. Every random draw comes from a seed
+derived from the suite seed and the names of what it is for, so that
+
+- calibration segments depend on (seed, subject, trial, repeat) only: every method sees the same;
+- pre-training depends on (seed, held-out subject, pre-training key): DE, TL and SFT share it;
+- adaptation depends on (seed, held-out subject, method, repeat): adding a method changes nothing
+  else.
+"""
+from __future__ import annotations
+
+import hashlib
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from fewshotgait import model
+from fewshotgait.data.schema import Dataset
+from fewshotgait.data.windows import Fold, Task, WindowedData, calibration_split, leave_one_subject_out
+from fewshotgait.engine import precision
+from fewshotgait.errors import ConfigError, FewShotGaitError, describe
+from fewshotgait.harness import deployment
+from fewshotgait.harness.config import for_hashing, lr_of
+from fewshotgait.harness.metrics import point_metrics
+from fewshotgait.harness.records import Record, failed_record, point_record
+from fewshotgait.harness.run_folder import SCHEMA_VERSION, RunFolder, provenance, stable_hash
+from fewshotgait.method import (
+    Calibration,
+    FineTuning,
+    PretrainContext,
+    Pretrained,
+    adapt_sets,
+    honours_finetuning,
+    predict_many,
+)
+from fewshotgait.model import Labels, ModelConfig
+from fewshotgait.util.progress import Progress
+
+ADAPT_BATCH = 8  # calibration sets adapted together (bounds the parameter copies held at once)
+FINETUNING_KEYS = ("lr", "bn_stats")  # keys of a method's own section that only fine-tuning reads
+
+
+def derive_seed(*parts) -> int:
+    digest = hashlib.sha256("\x1f".join(map(str, parts)).encode()).digest()
+    return int.from_bytes(digest[:8], "little") >> 1
+
+
+def data_fingerprint(dataset: Dataset) -> str:
+    h = hashlib.sha256(f"{dataset.name}|{dataset.fs_hz}|{dataset.channels}".encode())
+    for t in dataset.trials:
+        h.update(f"{t.subject}|{t.trial}|{t.frames}".encode())
+        for array in (t.signals, t.mode, t.phase, t.incline_deg):
+            h.update(np.ascontiguousarray(array).tobytes())
+    return h.hexdigest()[:16]
+
+
+@dataclass
+class Point:
+    """One trial's calibration and evaluation windows at one calibration length and repeat."""
+
+    task: Task
+    calibration_seconds: float
+    calibration: np.ndarray
+    evaluation: np.ndarray
+
+
+@dataclass
+class Plan:
+    folds: list[Fold]
+    excluded: list[dict] = field(default_factory=list)  # trials too short for a calibration length
+    # Subjects none of whose trials serves a calibration length: left out of that grid point only.
+    left_out: list[dict] = field(default_factory=list)
+
+
+# Leave-one-subject-out needs this many held-out subjects at every grid point (or every fold, in
+# a run of fewer folds): one subject is no interval across subjects.
+MIN_SUBJECTS_PER_POINT = 2
+
+
+class MethodFailure(Exception):
+    """A method (or its plugin) failed inside a cell: the cell is recorded as failed."""
+
+
+def _finite(tensors) -> bool:
+    return all(bool(torch.isfinite(t).all()) for t in tensors)
+
+
+def check_outputs(outputs, trajectory, step: int, x) -> str:
+    """'ok', or 'diverged' when fine-tuning turned finite predictions into non-finite ones.
+
+    Non-finite predictions before any fine-tuning step are the method's fault: MethodFailure,
+    and the cell is recorded as failed.
+    """
+    if _finite(outputs):
+        return "ok"
+    if step > 0 and _finite(trajectory[0](x)):  # evaluated only when something is non-finite
+        return "diverged"
+    raise MethodFailure(f"non-finite predictions at step {step}" + (" (before any fine-tuning)" if step else ""))
+
+
+def first_label(task: Task, window: int, calibration_frames: int, min_eval_frames: int, u: float,
+                mode: str) -> int | None:
+    """Where a calibration segment starts; None when the trial cannot serve this length.
+
+    The segment is placed so that at least `min_eval_frames` evaluation windows follow it.
+    """
+    lo = task.start + window - 1
+    hi = task.stop - calibration_frames - window + 1 - min_eval_frames
+    if hi < lo:
+        return None
+    return lo if mode == "start" else lo + int(u * (hi - lo + 1))
+
+
+def evaluation_frames(run: dict, fs_hz: float) -> int:
+    """run.min_evaluation_seconds in frames (at least one evaluation window)."""
+    return max(1, round(run["min_evaluation_seconds"] * fs_hz))
+
+
+def serving(dataset: Dataset, window: int, lengths, min_evaluation_seconds: float) -> list[dict]:
+    """Per calibration length: the subjects and trials that can serve it (the rule of Harness.points).
+
+    `fewshotgait data validate` prints it, so that short trials are visible before a run.
+    """
+    min_eval = evaluation_frames({"min_evaluation_seconds": min_evaluation_seconds}, dataset.fs_hz)
+    tasks = [Task(i, t.subject, t.trial, t.main_mode, 0, t.frames) for i, t in enumerate(dataset.trials)]
+    out = []
+    for seconds in sorted(lengths):
+        frames = round(seconds * dataset.fs_hz)
+        fit = [t for t in tasks if first_label(t, window, frames, min_eval, 0.0, "start") is not None]
+        subjects = sorted({t.subject for t in fit})
+        out.append({"calibration_seconds": seconds, "subjects": len(subjects), "trials": len(fit),
+                    "subjects_left_out": [s for s in dataset.subjects if s not in subjects]})
+    return out
+
+
+class Harness:
+    def __init__(self, config: dict, registry: dict, dataset: Dataset, folder: RunFolder,
+                 progress: Progress | None = None):
+        self.config = config
+        self.registry = registry
+        self.dataset = dataset
+        self.folder = folder
+        self.progress = progress or Progress(enabled=False)
+        run = config["run"]
+        self.window = config["data"]["window"]
+        self.data = WindowedData(dataset, self.window)
+        self.seed = run["seed"]
+        self.precision = run.get("precision", "fp32")  # absent from manifests written before it existed
+        self.model_config = ModelConfig(channels=len(dataset.channels), window=self.window, **config["model"])
+        self.weights = model.LossWeights(**config["loss"])
+        held_out = None if run["folds"] == "all" else list(run["folds"])
+        self.folds = leave_one_subject_out(dataset.subjects, held_out)
+        self.fingerprint = data_fingerprint(dataset)
+        self._pretrained: dict[str, Pretrained] = {}
+
+    # ---------------------------------------------------------------------------------- planning
+    def points(self, fold: Fold, repeat: int) -> tuple[list[Point], list[dict]]:
+        run, fs = self.config["run"], self.dataset.fs_hz
+        min_eval = evaluation_frames(run, fs)
+        points, excluded = [], []
+        for task in self.data.tasks_of([fold.held_out]):
+            u = np.random.default_rng(derive_seed(self.seed, "calibration", task.subject, task.trial, repeat)).random()
+            for seconds in sorted(self.config["grid"]["calibration_seconds"]):
+                frames = round(seconds * fs)
+                start = first_label(task, self.window, frames, min_eval, u, run["calibration_offset"])
+                if start is None:
+                    excluded.append({"subject": task.subject, "trial": task.trial, "calibration_seconds": seconds,
+                                     "frames": task.frames})
+                    continue
+                calibration, evaluation = calibration_split(task, self.window, frames, start, min_eval)
+                points.append(Point(task, seconds, calibration, evaluation[::run["eval_stride"]]))
+        return points, excluded
+
+    def plan(self) -> Plan:
+        """Check what every fold can evaluate before any work starts.
+
+        A subject whose trials are all too short for a calibration length (plus
+        run.min_evaluation_seconds) is left out of that grid point only; the run is refused where a
+        point would keep fewer than MIN_SUBJECTS_PER_POINT subjects (every fold, with fewer folds).
+        A subject left out of every point has no cell: its fold is dropped from the run.
+        """
+        lengths = sorted(self.config["grid"]["calibration_seconds"])
+        plan = Plan(list(self.folds))
+        serving: dict[float, list[str]] = {seconds: [] for seconds in lengths}
+        for fold in self.folds:
+            points, excluded = self.points(fold, 0)  # whether a trial serves a length is the same for every repeat
+            plan.excluded.extend(excluded)
+            served = {p.calibration_seconds for p in points}
+            for seconds in lengths:
+                if seconds in served:
+                    serving[seconds].append(fold.held_out)
+                else:
+                    plan.left_out.append({"subject": fold.held_out, "calibration_seconds": seconds})
+        needed = min(MIN_SUBJECTS_PER_POINT, len(self.folds))
+        for seconds in lengths:
+            if len(serving[seconds]) < needed:
+                which = f"subject {serving[seconds][0]} only" if serving[seconds] else "no subject"
+                raise ConfigError(f"grid.calibration_seconds: no trial is long enough for {seconds} s of calibration"
+                                  f" plus {self.config['run']['min_evaluation_seconds']} s of evaluation"
+                                  f" (window {self.window} frames) in {needed} subject{'s' if needed > 1 else ''}"
+                                  f" ({which}); drop that length or lower run.min_evaluation_seconds")
+        plan.folds = [f for f in self.folds if any(f.held_out in serving[s] for s in lengths)]
+        self.folds = plan.folds
+        return plan
+
+    # ------------------------------------------------------------------------------- pre-training
+    def pretrain_key(self, method, fold: Fold) -> tuple[str, int]:
+        seed = derive_seed(self.seed, fold.held_out, method.pretraining)
+        settings = dict(self.config.get(method.settings_section, {}))
+        for key in FINETUNING_KEYS:
+            if key not in method.settings_defaults:
+                # The section's fine-tuning keys (maml.lr, maml.bn_stats): pre-training never reads them,
+                # so `--set maml.lr=...` or tune-lr reuse the meta-trained model.
+                settings.pop(key, None)
+        key = stable_hash({"pretraining": method.pretraining, "settings": settings,
+                           "model": self.config["model"], "loss": self.config["loss"], "window": self.window,
+                           "train": fold.train_subjects, "data": self.fingerprint, "seed": seed,
+                           "schema": SCHEMA_VERSION, **self._precision_key()})
+        return f"{method.pretraining}-{fold.held_out}-{key}", seed
+
+    def _precision_key(self) -> dict:
+        # fp32 adds nothing, so artifacts cached before run.precision existed still match.
+        return {} if self.precision == "fp32" else {"precision": self.precision}
+
+    def compute_pretrained(self, method, fold: Fold) -> Pretrained:
+        """Pre-train `method` on the fold's training subjects (no cache; workers call this)."""
+        seed = self.pretrain_key(method, fold)[1]
+        tasks = self.data.tasks_of(fold.train_subjects)
+        mean, std = self.data.channel_stats(tasks)
+        buffers = {**model.init_buffers(self.model_config), "input_mean": mean, "input_std": std}
+        context = PretrainContext(self.data, tasks, self.model_config, buffers,
+                                  dict(self.config.get(method.settings_section, {})), seed,
+                                  self.progress.callback(f"{fold.held_out} {method.pretraining}"), self.weights)
+        started = time.perf_counter()
+        with precision.scope(self.precision):
+            artifact = method.pretrain(context)
+        artifact.info["pretrain_seconds"] = time.perf_counter() - started
+        return artifact
+
+    def pretrained(self, method, fold: Fold) -> Pretrained:
+        """The fold's pre-trained artifact: from memory, from the run folder, or computed and saved."""
+        key = self.pretrain_key(method, fold)[0]
+        if key in self._pretrained:
+            return self._pretrained[key]
+        artifact = self.folder.load_artifact(key)
+        if artifact is None:
+            artifact = self.compute_pretrained(method, fold)
+            self.folder.save_artifact(key, artifact)
+            artifact.info["cached"] = False
+        else:
+            artifact.info["cached"] = True
+        self._pretrained[key] = artifact
+        return artifact
+
+    # ---------------------------------------------------------------------------------- the cells
+    def cell_id(self, fold: Fold, method_name: str, repeat: int) -> str:
+        return f"{fold.held_out}/{method_name}/{repeat}"
+
+    def lr_of(self, method_name: str, method) -> float:
+        return lr_of(self.config, method_name, method)
+
+    def finetuning(self, method_name: str, seed: int) -> FineTuning:
+        """The fine-tuning protocol handed to the method: [finetune], its bn_stats, the [loss] weights."""
+        section = self.config["finetune"]
+        return FineTuning(step=section["step"], batch_size=section["batch_size"],
+                          bn_stats=self.config.get(method_name, {}).get("bn_stats", "running"),
+                          weights=self.weights, seed=seed)
+
+    def todo(self) -> list[tuple[Fold, str, int]]:
+        """(fold, method, repeat) of every cell not yet complete in the run folder."""
+        done = self.folder.completed_cells()
+        return [(f, m, r) for f in self.folds for m in self.config["run"]["methods"]
+                for r in range(self.config["run"]["repeats"]) if self.cell_id(f, m, r) not in done]
+
+    def method_of(self, name: str):
+        entry = self.registry[name]
+        if entry.method is None:
+            raise MethodFailure(f"method {name!r} from {entry.package} is broken: {entry.error}")
+        return entry.method
+
+    def cell_records(self, fold: Fold, name: str, repeat: int, pretrained) -> list[Record]:
+        """Records of one cell, or one 'failed' record carrying the error.
+
+        `pretrained` is the artifact, or a MethodFailure when pre-training (or loading the
+        method) already failed. Bad input (FewShotGaitError) and interrupts propagate.
+        """
+        try:
+            if isinstance(pretrained, MethodFailure):
+                raise pretrained
+            method = self.method_of(name)
+            records = self.evaluate_cell(method, name, pretrained, fold, repeat)
+            return deployment.attach(self, records, method, name, pretrained, fold, repeat)  # once per cell
+        except (FewShotGaitError, KeyboardInterrupt):
+            raise
+        except Exception as exc:  # a method's failure is recorded; the other cells go on
+            error = str(exc) if isinstance(exc, MethodFailure) else f"adapt failed: {describe(exc)}"
+            return [self.failed_record(fold, name, repeat, error)]
+
+    def failed_record(self, fold: Fold, name: str, repeat: int, error: str) -> Record:
+        return failed_record(subject=fold.held_out, method=name, protocol=self.config["run"]["protocol"],
+                             repeat=repeat, error=error)
+
+    def pretrained_or_failure(self, name: str, fold: Fold, broken: dict):
+        """The artifact, or a MethodFailure (remembered in `broken`, so it is not retried this run)."""
+        try:
+            method = self.method_of(name)
+            key = self.pretrain_key(method, fold)[0]
+            if key not in broken:
+                return self.pretrained(method, fold)
+            return broken[key]
+        except MethodFailure as exc:
+            return exc
+        except (FewShotGaitError, KeyboardInterrupt):
+            raise
+        except Exception as exc:
+            broken[key] = MethodFailure(f"pretrain failed: {describe(exc)}")
+            return broken[key]
+
+    def run_cells(self, executor=None) -> list[dict]:
+        """Every cell not yet done; returns the failed cells (each also recorded as failed).
+
+        The driver appends each cell's records as it completes, whichever executor computed it
+        (fewshotgait.harness.executors: local, processes, ray), so resume and atomicity are the same.
+        """
+        todo = self.todo()
+        total = len(self.folds) * len(self.config["run"]["methods"]) * self.config["run"]["repeats"]
+        self.progress.start_cells(len(todo), total=total)
+        if executor is None:
+            broken: dict = {}
+            finished = ((fold, name, repeat, self.cell_records(fold, name, repeat,
+                                                               self.pretrained_or_failure(name, fold, broken)))
+                        for fold, name, repeat in self._announce(todo))
+        else:
+            finished = executor.execute(self, todo)
+        failures = []
+        for fold, name, repeat, records in finished:
+            cell = self.cell_id(fold, name, repeat)
+            if records[0]["status"] == "failed":
+                failures.append({"cell": cell, "error": records[0]["error"]})
+                self.progress.log(f"cell {cell} failed: {records[0]['error']}")
+            self.folder.append_cell(cell, records)
+            self.progress.cell_done()
+        return failures
+
+    def _announce(self, todo):
+        for fold, name, repeat in todo:
+            self.progress.cell(f"{fold.held_out} {name} repeat {repeat}")
+            yield fold, name, repeat
+
+    def evaluate_cell(self, method, name: str, pretrained: Pretrained, fold: Fold, repeat: int,
+                      lr: float | None = None) -> list[Record]:
+        """Records of one cell; `lr` (tune-lr's probe) replaces the configured learning rate."""
+        steps = sorted(self.config["grid"]["steps"])
+        points, _ = self.points(fold, repeat)
+        seed = derive_seed(self.seed, fold.held_out, name, repeat)
+        lr = self.lr_of(name, method) if lr is None else float(lr)
+        protocol = self.config["run"]["protocol"]
+        records = []
+        if protocol == "task":
+            groups = [points[i:i + ADAPT_BATCH] for i in range(0, len(points), ADAPT_BATCH)]
+        else:  # one adaptation per subject and calibration length, on all its trials pooled
+            lengths = sorted({p.calibration_seconds for p in points})
+            groups = [[p for p in points if p.calibration_seconds == s] for s in lengths]
+        for group_index, group in enumerate(groups):
+            if protocol == "task":
+                calibrations = [self.calibration(p.calibration) for p in group]
+            else:
+                calibrations = [self.calibration(np.concatenate([p.calibration for p in group]))]
+            started = time.perf_counter()
+            group_seed = derive_seed(seed, group_index)
+            with precision.scope(self.precision):
+                trajectories = adapt_sets(method, pretrained, calibrations, max(steps), lr, group_seed,
+                                          self.finetuning(name, derive_seed(group_seed, "minibatch")))
+            per_step = (time.perf_counter() - started) / len(calibrations) / max(1, max(steps))
+            for index, point in enumerate(group):
+                which = index if protocol == "task" else 0
+                trajectory = trajectories[which]
+                x = self.data.inputs(point.evaluation)
+                y = Labels(*self.data.labels(point.evaluation))
+                with precision.scope(self.precision):
+                    scored = predict_many([trajectory[step] for step in steps], x)  # every step count in one pass
+                for step, outputs in zip(steps, scored):
+                    status = check_outputs(outputs, trajectory, step, x)
+                    metrics = point_metrics(outputs, y) if status == "ok" else None
+                    confusion = metrics.pop("confusion") if metrics else None
+                    records.append(point_record(
+                        subject=fold.held_out, method=name, protocol=protocol,
+                        calibration_seconds=point.calibration_seconds, steps=step, repeat=repeat,
+                        task=point.task.trial, mode=point.task.mode, lr=lr, status=status,
+                        calibration_windows=int(len(calibrations[which].x)), metrics=metrics, confusion=confusion,
+                        timing={"pretrain_s": round(pretrained.info.get("pretrain_seconds", math.nan), 4),
+                                "pretrain_cached": bool(pretrained.info.get("cached")),
+                                "finetune_s_per_step": round(per_step, 6)},
+                    ))
+        return records
+
+    def calibration(self, ends: np.ndarray) -> Calibration:
+        return Calibration(self.data.inputs(ends), Labels(*self.data.labels(ends)))
+
+    # ---------------------------------------------------------------------------------- manifest
+    def manifest(self, plan: Plan) -> dict:
+        methods = {n: {"package": self.registry[n].package, "version": self.registry[n].version,
+                       "target": self.registry[n].target,
+                       # Plugins written before FineTuning existed are called without it.
+                       "receives_finetuning": (honours_finetuning(self.registry[n].method)
+                                               if self.registry[n].method is not None else None),
+                       "bn_stats": self.config.get(n, {}).get("bn_stats")}
+                   for n in self.config["run"]["methods"]}
+        return {
+            **provenance(),
+            "config": self.config,
+            "config_hash": stable_hash({"config": for_hashing(self.config), "data": self.fingerprint}),
+            "data": {"name": self.dataset.name, "fingerprint": self.fingerprint, "subjects": self.dataset.subjects,
+                     "trials": len(self.dataset.trials), "frames": self.dataset.frames, "fs_hz": self.dataset.fs_hz,
+                     "channels": list(self.dataset.channels)},
+            "folds": [f.held_out for f in self.folds], "excluded": plan.excluded, "left_out": plan.left_out,
+            "methods": methods,
+        }

@@ -1,0 +1,320 @@
+"""Where a suite's cells are computed: in-process (the default), a local process pool, or Ray.
+
+The driver keeps every responsibility that makes results trustworthy: it decides which cells
+are left, saves pre-training artifacts, and appends records as cells complete. Workers only
+compute: a pre-training job returns an artifact, and a cell job returns its records. Each
+pre-training artifact is computed once, on one worker, and then shipped to every cell that
+needs it (pickled to a pool worker, or put in Ray's object store), never recomputed per cell.
+Workers rebuild the dataset's windows once per process and cache them.
+
+Every job applies the driver's compute environment (`compute_environment`: torch's intra-op
+thread count, flush-to-zero of denormals, the thread-pool environment variables) before it
+computes, because the thread count changes the order of floating-point sums and so the low
+bits, which meta-training amplifies. This matters under Ray: at the start of every task, a Ray
+worker sets OMP_NUM_THREADS and torch's thread count to the task's num_cpus (1) unless
+OMP_NUM_THREADS was set, so a worker that applied the thread count once, on its first task,
+computed its later tasks with one thread. Which tasks those were depended on scheduling, hence
+records that differed from run to run. The Ray tasks therefore also carry the driver's
+variables and RAY_NUM_THREADS_ENV_VARS="" (which turns that override off) in their runtime_env.
+
+A job that fails on a worker is retried up to `retries` times: a worker that dies, or an
+exception outside the method's own code. Then its cells are recorded as failed, and the run
+never hangs. A method's own exceptions are already failed records, so they are not retried.
+"""
+from __future__ import annotations
+
+import concurrent.futures as futures
+import multiprocessing
+import os
+from dataclasses import dataclass
+
+import torch
+
+from fewshotgait.errors import ConfigError, describe
+from fewshotgait.harness.cells import Harness, MethodFailure
+
+EXECUTORS = ("local", "processes", "ray")
+
+# Per worker process: the harness rebuilt from the shipped config and dataset (one per run),
+# and, in a pool worker, the job its initializer received.
+_WORKER: dict = {}
+_POOL: dict = {}
+
+
+@dataclass(frozen=True)
+class Job:
+    """What a worker needs to rebuild the harness: shipped once per worker, not per cell."""
+
+    key: str  # the run's config hash
+    config: dict
+    dataset: object
+    compute: dict  # compute_environment() of the driver
+
+
+# Variables read by the thread pools and kernels torch and numpy use (OpenMP, MKL, oneDNN,
+# OpenBLAS): the driver's values go to Ray workers, which do not inherit the driver's environment.
+COMPUTE_ENV_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMEXPR_NUM_THREADS",
+                    "OMP_DYNAMIC", "OMP_WAIT_POLICY", "OMP_PROC_BIND", "OMP_PLACES", "KMP_AFFINITY", "MKL_CBWR",
+                    "MKL_ENABLE_INSTRUCTIONS", "DNNL_MAX_CPU_ISA", "ONEDNN_MAX_CPU_ISA", "ATEN_CPU_CAPABILITY")
+
+
+def _flushes_denormals() -> bool:
+    # No getter exists: a product whose exact value is denormal is 0 when flush-to-zero is on.
+    return float(torch.tensor([1e-30]) * torch.tensor([1e-10])) == 0.0
+
+
+def compute_environment() -> dict:
+    """What decides this process's floating-point results besides the inputs."""
+    return {"threads": torch.get_num_threads(), "flush_denormal": _flushes_denormals(),
+            "env": {name: os.environ[name] for name in COMPUTE_ENV_VARS if name in os.environ}}
+
+
+def apply_compute_environment(compute: dict) -> None:
+    """Make this process compute as the one that measured `compute` (called by every job)."""
+    for name, value in compute["env"].items():
+        os.environ[name] = value
+    if torch.get_num_threads() != compute["threads"]:
+        torch.set_num_threads(compute["threads"])
+    if _flushes_denormals() != compute["flush_denormal"]:
+        torch.set_flush_denormal(compute["flush_denormal"])
+
+
+def _worker_harness(job: Job) -> Harness:
+    # Every call, not once per process: Ray resets the thread count at the start of each task.
+    apply_compute_environment(job.compute)
+    if _WORKER.get("key") != job.key:
+        from fewshotgait.harness.registry import discover
+        from fewshotgait.harness.run_folder import RunFolder
+        from fewshotgait.util.progress import Progress
+
+        _WORKER.clear()
+        _WORKER["key"] = job.key
+        # The folder is never written by a worker: artifacts and records go back to the driver.
+        _WORKER["harness"] = Harness(job.config, discover(), job.dataset, RunFolder(os.devnull),
+                                     Progress(enabled=False))
+    return _WORKER["harness"]
+
+
+def pretrain_job(job: Job, name: str, held_out: str):
+    harness = _worker_harness(job)
+    fold = next(f for f in harness.folds if f.held_out == held_out)
+    try:
+        return harness.compute_pretrained(harness.method_of(name), fold)
+    except MethodFailure as exc:
+        return exc
+    except Exception as exc:  # the method's own failure: its cells are recorded as failed
+        return MethodFailure(f"pretrain failed: {describe(exc)}")
+
+
+def cell_job(job: Job, name: str, held_out: str, repeat: int, pretrained) -> list[dict]:
+    harness = _worker_harness(job)
+    fold = next(f for f in harness.folds if f.held_out == held_out)
+    return harness.cell_records(fold, name, repeat, pretrained)
+
+
+def _pool_init(job: Job) -> None:
+    _POOL["job"] = job
+
+
+def _pool_pretrain(name: str, held_out: str):
+    return pretrain_job(_POOL["job"], name, held_out)
+
+
+def _pool_cell(name: str, held_out: str, repeat: int, pretrained):
+    return cell_job(_POOL["job"], name, held_out, repeat, pretrained)
+
+
+class _Driver:
+    """The part common to pools: schedule pre-training, then cells, with bounded retries."""
+
+    retries = 2
+
+    def __init__(self, workers: int):
+        if workers < 1:
+            raise ConfigError(f"--workers must be at least 1, got {workers}")
+        self.workers = workers
+
+    def job(self, harness: Harness) -> Job:
+        from fewshotgait.harness.run_folder import stable_hash
+
+        return Job(stable_hash({"config": harness.config, "data": harness.fingerprint}), harness.config,
+                   harness.dataset, compute_environment())
+
+    def execute(self, harness: Harness, todo):
+        """Yield (fold, name, repeat, records) as cells complete."""
+        folds = {f.held_out: f for f in harness.folds}
+        # Pre-training: one job per artifact that the run folder does not hold yet.
+        needed: dict[str, tuple[str, str]] = {}
+        artifacts: dict[str, object] = {}
+        for fold, name, _ in todo:
+            try:
+                key = harness.pretrain_key(harness.method_of(name), fold)[0]
+            except MethodFailure as exc:
+                artifacts[f"broken:{name}"] = exc
+                continue
+            if key not in artifacts and key not in needed:
+                cached = harness.folder.load_artifact(key)
+                if cached is not None:
+                    cached.info["cached"] = True
+                    artifacts[key] = cached
+                else:
+                    needed[key] = (name, fold.held_out)
+        self.start(harness)
+        try:
+            for (key, _), result in self.map("pretrain", list(needed.items()), lambda item: item[1]):
+                if not isinstance(result, Exception):
+                    try:
+                        harness.folder.save_artifact(key, result)
+                        result.info["cached"] = False
+                    except TypeError as exc:  # the method's artifact holds what a safe file cannot
+                        result = MethodFailure(f"pretrain failed: {describe(exc)}")
+                else:
+                    result = result if isinstance(result, MethodFailure) else MethodFailure(
+                        f"pretrain failed on a worker: {describe(result)}")
+                artifacts[key] = result
+                harness.progress.log(f"pre-trained {key}")
+
+            def cell_args(item):
+                fold, name, repeat = item
+                try:
+                    key = harness.pretrain_key(harness.method_of(name), fold)[0]
+                except MethodFailure:
+                    key = f"broken:{name}"
+                return name, fold.held_out, repeat, self.ship(key, artifacts[key])
+
+            for (fold, name, repeat), result in self.map("cell", todo, cell_args):
+                if isinstance(result, Exception):  # infrastructure, after the retries
+                    result = [harness.failed_record(fold, name, repeat, f"worker failed: {describe(result)}")]
+                harness.progress.cell(f"{fold.held_out} {name} repeat {repeat} (done on a worker)")
+                yield folds[fold.held_out], name, repeat, result
+        finally:
+            self.stop()
+
+    def ship(self, key, artifact):
+        return artifact
+
+
+class ProcessExecutor(_Driver):
+    """A local process pool (spawned processes: forking a process that holds torch threads can hang)."""
+
+    def start(self, harness: Harness) -> None:
+        self._job = self.job(harness)
+        self._pool = self._new_pool()
+
+    def _new_pool(self):
+        return futures.ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("spawn"),
+                                           initializer=_pool_init, initargs=(self._job,))
+
+    def stop(self) -> None:
+        self._pool.shutdown(wait=True, cancel_futures=True)
+
+    def map(self, kind: str, items: list, args_of):
+        """Yield (item, result) as jobs complete.
+
+        When a worker dies the pool breaks and every job in flight fails with it. Those jobs
+        then run one at a time, so that only the one that kills its worker is charged a retry.
+        """
+        function = _pool_pretrain if kind == "pretrain" else _pool_cell
+        attempts = [0] * len(items)
+        pending, suspects = list(range(len(items))), []
+        while pending or suspects:
+            batch = [suspects.pop(0)] if suspects else pending
+            alone = batch is not pending
+            submitted = {self._pool.submit(function, *args_of(items[i])): i for i in batch}
+            if not alone:
+                pending = []
+            broken = False
+            for future in futures.as_completed(submitted):
+                i = submitted[future]
+                try:
+                    result = future.result()
+                except futures.process.BrokenProcessPool as exc:
+                    broken = True
+                    if not alone:
+                        suspects.append(i)
+                        continue
+                    attempts[i] += 1
+                    if attempts[i] <= self.retries:
+                        suspects.insert(0, i)
+                        continue
+                    result = exc
+                except Exception as exc:  # pickling or other infrastructure trouble
+                    attempts[i] += 1
+                    if attempts[i] <= self.retries:
+                        pending.append(i)
+                        continue
+                    result = exc
+                yield items[i], result
+            if broken:  # the pool is unusable once a worker died: start a fresh one
+                self._pool.shutdown(wait=False, cancel_futures=True)
+                self._pool = self._new_pool()
+
+
+class RayExecutor(_Driver):
+    """Ray tasks; `address` None starts a local Ray instance, "auto" joins an existing cluster."""
+
+    def __init__(self, workers: int, address: str | None = None):
+        super().__init__(workers)
+        self.address = address
+
+    def start(self, harness: Harness) -> None:
+        try:
+            import ray
+        except ImportError:
+            raise ConfigError("--executor ray needs Ray: pip install 'fewshotgait[ray]'") from None
+        self.ray = ray
+        job = self.job(harness)
+        # RAY_NUM_THREADS_ENV_VARS="" stops Ray from setting OMP_NUM_THREADS (and torch's thread
+        # count) to num_cpus in each task; the driver's own variables follow the tasks to any node.
+        runtime_env = {"env_vars": {**job.compute["env"], "RAY_NUM_THREADS_ENV_VARS": ""}}
+        options = {"num_cpus": 1, "max_retries": self.retries, "retry_exceptions": False}
+        self._own = not ray.is_initialized()
+        if self._own:  # the job's runtime_env: workers start with it
+            kwargs = {"address": self.address} if self.address else {"num_cpus": self.workers}
+            ray.init(include_dashboard=False, log_to_driver=False, configure_logging=False,
+                     runtime_env=runtime_env, **kwargs)
+        else:  # a Ray the caller started: the tasks carry it
+            options["runtime_env"] = runtime_env
+        self._job_ref = ray.put(job)
+        self._shipped: dict = {}
+        self._pretrain = ray.remote(**options)(pretrain_job)
+        self._cell = ray.remote(**options)(cell_job)
+
+    def stop(self) -> None:
+        if getattr(self, "_own", False):
+            self.ray.shutdown()
+
+    def ship(self, key, artifact):
+        # Into the object store once per artifact; cells get a reference.
+        if key not in self._shipped:
+            self._shipped[key] = self.ray.put(artifact)
+        return self._shipped[key]
+
+    def map(self, kind: str, items: list, args_of):
+        remote = self._pretrain if kind == "pretrain" else self._cell
+        refs = {remote.remote(self._job_ref, *args_of(item)): item for item in items}
+        pending = list(refs)
+        while pending:
+            done, pending = self.ray.wait(pending, num_returns=1)
+            ref = done[0]
+            try:
+                result = self.ray.get(ref)
+            except Exception as exc:  # the worker died more often than max_retries, or similar
+                result = exc
+            yield refs[ref], result
+
+
+def make_executor(kind: str, workers: int | None = None, address: str | None = None):
+    """None for the in-process default; a pool executor otherwise."""
+    if kind not in EXECUTORS:
+        raise ConfigError(f"unknown executor {kind!r} (expected one of {', '.join(EXECUTORS)})")
+    if kind == "local":
+        if address:
+            raise ConfigError("--address needs --executor ray")
+        return None
+    workers = workers or os.cpu_count() or 1
+    if kind == "processes":
+        if address:
+            raise ConfigError("--address needs --executor ray")
+        return ProcessExecutor(workers)
+    return RayExecutor(workers, address)

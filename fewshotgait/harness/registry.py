@@ -1,0 +1,88 @@
+"""Method discovery through the entry-point group `fewshotgait.methods`.
+
+Built-ins and plugins are found the same way. A plugin that fails to import or does not satisfy
+the interface is listed as broken with the reason; it never stops the host (pluggy's habit).
+Set FEWSHOTGAIT_DISABLE_PLUGIN_AUTOLOAD=1 to load only the built-ins (those shipped by the
+fewshotgait distribution itself).
+"""
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from importlib.metadata import EntryPoint, entry_points
+
+from fewshotgait.errors import ConfigError, describe
+from fewshotgait.method import interface_problem
+
+GROUP = "fewshotgait.methods"
+DISABLE_ENV = "FEWSHOTGAIT_DISABLE_PLUGIN_AUTOLOAD"
+BUILTIN_DISTRIBUTION = "fewshotgait"
+
+
+@dataclass
+class MethodEntry:
+    name: str
+    package: str  # the distribution that registered it
+    version: str
+    target: str  # "module:attribute"
+    method: object | None = None
+    error: str | None = None
+
+    @property
+    def description(self) -> str:
+        return self.method.description if self.method is not None else ""
+
+
+def _load(ep: EntryPoint, package: str, version: str) -> MethodEntry:
+    entry = MethodEntry(ep.name, package, version, ep.value)
+    try:
+        obj = ep.load()
+        if isinstance(obj, type):
+            obj = obj()
+    except Exception as exc:  # a plugin's failure is reported, never fatal
+        entry.error = f"failed to load: {describe(exc)}"
+        return entry
+    problem = interface_problem(obj)
+    if problem:
+        entry.error = f"does not satisfy the Method interface: {problem}"
+        return entry
+    obj.name = ep.name  # the registered name is the name
+    entry.method = obj
+    return entry
+
+
+def discover(autoload: bool | None = None) -> dict[str, MethodEntry]:
+    """Every registered method by name (broken ones included, with .error set)."""
+    if autoload is None:
+        autoload = os.environ.get(DISABLE_ENV, "").strip().lower() not in ("1", "true", "yes")
+    found: dict[str, MethodEntry] = {}
+    seen: set[tuple[str, str, str]] = set()
+    for ep in sorted(entry_points(group=GROUP), key=lambda e: (e.dist.name != BUILTIN_DISTRIBUTION if e.dist else True, e.name)):
+        package = ep.dist.metadata["Name"] if ep.dist else "?"
+        version = ep.dist.version if ep.dist else "?"
+        key = (ep.name, ep.value, package)
+        if key in seen:  # the same distribution seen twice (e.g. an editable install) is one
+            continue
+        seen.add(key)
+        if not autoload and package != BUILTIN_DISTRIBUTION:
+            continue
+        if ep.name in found:
+            if found[ep.name].package == package and found[ep.name].target == ep.value:
+                continue
+            clash = MethodEntry(ep.name, package, version, ep.value,
+                                error=f"name already registered by {found[ep.name].package}")
+            found[f"{ep.name} ({package})"] = clash
+            continue
+        found[ep.name] = _load(ep, package, version)
+    return found
+
+
+def get_method(name: str, registry: dict[str, MethodEntry] | None = None):
+    registry = discover() if registry is None else registry
+    entry = registry.get(name)
+    if entry is None:
+        usable = ", ".join(sorted(n for n, e in registry.items() if e.method is not None))
+        raise ConfigError(f"unknown method {name!r} (available: {usable})")
+    if entry.method is None:
+        raise ConfigError(f"method {name!r} from {entry.package} is broken: {entry.error}")
+    return entry.method

@@ -1,0 +1,242 @@
+"""A run folder: manifest.json, records.jsonl, pre-training artifacts, tables and figures.
+
+records.jsonl holds one JSON line per evaluated point. A cell (fold x method x repeat) is
+appended in one write followed by fsync, and every line carries its cell id and the cell's line
+count: a reader keeps only complete cells, so a crash mid-write loses at most the cell being
+written, never corrupts another, and a resumed run redoes exactly the incomplete cells.
+"""
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import io
+import json
+import os
+import platform
+import re
+import subprocess
+import time
+from pathlib import Path
+from typing import Iterator
+
+import torch
+from filelock import FileLock, Timeout
+
+from fewshotgait.errors import FewShotGaitError
+from fewshotgait.harness.records import Record
+from fewshotgait.util.atomic import atomic_path, atomic_write_text
+
+SCHEMA_VERSION = 1
+RECORDS = "records.jsonl"
+MANIFEST = "manifest.json"
+LOCK = ".fewshotgait.lock"
+ARTIFACT_FORMAT = "fewshotgait-artifact-1"
+
+
+def stable_hash(obj) -> str:
+    return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def git_state() -> dict:
+    root = Path(__file__).resolve().parents[2]  # the checkout, if this is one
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True,
+                                timeout=5).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
+                               capture_output=True, text=True, timeout=5).stdout.strip() != ""
+    except (OSError, subprocess.SubprocessError):
+        return {"commit": None, "dirty": None}
+    return {"commit": commit or None, "dirty": dirty if commit else None}
+
+
+def machine() -> dict:
+    cpu = platform.processor()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {"platform": platform.platform(), "python": platform.python_version(), "cpu": cpu,
+            "cpu_count": os.cpu_count(), "torch": torch.__version__, "torch_threads": torch.get_num_threads()}
+
+
+def utc_now() -> str:
+    """The current UTC time as ISO 8601 to the second, as manifests record it."""
+    return time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+
+
+def provenance() -> dict:
+    """What every manifest records about where and when it was made: schema and package versions,
+    the git commit and dirty flag, the machine, the start time."""
+    from fewshotgait.version import __version__
+
+    return {"schema_version": SCHEMA_VERSION, "fewshotgait_version": __version__, "git": git_state(),
+            "machine": machine(), "started_utc": utc_now()}
+
+
+RESULTS_DIR = Path("results")  # where output folders go unless --out says otherwise
+
+
+def default_out(name: str) -> Path:
+    """results/<name>-<UTC time>: the output folder of a command given no --out."""
+    return RESULTS_DIR / f"{name}-{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}"
+
+
+class RunFolder:
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+
+    # ------------------------------------------------------------------------- one writer at a time
+    @contextlib.contextmanager
+    def lock(self, command: str = "run") -> Iterator[None]:
+        """Hold the folder's lock file while `command` writes it; refuse if another process holds it.
+
+        The lock is an OS lock on the file (flock), not the file's existence: the kernel releases it
+        when its holder exits, however it exits, so the file a killed run leaves behind blocks nothing.
+        """
+        try:
+            self.path.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise FewShotGaitError(f"{self.path}: cannot write the results folder ({exc.strerror})") from None
+        lock = FileLock(self.path / LOCK, timeout=0)
+        try:
+            lock.acquire()
+        except Timeout:
+            raise FewShotGaitError(f"{self.path}: in use by another fewshotgait command (it holds {LOCK});"
+                                   f" wait for it to finish, or give {command} another --out") from None
+        try:
+            yield
+        finally:
+            lock.release()
+
+    # ------------------------------------------------------------------ creation and the manifest
+    def prepare(self, manifest: dict, force: bool) -> None:
+        """Create the folder, or check that an existing one was made by the same configuration."""
+        existing = self.read_manifest()
+        if existing is not None and existing.get("config_hash") != manifest["config_hash"] and not force:
+            raise FewShotGaitError(
+                f"{self.path}: holds a run with a different configuration (manifest config_hash"
+                f" {existing.get('config_hash')} != {manifest['config_hash']}); use another --out or --force")
+        try:
+            self.path.mkdir(parents=True, exist_ok=True)
+            (self.path / "artifacts").mkdir(exist_ok=True)
+            if existing is not None and existing.get("config_hash") != manifest["config_hash"]:
+                # --force on a different configuration: the old records do not belong to it.
+                (self.path / RECORDS).unlink(missing_ok=True)
+            self.write_manifest(manifest)
+        except OSError as exc:
+            raise FewShotGaitError(f"{self.path}: cannot write the results folder ({exc.strerror})") from None
+
+    def read_manifest(self) -> dict | None:
+        path = self.path / MANIFEST
+        if not path.is_file():
+            return None
+        try:
+            return json.loads(path.read_text(encoding="utf-8"))
+        except json.JSONDecodeError as exc:
+            raise FewShotGaitError(f"{path}: not valid JSON ({exc})") from None
+
+    def run_manifest(self) -> dict:
+        """The manifest of a run folder; a folder without one is refused as bad input."""
+        manifest = self.read_manifest()
+        if manifest is None:
+            raise FewShotGaitError(f"{self.path}: no manifest.json (not a fewshotgait run folder)")
+        return manifest
+
+    def write_manifest(self, manifest: dict) -> None:
+        atomic_write_text(self.path / MANIFEST, json.dumps(manifest, indent=2, default=str) + "\n")
+
+    # ------------------------------------------------------------------------------------ records
+    def read_records(self) -> list[Record]:
+        """Records of complete cells only (torn or partial cells are ignored)."""
+        path = self.path / RECORDS
+        if not path.is_file():
+            return []
+        lines: dict[str, list[Record]] = {}
+        with open(path, encoding="utf-8") as handle:
+            for line in handle:
+                if not line.endswith("\n"):
+                    break  # a torn last line
+                try:
+                    record = json.loads(line)
+                except json.JSONDecodeError:
+                    continue
+                lines.setdefault(record["cell"], []).append(record)
+        return [r for cell in lines.values() if len(cell) == cell[0]["cell_records"] for r in cell]
+
+    def completed_cells(self) -> set[str]:
+        """Cells that ran to the end; a failed cell is not complete and runs again on resume."""
+        records = self.read_records()
+        failed = {r["cell"] for r in records if r.get("status") == "failed"}
+        return {r["cell"] for r in records} - failed
+
+    def compact(self) -> None:
+        """Rewrite records.jsonl with the complete cells only (torn, partial and failed cells go),
+        so that the cells run next append after clean lines."""
+        path = self.path / RECORDS
+        if not path.is_file():
+            return
+        done = self.completed_cells()
+        records = [r for r in self.read_records() if r["cell"] in done]
+        text = "".join(json.dumps(r, sort_keys=True) + "\n" for r in records)
+        if path.read_text(encoding="utf-8") != text:
+            atomic_write_text(path, text)
+
+    def append_cell(self, cell: str, records: list[Record]) -> None:
+        block = "".join(json.dumps({**r, "cell": cell, "cell_records": len(records)}, sort_keys=True) + "\n"
+                        for r in records)
+        try:
+            with open(self.path / RECORDS, "a", encoding="utf-8") as handle:
+                handle.write(block)
+                handle.flush()
+                os.fsync(handle.fileno())
+        except OSError as exc:
+            raise FewShotGaitError(f"{self.path / RECORDS}: cannot append records ({exc.strerror})") from None
+
+    # ---------------------------------------------------------------------------------- artifacts
+    # An artifact file holds tensors and JSON only, loaded with torch.load(weights_only=True): opening
+    # someone else's run folder never runs their code (an unpickled object could).
+    def artifact_path(self, key: str) -> Path:
+        return self.path / "artifacts" / f"{key}.pt"
+
+    def load_artifact(self, key: str):
+        """The Pretrained saved under `key`, or None; a file that is not a safe artifact is refused."""
+        from fewshotgait.method import Pretrained
+
+        path = self.artifact_path(key)
+        if not path.is_file():
+            return None
+        try:
+            saved = torch.load(path, weights_only=True, map_location="cpu")
+            if not (isinstance(saved, dict) and saved.get("format") == ARTIFACT_FORMAT):
+                raise ValueError(f"not in the format {ARTIFACT_FORMAT}")
+            params, buffers = saved["params"], saved["buffers"]
+            for part in (params, buffers):
+                if not all(isinstance(k, str) and isinstance(v, torch.Tensor) for k, v in part.items()):
+                    raise ValueError("parameters and buffers must map names to tensors")
+            info = json.loads(saved["info"])
+        except Exception as exc:  # weights_only refuses any object that would run code to rebuild
+            # torch's message is a page of advice; its "WeightsUnpickler error" names what was refused.
+            found = re.search(r"WeightsUnpickler error: ([^.]*)", str(exc))
+            reason = found.group(1) if found else " ".join(str(exc).split())[:200]
+            raise FewShotGaitError(f"{path}: refused, not a fewshotgait artifact of tensors and JSON ({reason});"
+                                   " delete it and the run computes it again") from None
+        return Pretrained(params, buffers, info)
+
+    def save_artifact(self, key: str, artifact) -> None:
+        """Save a Pretrained: its params and buffers (name -> tensor) and its info (JSON)."""
+        for part in ("params", "buffers"):
+            if not all(isinstance(k, str) and isinstance(v, torch.Tensor) for k, v in getattr(artifact, part).items()):
+                raise TypeError(f"the pre-trained {part} must map names to tensors")
+        try:
+            info = json.dumps(artifact.info, sort_keys=True)
+        except (TypeError, ValueError) as exc:
+            raise TypeError(f"the pre-trained info must be JSON-serialisable ({exc})") from None
+        payload = {"format": ARTIFACT_FORMAT, "info": info,
+                   "params": dict(artifact.params), "buffers": dict(artifact.buffers)}
+        buffer = io.BytesIO()
+        torch.save(payload, buffer)
+        with atomic_path(self.artifact_path(key)) as tmp:
+            tmp.write_bytes(buffer.getvalue())

@@ -1,0 +1,1 @@
+"""Tables, statistics, figures, the paper's results and claims, and comparisons, built from records."""

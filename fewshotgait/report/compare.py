@@ -1,0 +1,437 @@
+"""`fewshotgait compare`: a run against the paper's tables (`--paper`), or two runs against each other.
+
+Both read the runs' S3 tables (fewshotgait.report.bundle.report, at each run's report.s3_calibration_seconds
+and s3_steps) and give one row per output x method x column, in three sections: the S3 averages,
+per locomotion mode (the paper's Table II) and per subject (Table I).
+
+- Against the paper: the paper's value (mean and CI half-width as printed), the run's mean and 95%
+  CI, the difference run - paper, and whether the paper's mean lies inside the run's CI. The
+  paper's qualitative claims are checked too (fewshotgait.report.claims).
+- Run A against run B: both intervals, the difference B - A, and a paired test across the
+  subjects both runs hold: the mean of the per-subject differences with its Student-t 95%
+  interval, and the two-sided Wilcoxon signed-rank p. Per-subject values are each run's own
+  within-subject aggregates (report.aggregate), at each run's own S3 point.
+
+Anything missing (a method, a mode, a whole table) prints as "-" with a note; nothing is guessed.
+"""
+from __future__ import annotations
+
+import csv
+import functools
+import io
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from fewshotgait.errors import FewShotGaitError
+from fewshotgait.harness.metrics import METRIC_TITLES, METRICS, t_interval, wilcoxon_p
+from fewshotgait.harness.run_folder import RunFolder
+from fewshotgait.report import claims as claims_module
+from fewshotgait.report.bundle import report
+from fewshotgait.report.paper import PaperResults, as_tables
+from fewshotgait.report.tables import point_records, subject_aggregates
+
+AVERAGE, MODES_SECTION, SUBJECTS_SECTION = "S3 average", "per mode", "per subject"
+SECTIONS = (AVERAGE, MODES_SECTION, SUBJECTS_SECTION)
+FORMATS = ("rich", "markdown", "csv", "json")
+
+
+@dataclass
+class Run:
+    path: Path
+    manifest: dict
+    built: dict  # fewshotgait.report.bundle.report(folder)
+
+    @property
+    def config(self) -> dict:
+        return self.manifest["config"]
+
+    @property
+    def point(self) -> tuple[float, int]:
+        report_block = self.config["report"]
+        return float(report_block["s3_calibration_seconds"]), int(report_block["s3_steps"])
+
+    @property
+    def aggregate(self) -> str:
+        return self.built.get("aggregate", self.config["report"].get("aggregate", "pooled"))
+
+    def cell(self, section: str, metric: str, method: str, column: str) -> dict | None:
+        key = "s3_modes" if section == MODES_SECTION else "s3_subjects"
+        table = self.built["tables"].get(key)
+        if table is None:
+            return None
+        cell = table.cells.get(metric, {}).get(method, {}).get(column)
+        return cell if cell and cell.get("mean") is not None else None
+
+    def columns(self, key: str) -> list[str]:
+        table = self.built["tables"].get(key)
+        return [] if table is None else [c for c in table.columns if c != "Average"]
+
+    def methods(self) -> list[str]:
+        table = self.built["tables"].get("s3_subjects")
+        return [] if table is None else list(table.methods)
+
+    @functools.cached_property
+    def point_records(self) -> list[dict]:
+        """The run's ok records at its S3 point (read on first use: only run-vs-run needs them)."""
+        return point_records(RunFolder(self.path).read_records(), *self.point)
+
+    def subject_values(self, metric: str, mode: str | None = None) -> dict[tuple[str, str], float]:
+        """(method, subject) -> the subject's aggregate at the S3 point (within `mode` if given)."""
+        records = self.point_records
+        if mode is not None:
+            records = [r for r in records if r["mode"] == mode]
+        return subject_aggregates(records, metric, self.aggregate)
+
+
+def load_run(path: str | Path) -> Run:
+    """A run folder's manifest and tables; anything else is one clear error."""
+    folder = RunFolder(path)
+    manifest = folder.read_manifest()
+    if manifest is None and (folder.path / "run" / "manifest.json").is_file():
+        raise FewShotGaitError(f"{folder.path}: a reproduce folder, not a run folder; its run is {folder.path / 'run'}")
+    if manifest is not None and manifest.get("kind") == "tune-lr":
+        raise FewShotGaitError(f"{folder.path}: a tune-lr folder, not a run folder"
+                               " (compare reads `fewshotgait run` output)")
+    if manifest is not None and not isinstance((manifest.get("config") or {}).get("report"), dict):
+        raise FewShotGaitError(f"{folder.path}: manifest.json is not a fewshotgait run manifest (no config.report)")
+    return Run(folder.path, manifest, report(folder))  # report refuses a folder without a manifest or records
+
+
+@dataclass
+class Row:
+    section: str
+    metric: str
+    method: str
+    column: str  # "Average", a mode or a subject
+    a: dict | None  # the paper's cell, or run A's
+    b: dict | None  # the run's cell, or run B's
+    reference_in_ci: bool | None = None  # against the paper: the paper's mean within the run's [lo, hi]
+    paired: dict | None = None  # run vs run: {"n", "mean_difference" (t-interval), "wilcoxon_p"}
+
+    @property
+    def difference(self) -> float | None:
+        return None if self.a is None or self.b is None else self.b["mean"] - self.a["mean"]
+
+    def to_json(self) -> dict:
+        out = {"section": self.section, "metric": self.metric, "method": self.method, "column": self.column,
+               "a": self.a, "b": self.b, "difference": self.difference}
+        if self.paired is None:
+            out["reference_in_ci"] = self.reference_in_ci
+        else:
+            out["paired"] = self.paired
+        return out
+
+
+@dataclass
+class Comparison:
+    kind: str  # "paper" or "runs"
+    labels: tuple[str, str]  # what a and b are: ("paper", run) or (run A, run B)
+    points: tuple[str, str]  # the S3 point of each side, in words
+    rows: list[Row] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+    claims: list = field(default_factory=list)  # claims.Verdict, against the paper only
+    paper_claims: dict = field(default_factory=dict)  # claim number -> verdict on the paper's own tables
+
+    def to_json(self) -> dict:
+        return {"kind": self.kind, "a": self.labels[0], "b": self.labels[1],
+                "points": {"a": self.points[0], "b": self.points[1]}, "notes": self.notes,
+                "rows": [r.to_json() for r in self.rows],
+                "claims": [{**v.to_json(), "on_paper_tables": self.paper_claims.get(v.number)} for v in self.claims]}
+
+
+def point_text(seconds: float, steps: int) -> str:
+    return f"{seconds:g} s calibration, {steps} steps"
+
+
+# ------------------------------------------------------------------------------ against the paper
+def against_paper(run: Run, reference: PaperResults) -> Comparison:
+    seconds, steps = run.point
+    comparison = Comparison("paper", ("paper", str(run.path)),
+                            (point_text(reference.calibration_seconds, reference.steps), point_text(seconds, steps)))
+    notes = comparison.notes
+    if (seconds, steps) != (reference.calibration_seconds, reference.steps):
+        notes.append(f"The run's S3 point is {point_text(seconds, steps)}; the paper's tables are at"
+                     f" {point_text(reference.calibration_seconds, reference.steps)}.")
+    if "s3_subjects" not in run.built["tables"]:
+        notes.append(f"The run has no complete records at its S3 point ({point_text(seconds, steps)}): every run"
+                     " value is '-'.")
+    protocol = run.config["run"]["protocol"]
+    if protocol != reference.protocol:
+        notes.append(f"The run's protocol is '{protocol}'; the paper adapts to each trial on its own"
+                     f" ('{reference.protocol}').")
+    if run.aggregate != "mode_mean":
+        notes.append(f"The run aggregates within a subject by '{run.aggregate}'; the paper's tables weigh the"
+                     " five modes equally (each subject's Average is the mean of its per-mode values).")
+    extra = [m for m in run.methods() if m not in reference.methods]
+    if extra:
+        notes.append(f"Not in the paper (no rows): {', '.join(extra)}.")
+    missing = [m for m in reference.methods if m not in run.methods()]
+    if missing and "s3_subjects" in run.built["tables"]:
+        notes.append(f"Not in the run (shown as -): {', '.join(missing)}.")
+    modes = reference.tables["modes"].columns
+    absent = [m for m in modes if m not in run.columns("s3_modes")]
+    if absent and "s3_modes" in run.built["tables"]:
+        notes.append(f"Modes without run records (shown as -): {', '.join(absent)}.")
+    subjects = [c for c in reference.tables["subjects"].columns if c != "Average"]
+    per_subject = sorted(run.columns("s3_subjects")) == sorted(subjects)
+    if not per_subject:
+        have = ", ".join(run.columns("s3_subjects")) or "none"
+        notes.append(f"Per-subject rows left out: the run's subjects ({have}) are not the paper's {', '.join(subjects)}.")
+    elif run.config["data"]["source"] == "simulator":
+        notes.append("The run's data is the simulator: its subject S01 is a simulated person, not the paper's Sub01.")
+    if run.built["failed"]:
+        notes.append(f"{len(run.built['failed'])} failed or diverged records are left out of the run's values.")
+
+    sections = [(AVERAGE, "subjects", ["Average"]), (MODES_SECTION, "modes", list(modes))]
+    if per_subject:
+        sections.append((SUBJECTS_SECTION, "subjects", subjects))
+    for section, key, columns in sections:
+        table = reference.tables[key]
+        for metric in METRICS:
+            for method in reference.methods:
+                for column in columns:
+                    paper_cell = table.cell(metric, method, column)
+                    run_cell = run.cell(section, metric, method, column)
+                    inside = None if run_cell is None else run_cell["lo"] <= paper_cell["mean"] <= run_cell["hi"]
+                    comparison.rows.append(Row(section, metric, method, column, paper_cell, run_cell, inside))
+    comparison.claims = claims_module.evaluate(run.built["tables"], run.built["confusion"], run.config)
+    # The same checks on the paper's own tables: a criterion that fails there misreads the paper.
+    # The paper gives S1, S2 and the confusion matrices as figures only: those claims are "figure".
+    on_paper = claims_module.evaluate(as_tables(reference), None,
+                                      {"run": {"protocol": reference.protocol},
+                                       "report": {"s2_calibration_seconds": reference.calibration_seconds}})
+    comparison.paper_claims = {v.number: v.status for v in on_paper}
+    return comparison
+
+
+# ----------------------------------------------------------------------------------- run vs run
+def paired(a_values: dict, b_values: dict, method: str) -> dict:
+    subjects = sorted({s for (m, s) in a_values if m == method} & {s for (m, s) in b_values if m == method})
+    a = [a_values[(method, s)] for s in subjects]
+    b = [b_values[(method, s)] for s in subjects]
+    return {"n": len(subjects), "subjects": subjects,
+            "mean_difference": t_interval([y - x for x, y in zip(a, b)]), "wilcoxon_p": wilcoxon_p(b, a)}
+
+
+def between_runs(a: Run, b: Run) -> Comparison:
+    comparison = Comparison("runs", (str(a.path), str(b.path)), (point_text(*a.point), point_text(*b.point)))
+    notes = comparison.notes
+    if a.point != b.point:
+        notes.append(f"The S3 points differ: A at {point_text(*a.point)}, B at {point_text(*b.point)}.")
+    for what, x, y in (("protocol", a.config["run"]["protocol"], b.config["run"]["protocol"]),
+                       ("aggregation", a.aggregate, b.aggregate)):
+        if x != y:
+            notes.append(f"The {what}s differ: A '{x}', B '{y}'.")
+    for label, run in (("A", a), ("B", b)):
+        if "s3_subjects" not in run.built["tables"]:
+            notes.append(f"Run {label} has no complete records at its S3 point: its values are '-'.")
+    methods = list(dict.fromkeys(a.methods() + b.methods()))
+    for label, run, other in (("A", a, b), ("B", b, a)):
+        only = [m for m in other.methods() if m not in run.methods()]
+        if only:
+            notes.append(f"Not in run {label} (shown as -): {', '.join(only)}.")
+    modes = list(dict.fromkeys(a.columns("s3_modes") + b.columns("s3_modes")))
+    subjects_a, subjects_b = a.columns("s3_subjects"), b.columns("s3_subjects")
+    common = [s for s in subjects_a if s in subjects_b]
+    if sorted(subjects_a) != sorted(subjects_b):
+        listed = [", ".join(s) or "none" for s in (subjects_a, subjects_b)]
+        notes.append(f"The runs' subjects differ (A: {listed[0]}; B: {listed[1]}): the paired tests use the subjects"
+                     " both hold" + (", and per-subject rows are left out." if not common else "."))
+    notes.append("Paired test: over the subjects both runs hold, the mean of B - A with its t 95% interval, and"
+                 " the Wilcoxon signed-rank p (per-subject rows have one value per run: no test).")
+    for run, label in ((a, "A"), (b, "B")):
+        if run.built["failed"]:
+            notes.append(f"Run {label}: {len(run.built['failed'])} failed or diverged records are left out.")
+
+    for metric in METRICS:
+        values = {None: (a.subject_values(metric), b.subject_values(metric))}
+        for mode in modes:
+            values[mode] = (a.subject_values(metric, mode), b.subject_values(metric, mode))
+        for section, columns in ((AVERAGE, ["Average"]), (MODES_SECTION, modes), (SUBJECTS_SECTION, common)):
+            for method in methods:
+                for column in columns:
+                    row = Row(section, metric, method, column, a.cell(section, metric, method, column),
+                              b.cell(section, metric, method, column))
+                    if section != SUBJECTS_SECTION:
+                        a_values, b_values = values[None if section == AVERAGE else column]
+                        row.paired = paired(a_values, b_values, method)
+                    else:
+                        row.paired = {"n": 1, "subjects": [column], "mean_difference": None, "wilcoxon_p": None}
+                    comparison.rows.append(row)
+    comparison.rows.sort(key=lambda r: SECTIONS.index(r.section))  # stable: metric, method, column order kept
+    return comparison
+
+
+# ------------------------------------------------------------------------------------- rendering
+def value(cell: dict | None, metric: str) -> str:
+    from fewshotgait.report.console import fmt_interval
+
+    return fmt_interval(cell, metric)
+
+
+def signed(number: float | None, metric: str) -> str:
+    if number is None:
+        return "-"
+    return f"{number:+.2f}" if metric == "incline_rmse" else f"{number:+.3f}"
+
+
+def headers(comparison: Comparison, section: str) -> list[str]:
+    first = [] if section == AVERAGE else ["mode" if section == MODES_SECTION else "subject"]
+    if comparison.kind == "paper":
+        return ["output", "method", *first, "paper", "run", "run - paper", "paper in run CI"]
+    return ["output", "method", *first, "A", "B", "B - A", "paired B - A (t 95% CI)", "Wilcoxon p", "subjects"]
+
+
+def cells(comparison: Comparison, row: Row) -> list[str]:
+    first = [] if row.section == AVERAGE else [row.column]
+    out = [METRIC_TITLES[row.metric], row.method, *first, value(row.a, row.metric), value(row.b, row.metric),
+           signed(row.difference, row.metric)]
+    if comparison.kind == "paper":
+        return out + ["-" if row.reference_in_ci is None else "yes" if row.reference_in_ci else "no"]
+    p = row.paired or {}
+    difference, wilcoxon = p.get("mean_difference"), p.get("wilcoxon_p")
+    return out + [value(difference, row.metric) if difference else "-",
+                  "-" if wilcoxon is None else f"{wilcoxon:.3f}", str(p.get("n", "-"))]
+
+
+def section_title(comparison: Comparison, section: str) -> str:
+    a, b = comparison.labels
+    what = "paper" if comparison.kind == "paper" else f"A = {a}"
+    return (f"{section}: {what} ({comparison.points[0]}) vs "
+            + (f"run {b}" if comparison.kind == "paper" else f"B = {b}") + f" ({comparison.points[1]})")
+
+
+def grouped(comparison: Comparison):
+    for section in SECTIONS:
+        rows = [r for r in comparison.rows if r.section == section]
+        if rows:
+            yield section, rows
+
+
+def print_rich(console, comparison: Comparison) -> None:
+    from rich import box
+    from rich.table import Table
+
+    for section, rows in grouped(comparison):
+        table = Table(title=section_title(comparison, section), box=box.SIMPLE_HEAVY,
+                      caption="mean ± 95% CI half-width" + ("; the paper's values as printed (2 decimals)"
+                                                            if comparison.kind == "paper" else ""))
+        for i, header in enumerate(headers(comparison, section)):
+            table.add_column(header, justify="left" if i < (2 if section == AVERAGE else 3) else "right")
+        previous = None
+        for row in rows:
+            text = cells(comparison, row)
+            if row.metric == previous:
+                text[0] = ""
+            elif previous is not None:
+                table.add_section()
+            previous = row.metric
+            table.add_row(*text)
+        console.print(table)
+    for note in comparison.notes:
+        console.print(f"note: {note}", markup=False, highlight=False)
+    if comparison.claims:
+        print_claims(console, comparison)
+
+
+STATUS_STYLE = {claims_module.PASS: "green", claims_module.FAIL: "red", claims_module.NOT_TESTABLE: "yellow"}
+
+
+def on_paper(comparison: Comparison, number: int) -> str:
+    status = comparison.paper_claims.get(number)
+    return "figure only" if status == claims_module.NOT_TESTABLE else status or "-"
+
+
+def print_claims(console, comparison: Comparison) -> None:
+    from rich.table import Table
+
+    table = Table(title="The paper's claims on this run", show_lines=True,
+                  caption="paper's tables: the same check on the paper's Tables I and II")
+    table.add_column("#", justify="right")
+    table.add_column("claim, and the criterion checked")
+    table.add_column("verdict")
+    table.add_column("numbers")
+    table.add_column("paper's tables")
+    for v in comparison.claims:
+        table.add_row(str(v.number), f"[bold]{escape(v.claim)}[/bold]\n{escape(v.criterion)}",
+                      f"[{STATUS_STYLE[v.status]}]{v.status}[/{STATUS_STYLE[v.status]}]",
+                      escape("\n".join(v.numbers) if v.numbers else v.reason), on_paper(comparison, v.number))
+    console.print(table)
+
+
+def escape(text: str) -> str:
+    from rich.markup import escape as rich_escape
+
+    return rich_escape(text)
+
+
+def to_markdown(comparison: Comparison) -> str:
+    from tabulate import tabulate
+
+    parts = []
+    for section, rows in grouped(comparison):
+        body = []
+        previous = None
+        for row in rows:
+            text = cells(comparison, row)
+            if row.metric == previous:
+                text[0] = ""
+            previous = row.metric
+            body.append(text)
+        parts.append(f"### {section_title(comparison, section)}\n\n"
+                     + tabulate(body, headers(comparison, section), tablefmt="github", disable_numparse=True))
+    if comparison.notes:
+        parts.append("\n".join(f"- {note}" for note in comparison.notes))
+    if comparison.claims:
+        lines = ["### The paper's claims on this run", "",
+                 "| # | claim | criterion | verdict | numbers | on the paper's tables |", "|---|---|---|---|---|---|"]
+        for v in comparison.claims:
+            numbers = "; ".join(v.numbers) if v.numbers else v.reason
+            lines.append(f"| {v.number} | {v.claim} | {v.criterion} | **{v.status}** | {numbers} |"
+                         f" {on_paper(comparison, v.number)} |")
+        parts.append("\n".join(lines))
+    return "\n\n".join(parts) + "\n"
+
+
+def to_csv(comparison: Comparison) -> str:
+    """The rows, one per output x method x column (the claims are in the other formats)."""
+    out = io.StringIO()
+    writer = csv.writer(out)
+    a, b = ("paper", "run") if comparison.kind == "paper" else ("a", "b")
+    header = ["section", "metric", "method", "column", f"{a}_mean", f"{a}_half_width", f"{b}_mean",
+              f"{b}_half_width", f"{b}_lo", f"{b}_hi", f"{b}_n", "difference"]
+    header += (["paper_in_run_ci"] if comparison.kind == "paper"
+               else ["paired_n", "paired_mean_difference", "paired_half_width", "wilcoxon_p"])
+    writer.writerow(header)
+
+    def get(cell, key):
+        return "" if cell is None or cell.get(key) is None else cell[key]
+
+    for row in comparison.rows:
+        line = [row.section, row.metric, row.method, row.column, get(row.a, "mean"), get(row.a, "half_width"),
+                get(row.b, "mean"), get(row.b, "half_width"), get(row.b, "lo"), get(row.b, "hi"), get(row.b, "n"),
+                "" if row.difference is None else row.difference]
+        if comparison.kind == "paper":
+            line.append("" if row.reference_in_ci is None else row.reference_in_ci)
+        else:
+            p = row.paired or {}
+            line += [p.get("n", ""), get(p.get("mean_difference"), "mean"), get(p.get("mean_difference"), "half_width"),
+                     "" if p.get("wilcoxon_p") is None else p["wilcoxon_p"]]
+        writer.writerow(line)
+    return out.getvalue()
+
+
+def to_json(comparison: Comparison) -> str:
+    return json.dumps(comparison.to_json(), indent=2) + "\n"
+
+
+def render(comparison: Comparison, fmt: str, console=None) -> str | None:
+    """Text in `fmt`; "rich" prints to `console` and returns None."""
+    if fmt == "rich":
+        print_rich(console, comparison)
+        return None
+    return {"markdown": to_markdown, "csv": to_csv, "json": to_json}[fmt](comparison)
+
+
+__all__ = ["Run", "Row", "Comparison", "load_run", "against_paper", "between_runs", "render", "FORMATS"]

@@ -1,0 +1,1 @@
+"""Learning-rate selection by Bayesian optimisation on inner folds."""

@@ -1,0 +1,1 @@
+"""Small helpers with no knowledge of the domain: atomic writes, progress, the TOML reader."""

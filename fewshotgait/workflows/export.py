@@ -1,0 +1,209 @@
+"""`fewshotgait export`: one held-out subject's adapted model, taken out of a run as TorchScript.
+
+The model is adapted exactly as the harness adapts it under the `subject` protocol: the run's
+pre-trained artifact for that subject's fold (read through the Harness and
+RunFolder.load_artifact), the subject's calibration segments at the S3 calibration length pooled
+over all its trials (repeat 0's draws), the method's fine-tuning lr and the harness's seed for
+that adaptation, then `steps` steps (default: the S3 point's). Under the `task` protocol the run
+adapted each trial on its own; a deployed model serves a subject, so export pools as `subject`
+does and says so in the metadata.
+
+The TorchScript module maps windows x (N, C, k), channels in the run's order, to
+(mode_logits (N, 5), phase_logits (N, 4), incline_deg (N,)), the computation of
+model.forward at the adapted parameters, BatchNorm statistics and input normalisation, all held
+as buffers. The file carries `fewshotgait.json` (channels, window, fs, label names, method,
+subject, steps, run) as an extra file. ONNX is written too when the `onnx` package is installed
+(torch's exporters need it; it is not a dependency).
+"""
+from __future__ import annotations
+
+import copy
+import json
+import warnings
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from fewshotgait.data.schema import MODES, PHASES
+from fewshotgait.errors import FewShotGaitError, describe
+from fewshotgait.method import Predictor
+from fewshotgait.model import forward
+from fewshotgait.util.atomic import atomic_path
+
+OUTPUTS = ("mode_logits", "phase_logits", "incline_deg")
+METADATA = "fewshotgait.json"
+
+
+class AdaptedModel(torch.nn.Module):
+    """A built-in Predictor as a module: parameters, buffers and BatchNorm statistics as buffers."""
+
+    def __init__(self, predictor: Predictor):
+        super().__init__()
+        self.param_names = list(predictor.params)
+        self.buffer_names = list(predictor.buffers)
+        for i, name in enumerate(self.param_names):
+            self.register_buffer(f"p{i}", predictor.params[name].detach().clone().float())
+        for i, name in enumerate(self.buffer_names):
+            self.register_buffer(f"b{i}", predictor.buffers[name].detach().clone().float())
+        self.running = isinstance(predictor.bn_stats, str)
+        if not self.running:
+            mean, var = predictor.bn_stats
+            self.register_buffer("bn_mean_fixed", mean.detach().clone().float())
+            self.register_buffer("bn_var_fixed", var.detach().clone().float())
+
+    def forward(self, x):
+        params = {n: getattr(self, f"p{i}") for i, n in enumerate(self.param_names)}
+        buffers = {n: getattr(self, f"b{i}") for i, n in enumerate(self.buffer_names)}
+        stats = "running" if self.running else (self.bn_mean_fixed, self.bn_var_fixed)
+        return tuple(forward(params, buffers, x, stats))
+
+
+class CallablePredictor(torch.nn.Module):
+    """A plugin's own predictor class, traced through its __call__."""
+
+    def __init__(self, predictor):
+        super().__init__()
+        self.predictor = predictor
+
+    def forward(self, x):
+        return tuple(self.predictor(x))
+
+
+def as_module(predictor) -> torch.nn.Module:
+    if type(predictor) is Predictor and isinstance(predictor.params, dict):
+        return AdaptedModel(predictor).eval()
+    return CallablePredictor(predictor).eval()
+
+
+def with_defaults(config: dict, registry: dict) -> dict:
+    """A manifest's configuration with the settings added since it was written filled in at their
+    defaults (which behave as their absence did), so that older run folders still export."""
+    from fewshotgait.harness.config import defaults
+
+    def fill(into: dict, base: dict) -> dict:
+        for key, value in base.items():
+            if key not in into:
+                into[key] = copy.deepcopy(value)
+            elif isinstance(value, dict) and isinstance(into[key], dict):
+                fill(into[key], value)
+        return into
+
+    return fill(copy.deepcopy(config), defaults(registry))
+
+
+def adapted(run_dir: str | Path, method_name: str, subject: str, steps: int | None = None, data=None):
+    """(predictor, harness, fold, calibration, info) of one held-out subject's adapted model."""
+    from fewshotgait.data.datasets import dataset_for, load_data
+    from fewshotgait.data.schema import Dataset
+    from fewshotgait.engine.precision import scope
+    from fewshotgait.harness.cells import Harness, MethodFailure, data_fingerprint, derive_seed
+    from fewshotgait.harness.deployment import calibration_at
+    from fewshotgait.harness.registry import discover
+    from fewshotgait.harness.run_folder import RunFolder
+    from fewshotgait.method import adapt_sets
+
+    folder = RunFolder(run_dir)
+    manifest = folder.run_manifest()
+    registry = discover()
+    config = with_defaults(manifest["config"], registry)
+    if method_name not in config["run"]["methods"]:
+        raise FewShotGaitError(f"--method {method_name!r}: not in this run (its methods: {', '.join(config['run']['methods'])})")
+    if subject not in manifest["folds"]:
+        raise FewShotGaitError(f"--subject {subject!r}: not a held-out subject of this run (its folds:"
+                               f" {', '.join(manifest['folds'])})")
+    if steps is not None and steps < 0:
+        raise FewShotGaitError(f"--steps must be >= 0, got {steps}")
+    if isinstance(data, Dataset):
+        dataset = data
+    elif data is not None:
+        dataset = load_data(data, window=config["data"]["window"])
+    else:
+        dataset = dataset_for(config)
+    if data_fingerprint(dataset) != manifest["data"]["fingerprint"]:
+        raise FewShotGaitError(f"the data given has fingerprint {data_fingerprint(dataset)}, the run was made on"
+                               f" {manifest['data']['fingerprint']} ({manifest['data']['name']}): pass the run's data")
+    harness = Harness(config, registry, dataset, folder)
+    fold = next(f for f in harness.folds if f.held_out == subject)
+    try:
+        method = harness.method_of(method_name)
+    except MethodFailure as exc:
+        raise FewShotGaitError(str(exc)) from None
+    key = harness.pretrain_key(method, fold)[0]
+    pretrained = folder.load_artifact(key)
+    if pretrained is None:
+        raise FewShotGaitError(f"{folder.path}: no pre-trained {method.pretraining!r} artifact {key} for subject"
+                               f" {subject} in artifacts/ (run or resume the run first)")
+    report = config["report"]
+    seconds = report["s3_calibration_seconds"]
+    steps = report["s3_steps"] if steps is None else steps
+    calibration = calibration_at(harness, fold, 0, seconds, pooled=True)
+    lengths = sorted(set(config["grid"]["calibration_seconds"]))
+    group = lengths.index(seconds) if seconds in lengths else 0
+    seed = derive_seed(derive_seed(harness.seed, subject, method_name, 0), group)  # the harness's, protocol subject
+    lr = harness.lr_of(method_name, method)
+    finetuning = harness.finetuning(method_name, derive_seed(seed, "minibatch"))
+    with scope(harness.precision):
+        predictor = adapt_sets(method, pretrained, [calibration], steps, lr, seed, finetuning)[0][steps]
+    info = {"method": method_name, "subject": subject, "steps": steps, "calibration_seconds": seconds,
+            "calibration_windows": int(len(calibration.x)), "lr": lr, "pooled_over_trials": True,
+            "run_protocol": config["run"]["protocol"], "run": str(folder.path), "config_hash": manifest["config_hash"],
+            "data_fingerprint": manifest["data"]["fingerprint"], "channels": list(dataset.channels),
+            "window": harness.window, "fs_hz": dataset.fs_hz, "modes": list(MODES), "phases": list(PHASES),
+            "outputs": list(OUTPUTS)}
+    return predictor, harness, fold, calibration, info
+
+
+def onnx_problem() -> str | None:
+    """Why ONNX cannot be written here, or None."""
+    try:
+        import onnx  # noqa: F401
+    except ImportError:
+        return "ONNX skipped: torch's ONNX exporters need the 'onnx' package, which is not installed (pip install onnx)"
+    return None
+
+
+def export(run_dir: str | Path, method_name: str, subject: str, out: str | Path, steps: int | None = None,
+           data=None) -> dict:
+    """Write the TorchScript file (and ONNX beside it when possible); returns what was written."""
+    predictor, harness, fold, calibration, info = adapted(run_dir, method_name, subject, steps, data)
+    out = Path(out)
+    if out.parent and not out.parent.exists():
+        raise FewShotGaitError(f"--out {out}: the folder {out.parent} does not exist")
+    module = as_module(predictor)
+    example = calibration.x[:2].float().contiguous()
+    with torch.no_grad(), warnings.catch_warnings():
+        # TorchScript is deprecated in favour of torch.export, but it is what runs without Python
+        # on a controller today; the warning says nothing the user can act on.
+        warnings.simplefilter("ignore", DeprecationWarning)
+        try:
+            traced = torch.jit.trace(module, example, check_trace=False)
+        except Exception as exc:  # a plugin predictor that tracing cannot follow
+            raise FewShotGaitError(f"method {method_name!r}: its predictor cannot be traced to TorchScript"
+                                   f" ({describe(exc)})") from None
+    with atomic_path(out) as tmp, warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        torch.jit.save(traced, str(tmp), _extra_files={METADATA: json.dumps(info, indent=2)})
+    written = {"torchscript": out, "info": info, "onnx": None, "onnx_note": onnx_problem()}
+    if written["onnx_note"] is None:
+        onnx_path = out.with_suffix(".onnx")
+        with atomic_path(onnx_path) as tmp, torch.no_grad():
+            torch.onnx.export(module, (example,), str(tmp), input_names=["x"], output_names=list(OUTPUTS),
+                              dynamic_axes={"x": {0: "batch"}, **{o: {0: "batch"} for o in OUTPUTS}}, dynamo=False)
+        written["onnx"] = onnx_path
+    return written
+
+
+def load(path: str | Path) -> tuple[torch.jit.ScriptModule, dict]:
+    """An exported model and its metadata (what examples/run_exported_model.py does by hand)."""
+    extra = {METADATA: ""}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        module = torch.jit.load(str(path), _extra_files=extra)
+    return module, json.loads(extra[METADATA])
+
+
+def windows(signals: np.ndarray, window: int) -> torch.Tensor:
+    """(frames, C) -> (frames - k + 1, C, k): every window of one trial, ending at frames k-1.."""
+    view = np.lib.stride_tricks.sliding_window_view(np.asarray(signals, dtype=np.float32), window, axis=0)
+    return torch.from_numpy(np.ascontiguousarray(view))

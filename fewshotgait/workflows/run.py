@@ -1,0 +1,44 @@
+"""The job behind `fewshotgait run`: run a resolved suite into its run folder."""
+from __future__ import annotations
+
+import copy
+from collections.abc import Collection
+from pathlib import Path
+
+from fewshotgait.data.datasets import dataset_for
+from fewshotgait.harness.cells import Harness
+from fewshotgait.harness.run_folder import RunFolder
+from fewshotgait.harness.tuned_lrs import resolve_lrs
+from fewshotgait.util.progress import Progress
+
+
+def run_suite(config: dict, registry: dict, out: Path, force: bool = False,
+              progress: Progress | None = None, pinned_lr: Collection[str] = (),
+              tuned_dir: str | Path | None = None, executor=None, dataset=None) -> tuple[RunFolder, list[dict]]:
+    """Run every cell not yet done in `out`; returns the folder and the cells that failed.
+
+    A registered tune-lr value (tuned.resolve_lrs) replaces the configured lr of each method not in
+    `pinned_lr` (the methods whose lr a --set gives: tuned.pinned_methods). `dataset` (in memory,
+    from the Python API) replaces the configured data.
+    """
+    dataset = dataset if dataset is not None else dataset_for(config)
+    folder = RunFolder(out)
+    progress = progress or Progress()
+    harness = Harness(copy.deepcopy(config), registry, dataset, folder, progress)
+    lrs, note = resolve_lrs(harness.config, registry, harness.fingerprint, pinned_lr, tuned_dir)
+    if note:
+        progress.log(note)
+    plan = harness.plan()  # refuses an impossible grid before anything is written
+    for item in plan.excluded:
+        progress.log(f"warning: trial {item['subject']}/{item['trial']} ({item['frames']} frames) is too short for"
+                     f" {item['calibration_seconds']:g} s of calibration and is left out of that point")
+    for item in plan.left_out:
+        progress.log(f"warning: subject {item['subject']}: no trial is long enough for {item['calibration_seconds']:g} s"
+                     f" of calibration plus {config['run']['min_evaluation_seconds']:g} s of evaluation; the subject is"
+                     " left out of that grid point")
+    with folder.lock("run"):  # one writer per run folder
+        folder.prepare({**harness.manifest(plan), "lr": lrs}, force=force)
+        folder.compact()
+        with progress:
+            failures = harness.run_cells(executor)
+    return folder, failures

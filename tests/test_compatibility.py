@@ -1,0 +1,113 @@
+"""A run folder written before the package moved into subpackages (commit 6024a1a, tests/data/README.md)
+still reports, resumes and compares unchanged, and its configuration hash and tuned lr still match.
+
+Nothing on disk names a module (records and manifests are JSON, artifacts tensors and JSON), so a
+move of code must leave all of this byte-for-byte as that commit wrote it.
+"""
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+
+DATA = Path(__file__).resolve().parent / "data"
+OLD_RUN = DATA / "run_before_layout"
+EXPECTED = DATA / "run_before_layout_expected"
+SUITE = Path(__file__).resolve().parent / "suites" / "tiny.toml"
+ALL_SIX = ["--set", "run.methods=['maml','fomaml','ri','de','tl','sft']", "--set", "run.repeats=1"]
+REWRITTEN = ["summary.json", "table_s1.md", "table_s1.csv", "table_s1.tex", "table_s2.md", "table_s2.csv",
+             "table_s2.tex", "table_s3_modes.md", "table_s3_modes.csv", "table_s3_modes.tex",
+             "table_s3_subjects.md", "table_s3_subjects.csv", "table_s3_subjects.tex",
+             "table_deployment.md", "deployment.json"]
+
+
+@pytest.fixture
+def old_run(tmp_path) -> Path:
+    run = tmp_path / "run"
+    shutil.copytree(OLD_RUN, run)
+    return run
+
+
+def test_report_of_an_old_run_folder_is_unchanged(cli, old_run):
+    result = cli("report", old_run, "--format", "markdown", "--no-files")
+    assert result.exit_code == 0, result.output
+    assert result.output == (EXPECTED / "report_md.txt").read_text(encoding="utf-8")
+    result = cli("report", old_run)  # rewrites the tables and summary in the folder
+    assert result.exit_code == 0, result.output
+    changed = [name for name in REWRITTEN
+               if (old_run / name).read_bytes() != (OLD_RUN / name).read_bytes()]
+    assert not changed, f"the report rewrote these differently from commit 6024a1a: {changed}"
+
+
+def test_compare_of_an_old_run_folder_is_unchanged(cli, old_run):
+    result = cli("compare", old_run, "--paper", "--format", "json")
+    assert result.exit_code == 0, result.output
+    # The output names the run folder: the one written before sat in /tmp/oldrun/tiny.
+    assert json.loads(result.output.replace(str(old_run), "/tmp/oldrun/tiny")) == \
+        json.loads((EXPECTED / "compare_paper.json").read_text(encoding="utf-8"))
+
+
+def cell_records(path: Path) -> dict[str, list[dict]]:
+    cells: dict[str, list[dict]] = {}
+    for line in path.read_text(encoding="utf-8").splitlines():
+        record = json.loads(line)
+        cells.setdefault(record["cell"], []).append(record)
+    return cells
+
+
+def test_an_old_run_folder_resumes_with_its_hash_and_artifacts(cli, old_run):
+    """Two cells' records removed (as an interrupted run leaves them): `run` on the folder accepts it
+    (same config_hash), recomputes just those from the saved pre-training artifacts, and leaves every
+    other record as it was."""
+    before = cell_records(OLD_RUN / "records.jsonl")
+    dropped = {"S03/tl/0", "S03/maml/0"}
+    assert dropped <= set(before)
+    kept = "".join(line + "\n" for line in (OLD_RUN / "records.jsonl").read_text(encoding="utf-8").splitlines()
+                   if json.loads(line)["cell"] not in dropped)
+    (old_run / "records.jsonl").write_text(kept, encoding="utf-8")
+    artifacts = sorted(p.name for p in (old_run / "artifacts").iterdir())
+
+    result = cli("run", "--suite", SUITE, *ALL_SIX, "--out", old_run)
+    assert result.exit_code == 0, result.output
+
+    after = cell_records(old_run / "records.jsonl")
+    assert set(after) == set(before)
+    for cell in set(before) - dropped:
+        assert after[cell] == before[cell], cell
+    # No pre-training ran again: the old artifacts served the two cells.
+    assert sorted(p.name for p in (old_run / "artifacts").iterdir()) == artifacts
+    for cell in dropped:
+        assert len(after[cell]) == len(before[cell])
+        for new, old in zip(after[cell], before[cell]):
+            assert {k: v for k, v in new.items() if k not in ("metrics", "timing")} == \
+                   {k: v for k, v in old.items() if k not in ("metrics", "timing")}
+            n = old["metrics"]["n"]
+            assert new["metrics"]["n"] == n
+            # The same computation; one window's worth of slack in case another CPU rounds differently.
+            for metric in ("phase_accuracy", "mode_accuracy"):
+                assert new["metrics"][metric] == pytest.approx(old["metrics"][metric], abs=1.0 / n + 1e-12)
+            assert new["metrics"]["incline_rmse"] == pytest.approx(old["metrics"]["incline_rmse"], rel=1e-3)
+
+
+def test_the_configuration_hash_and_a_tuned_lr_from_before_still_match(tmp_path):
+    from fewshotgait.data.datasets import dataset_for
+    from fewshotgait.harness.cells import data_fingerprint
+    from fewshotgait.harness.config import for_hashing, resolve_run
+    from fewshotgait.harness.registry import discover
+    from fewshotgait.harness.run_folder import stable_hash
+    from fewshotgait.harness.tuned_lrs import resolve_lrs
+
+    manifest = json.loads((OLD_RUN / "manifest.json").read_text(encoding="utf-8"))
+    registry = discover()
+    config = resolve_run(str(SUITE), [ALL_SIX[1], ALL_SIX[3]], None, None, registry)
+    fingerprint = data_fingerprint(dataset_for(config))
+    assert stable_hash({"config": for_hashing(config), "data": fingerprint}) == manifest["config_hash"]
+
+    tuned = json.loads((EXPECTED / "tiny-tl.json").read_text(encoding="utf-8"))
+    (tmp_path / "tiny-tl.json").write_text(json.dumps(tuned), encoding="utf-8")
+    assert fingerprint == tuned["data"]["fingerprint"] == manifest["data"]["fingerprint"]
+    block, note = resolve_lrs(config, registry, fingerprint, directory=tmp_path)
+    assert block["tl"]["source"] == "tuned" and block["tl"]["value"] == tuned["lr"], (block["tl"], note)
+    assert config["tl"]["lr"] == tuned["lr"]
