@@ -71,31 +71,34 @@ def isolated_tuned_dir(tmp_path_factory, monkeypatch):
     monkeypatch.setenv("FEWSHOTGAIT_TUNED_DIR", str(tmp_path_factory.mktemp("tuned")))
 
 
-README = Path(__file__).resolve().parent.parent / "README.md"
+REPO = Path(__file__).resolve().parent.parent
+DOCS = REPO / "docs"
 
 
-def readme_block(heading: str, language: str = "python") -> str:
-    """The first ```language block under the README's `heading` line."""
-    text = README.read_text(encoding="utf-8")
+def doc_block(page: str, heading: str, language: str = "python") -> str:
+    """The first ```language block under the `heading` line of docs/`page`."""
+    text = (DOCS / page).read_text(encoding="utf-8")
     section = text[text.index(heading + "\n"):]
     start = section.index(f"```{language}\n") + len(language) + 4
     return section[start:section.index("```\n", start)]
 
 
 @pytest.fixture(scope="session")
-def readme_run(tmp_path_factory):
-    """The README's Python API example, run once in an empty folder: its namespace (data, run, ...)."""
+def api_example_run(tmp_path_factory):
+    """The Python API example of docs/PYTHON_API.md, run once in an empty folder: its namespace
+    (data, run, ...)."""
     import contextlib
     import io
     import os
 
-    where = tmp_path_factory.mktemp("readme")
+    where = tmp_path_factory.mktemp("api-example")
     previous = os.getcwd()
     namespace: dict = {}
     os.chdir(where)
     try:
         with contextlib.redirect_stdout(io.StringIO()) as printed:
-            exec(compile(readme_block("## Python API"), "README.md (Python API)", "exec"), namespace)
+            source = doc_block("PYTHON_API.md", "# The Python API")
+            exec(compile(source, "docs/PYTHON_API.md (the example)", "exec"), namespace)
     finally:
         os.chdir(previous)
     namespace["printed"] = printed.getvalue()

@@ -1,4 +1,4 @@
-"""The Python API: the README's notebook example runs, and its results agree with the records on disk."""
+"""The Python API: the notebook example of docs/PYTHON_API.md runs, and its results agree with the records on disk."""
 from __future__ import annotations
 
 import json
@@ -19,18 +19,18 @@ def raw_records(path):
     return [json.loads(line) for line in (path / "records.jsonl").read_text().splitlines()]
 
 
-def test_readme_example_runs_and_prints_what_it_says(readme_run):
-    run = readme_run["run"]
+def test_the_api_example_runs_and_prints_what_it_says(api_example_run):
+    run = api_example_run["run"]
     assert isinstance(run, fewshotgait.Run) and run.failures == []
-    assert run.path == (readme_run["where"] / "results" / "notebook").resolve()
-    printed = readme_run["printed"]
+    assert run.path == (api_example_run["where"] / "results" / "notebook").resolve()
+    printed = api_example_run["printed"]
     assert "records;" in printed and "tl: gait-phase accuracy" in printed and "de: gait-phase accuracy" in printed
     for name in ("table_s2.md", "fig_s2.png", "summary.json", "table_deployment.md"):
-        assert (readme_run["where"] / "results" / "notebook" / name).is_file()
+        assert (api_example_run["where"] / "results" / "notebook" / name).is_file()
 
 
-def test_load_run_is_the_records_file_as_columns(readme_run):
-    path = readme_run["where"] / "results" / "notebook"
+def test_load_run_is_the_records_file_as_columns(api_example_run):
+    path = api_example_run["where"] / "results" / "notebook"
     table = fewshotgait.load_run(path)
     raw = raw_records(path)
     # 3 folds x 2 methods x 1 repeat, each scoring every trial x 2 lengths x 3 step counts
@@ -40,8 +40,8 @@ def test_load_run_is_the_records_file_as_columns(readme_run):
     assert set(table.column("method").to_pylist()) == {"de", "tl"}
 
 
-def test_summary_means_are_the_mode_mean_subject_means_computed_by_hand(readme_run):
-    path = readme_run["where"] / "results" / "notebook"
+def test_summary_means_are_the_mode_mean_subject_means_computed_by_hand(api_example_run):
+    path = api_example_run["where"] / "results" / "notebook"
     tables = fewshotgait.summary(path)
     assert {"s1", "s2", "s3_subjects", "s3_modes", "summary", "deployment", "confusion"} <= set(tables)
     # S2 column "4" is 3.5 s of calibration and 4 steps: pool each subject's windows within each mode,
@@ -70,9 +70,9 @@ def test_overrides_become_set_strings_that_parse_back():
                       "run.folds": "all"}
 
 
-def test_an_in_memory_dataset_is_named_in_the_manifest(readme_run):
-    run = readme_run["run"]
-    assert run.config["data"]["source"] == f"memory:{readme_run['data'].name}"
+def test_an_in_memory_dataset_is_named_in_the_manifest(api_example_run):
+    run = api_example_run["run"]
+    assert run.config["data"]["source"] == f"memory:{api_example_run['data'].name}"
     from fewshotgait.data.datasets import dataset_for
 
     with pytest.raises(FewShotGaitError, match="in-memory dataset"):

@@ -174,7 +174,7 @@ SHARED = re.compile(r"(?:\.\./)?\bshared/")
 
 
 def cited_files() -> list[Path]:
-    return [REPO / "README.md", *sorted((REPO / "docs").glob("*.md")),
+    return [REPO / "README.md", *sorted((REPO / "docs").rglob("*.md")),
             *sorted(p for folder in (ROOT, REPO / "methods", REPO / "scripts", REPO / "examples")
                     for p in folder.rglob("*.py"))]
 
@@ -239,7 +239,12 @@ def test_the_checker_sees_pointers_of_every_kind(tmp_path):
     written = [w for w, _ in pointers(doc)]
     assert "ENGINE_NOTES.md" in written and "SIMULATOR.md" in written  # markdown links
     readme = [w for w, _ in pointers(REPO / "README.md")]
-    assert "fewshotgait/harness/records.py" in readme and "docs/img/quick_s2.png" in readme
+    assert "docs/img/quick_s2.png" in readme and "docs/USAGE.md" in readme  # an image, a page
+    usage = [w for w, _ in pointers(REPO / "docs" / "USAGE.md")]
+    assert "fewshotgait/harness/records.py" in usage  # a repository path in a page
+    measured = [w for w, _ in pointers(REPO / "docs" / "results" / "2026-12-17-quick-suite.md")]
+    assert "../img/quick_s2.png" in measured  # an image, relative to a results page
+    assert REPO / "docs" / "results" / "2026-12-17-quick-suite.md" in cited_files()
     fake = tmp_path / "x.md"
     fake.write_text("see `docs/NOWHERE.md`, [a](gone.png) and MISSING.md\n")
     assert [exists(t) for _, t in pointers(fake)] == [False, False, False]

@@ -80,8 +80,8 @@ def test_summary_is_the_median_over_cells_counting_each_cell_once():
     assert rows[0][:3] == ["tl", "2.00 ms", "2.000"] and len(headers) == len(rows[0])
 
 
-def test_every_record_of_a_run_cell_carries_the_same_deployment_block(readme_run):
-    path = readme_run["run"].path
+def test_every_record_of_a_run_cell_carries_the_same_deployment_block(api_example_run):
+    path = api_example_run["run"].path
     cells = {}
     for line in (path / "records.jsonl").read_text().splitlines():
         record = json.loads(line)

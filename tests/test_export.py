@@ -115,11 +115,11 @@ def test_export_refuses_bad_requests_in_one_line(subject_run, tmp_path):
     assert not (tmp_path / "no").exists()
 
 
-def test_a_run_on_data_in_memory_needs_the_data_again(readme_run, tmp_path):
-    run = readme_run["run"]
+def test_a_run_on_data_in_memory_needs_the_data_again(api_example_run, tmp_path):
+    run = api_example_run["run"]
     with pytest.raises(FewShotGaitError, match="in-memory dataset"):
         export(run.path, "tl", "S01", tmp_path / "m.pt")
-    written = export(run.path, "tl", "S01", tmp_path / "m.pt", data=readme_run["data"])
+    written = export(run.path, "tl", "S01", tmp_path / "m.pt", data=api_example_run["data"])
     assert written["torchscript"].is_file()
     other = fewshotgait.simulate(subjects=3, treadmill_seconds=12, treadmill_trials_per_condition=1, stair_trials=1,
                                  seed=5)

@@ -19,13 +19,13 @@ BROWSERS = ("chromium", "chromium-browser", "google-chrome")
 
 
 @pytest.fixture(scope="module")
-def page(readme_run, tmp_path_factory):
-    """The README example's run, reported through the CLI as HTML."""
+def page(api_example_run, tmp_path_factory):
+    """The Python API example's run (docs/PYTHON_API.md), reported through the CLI as HTML."""
     from click.testing import CliRunner
 
     from fewshotgait.cli import main
 
-    run_dir = readme_run["run"].path
+    run_dir = api_example_run["run"].path
     out = tmp_path_factory.mktemp("html") / "report.html"
     result = CliRunner().invoke(main, ["report", str(run_dir), "--format", "html", "--out", str(out)],
                                 catch_exceptions=False)

@@ -1,5 +1,5 @@
-"""records.jsonl has one schema (fewshotgait/harness/records.py): the writer writes its fields, the README's
-table lists exactly them, and every field has a meaning."""
+"""records.jsonl has one schema (fewshotgait/harness/records.py): the writer writes its fields, the table
+of record fields in docs/USAGE.md lists exactly them, and every field has a meaning."""
 from __future__ import annotations
 
 import re
@@ -15,9 +15,9 @@ ROOT = Path(__file__).resolve().parent.parent
 TINY = Path(__file__).parent / "suites" / "tiny.toml"
 
 
-def readme_fields() -> list[str]:
-    """The first column of the README's table of record fields (the table headed `| field |`)."""
-    lines = (ROOT / "README.md").read_text(encoding="utf-8").splitlines()
+def documented_fields() -> list[str]:
+    """The first column of the table of record fields in docs/USAGE.md (the table headed `| field |`)."""
+    lines = (ROOT / "docs" / "USAGE.md").read_text(encoding="utf-8").splitlines()
     start = lines.index("| field | meaning |")
     names = []
     for line in lines[start + 2:]:
@@ -32,8 +32,8 @@ def test_every_field_of_the_schema_has_a_meaning():
     assert all(len(meaning) > 10 for meaning in FIELDS.values())
 
 
-def test_the_readme_lists_exactly_the_schema_fields():
-    assert readme_fields() == list(FIELDS)
+def test_the_usage_page_lists_exactly_the_schema_fields():
+    assert documented_fields() == list(FIELDS)
 
 
 def test_the_harness_writes_schema_fields_only(tmp_path, harness_dataset):
