@@ -4,8 +4,8 @@
     python examples/run_exported_model.py tl-S03.pt path/to/recordings --subject S03
 
 Reads the model's metadata (channel order, window length, label names), slides the window over
-every trial of the subject in the recordings directory (the README's contract: CSV or Parquet plus
-dataset.json), and prints per trial and overall the gait-phase and locomotion-mode accuracy and
+every trial of the subject in the recordings directory (the contract of docs/RECORDINGS.md: CSV or
+Parquet plus dataset.json), and prints per trial and overall the gait-phase and locomotion-mode accuracy and
 the incline RMSE against the recorded labels, over every window (the calibration segments the model
 was adapted on included). A window's estimate is for its last frame.
 """

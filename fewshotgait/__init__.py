@@ -1,6 +1,6 @@
 """fewshotgait: benchmark few-shot adaptation methods for soft-sensor gait estimation.
 
-The Python API (fewshotgait.api, README "Python API") is imported on first use, so that
+The Python API (fewshotgait.api, `docs/PYTHON_API.md`) is imported on first use, so that
 `import fewshotgait` and `fewshotgait --help` stay light (no torch).
 """
 from fewshotgait.version import __version__

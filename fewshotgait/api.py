@@ -1,4 +1,4 @@
-"""The Python API (README "Python API"): datasets, runs and their results as plain data.
+"""The Python API (`docs/PYTHON_API.md`): datasets, runs and their results as plain data.
 
     import fewshotgait
     data = fewshotgait.simulate(subjects=4, seed=0)           # or fewshotgait.load_recordings(DIR)
@@ -25,7 +25,7 @@ from fewshotgait.harness.records import FIELDS, NESTED
 
 # ---------------------------------------------------------------------------------------- data
 def simulate(subjects: int = 9, treadmill_seconds: float = 120.0, seed: int = 0, **settings) -> Dataset:
-    """The simulator's dataset (README "The simulator"); `settings` are SimulatorConfig fields,
+    """The simulator's dataset (`docs/SIMULATOR.md`); `settings` are SimulatorConfig fields,
     e.g. stair_trials=2 (an unknown one is refused with the list of known ones)."""
     import dataclasses
 
@@ -41,7 +41,7 @@ def simulate(subjects: int = 9, treadmill_seconds: float = 120.0, seed: int = 0,
 
 
 def load_recordings(directory: str | Path, window: int = 100) -> Dataset:
-    """A recordings directory (README "Bring your own recordings"), checked; `window` is the
+    """A recordings directory (`docs/RECORDINGS.md`), checked; `window` is the
     shortest acceptable trial, in frames."""
     from fewshotgait.data.recordings import load_recordings as load
 

@@ -25,7 +25,7 @@ def gait(rng, frames: int, start_phase: int, start_fraction: float):
     the events (left/right heel strike/toe-off) and the per-foot contact it implies.
 
     G1 starts at a left heel strike, G2 at a right toe-off, G3 at a right heel strike, G4 at a
-    left toe-off (the README's definition): each phase boundary IS one event."""
+    left toe-off (the definition in docs/RECORDINGS.md): each phase boundary IS one event."""
     labels, phase, first = [], start_phase, True
     while len(labels) < frames:
         length = int(rng.integers(8, 14)) if phase in (0, 2) else int(rng.integers(30, 45))

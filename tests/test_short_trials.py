@@ -1,7 +1,7 @@
 """Short trials: a subject that cannot serve a calibration length is left out of that grid point only.
 
 The data look like a real set that validates cleanly: 9 subjects, three level-walking trials each,
-5-7 s long. Whether a trial serves a length follows from the rule the README states (a segment
+5-7 s long. Whether a trial serves a length follows from the rule docs/PROTOCOL.md states (a segment
 of c seconds plus run.min_evaluation_seconds of evaluation windows, each window k frames):
 frames >= c * fs + 2 (k - 1) + min_evaluation_seconds * fs.
 """

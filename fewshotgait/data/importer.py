@@ -1,6 +1,6 @@
 """`fewshotgait data import SRC --map MAP.toml --out DIR`: other people's recordings into the contract.
 
-A map file (TOML; README "Importing recordings") names, for each contract column, the source
+A map file (TOML; `docs/RECORDINGS.md`, "Importing recordings") names, for each contract column, the source
 column or a constant, maps label values, and says where the gait phase comes from:
 
 - `from = "events"`: per-foot heel-strike and toe-off marker columns (a frame whose value is
@@ -9,7 +9,7 @@ column or a constant, maps label values, and says where the gait phase comes fro
 - `from = "column"`: a phase column, its values mapped by [labels.phase].
 
 Events become per-foot contact (a foot is on the ground from its heel strike up to its toe-off),
-and contact becomes the README's phases: G1 = left heel strike -> right toe-off (double support
+and contact becomes the contract's phases: G1 = left heel strike -> right toe-off (double support
 led by the left foot), G2 = right swing (left foot alone on the ground), G3 = right heel strike
 -> left toe-off, G4 = left swing. Double support is "led" by the foot whose contact began later.
 The frames at the start of a trial whose phase the data cannot tell (before each foot's first

@@ -1,6 +1,6 @@
 """The recordings contract: a directory of CSV/Parquet frames plus dataset.json, in and out.
 
-Contract (README, "Bring your own recordings"):
+Contract (`docs/RECORDINGS.md`, "The file contract"):
 - DIR/dataset.json: {"name": str, "fs_hz": number > 0, "channels": [sensor columns, in model-input
   order]}; any other key is kept as metadata.
 - DIR/*.csv and DIR/*.parquet: one row per frame; required columns subject, trial, mode, phase,

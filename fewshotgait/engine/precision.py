@@ -9,7 +9,7 @@ because the same code then serves every method, plugins included.
 
 bf16 keeps about 3 significant digits: meta-gradients move by about 1% (relative), predictions by
 about 1e-2 in logits. `fewshotgait bench` measures the speed and the metric effect on this machine
-(README "Performance"); results of an fp32 and a bf16 run are not interchangeable, so the
+(`docs/PERFORMANCE.md`, "bfloat16"); results of an fp32 and a bf16 run are not interchangeable, so the
 precision is part of a run's configuration and of its artifacts' keys.
 """
 from __future__ import annotations
