@@ -68,7 +68,7 @@ def core_defaults() -> dict:
         # epoch of mini-batch SGD with `batch_size` windows per batch. Every method's <name>.bn_stats
         # sets its BatchNorm statistics ("calibration" or "running").
         "finetune": {"step": "mean", "batch_size": 32},
-        # `fewshotgait tune-lr` (docs: fewshotgait/tuning/job.py, `docs/TUNING.md`).
+        # `fewshotgait tune-lr` (`docs/TUNING.md`; the code: fewshotgait/tuning/).
         "tune": {
             "budget": 12,  # probes in all: the first `initial_points` random, the rest guided
             "initial_points": 3,  # stratified random probes over log10(lr) before the GP guides
