@@ -29,8 +29,8 @@ def simulate(subjects: int = 9, treadmill_seconds: float = 120.0, seed: int = 0,
     e.g. stair_trials=2 (an unknown one is refused with the list of known ones)."""
     import dataclasses
 
-    from fewshotgait.data.simulator.trial import SimulatorConfig
-    from fewshotgait.data.simulator.trial import simulate as simulate_config
+    from fewshotgait.data.simulator import SimulatorConfig
+    from fewshotgait.data.simulator import simulate as simulate_config
 
     known = {f.name for f in dataclasses.fields(SimulatorConfig)}
     unknown = sorted(set(settings) - known)

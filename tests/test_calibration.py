@@ -5,7 +5,7 @@ import math
 
 import pytest
 
-from fewshotgait.data.simulator.trial import preset_values
+from fewshotgait.data.simulator import preset_values
 from fewshotgait.errors import ConfigError
 from fewshotgait.harness.config import read_suite, resolve
 from fewshotgait.harness.registry import discover

@@ -32,7 +32,7 @@ def serves(frames: int, seconds: float, window: int = 100, min_eval: float = 1.0
 
 
 def short_walks(subjects=tuple(LENGTHS)) -> Dataset:
-    from fewshotgait.data.simulator.trial import SimulatorConfig, simulate
+    from fewshotgait.data.simulator import SimulatorConfig, simulate
 
     full = simulate(SimulatorConfig(subjects=9, treadmill_seconds=7.5, treadmill_trials_per_condition=1,
                                     stair_trials=1), seed=3)

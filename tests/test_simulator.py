@@ -13,19 +13,19 @@ from scipy.stats import spearmanr
 
 from fewshotgait.data.schema import MODES, Dataset
 from fewshotgait.data.simulator import kinematics as kin
-from fewshotgait.data.simulator.trial import (
+from fewshotgait.data.simulator import (
     CHANNELS,
     DATASET_NAME,
     PRESETS,
     REALISM_FIELDS,
     SimulatorConfig,
-    _subject_params,
     play_operators,
     preset_values,
     protocol,
     simulate,
     simulate_with_truth,
 )
+from fewshotgait.data.simulator.population import _subject_params
 from fewshotgait.errors import DataError
 from fewshotgait.report.plots import plot_trial
 
@@ -405,7 +405,7 @@ def test_student_t_subject_effects_have_heavier_tails_than_the_soft_cap():
 
 
 def test_anthropometrics_follow_the_papers_distribution_and_set_the_sensor_geometry():
-    from fewshotgait.data.simulator.trial import _anthropometrics
+    from fewshotgait.data.simulator.population import _anthropometrics
 
     c = SimulatorConfig()
     rng = np.random.default_rng(0)
@@ -521,7 +521,7 @@ def test_label_jitter_moves_phase_boundaries_by_the_stated_spread_and_never_the_
 
 def test_day_shift_moves_every_sensor():
     """Re-donning for the stair day shifts the gain and offset of each of the four sensors."""
-    from fewshotgait.data.simulator.trial import _day_params
+    from fewshotgait.data.simulator.population import _day_params
 
     c = SimulatorConfig()
     for s in (1, 2, 3):

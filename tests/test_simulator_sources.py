@@ -6,7 +6,7 @@ from __future__ import annotations
 import pytest
 
 from fewshotgait.data.simulator import kinematics as kin
-from fewshotgait.data.simulator.trial import SimulatorConfig
+from fewshotgait.data.simulator import SimulatorConfig
 
 DEFAULT = SimulatorConfig()
 

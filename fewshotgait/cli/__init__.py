@@ -142,7 +142,7 @@ def synth(out_dir: str, subjects: int, treadmill_seconds: float, seed: int, fmt:
     """Export the simulator's dataset in the recordings contract (CSV or Parquet + dataset.json)."""
     from fewshotgait.data.datasets import load_data
     from fewshotgait.data.recordings import write_recordings
-    from fewshotgait.data.simulator.trial import preset_values
+    from fewshotgait.data.simulator import preset_values
 
     preset_values(preset)  # refuses an unknown preset before anything is written
     dataset = load_data(None, simulator_overrides={"preset": preset, "subjects": subjects,

@@ -15,7 +15,7 @@ def load_data(data_dir: str | Path | None, window: int = 100, simulator_override
     """The recordings in `data_dir`, or the simulator's dataset when it is None."""
     if data_dir is not None:
         return load_recordings(data_dir, min_frames=window)
-    from fewshotgait.data.simulator.trial import (  # imported lazily: only the simulator needs it
+    from fewshotgait.data.simulator import (  # imported lazily: only the simulator needs it
         SimulatorConfig,
         simulate,
     )

@@ -33,7 +33,7 @@ ALL_METHODS = ["maml", "fomaml", "ri", "de", "tl", "sft"]
 
 
 def core_defaults() -> dict:
-    from fewshotgait.data.simulator.trial import SimulatorConfig
+    from fewshotgait.data.simulator import SimulatorConfig
 
     simulator = {f.name: f.default for f in dataclasses.fields(SimulatorConfig)}
     model = {f.name: f.default for f in dataclasses.fields(ModelConfig) if f.name not in ("channels", "window")}
@@ -100,7 +100,7 @@ def for_hashing(config: dict) -> dict:
             hashed.get(section, {}).pop(key, None)
     simulator = hashed.get("data", {}).get("simulator")
     if isinstance(simulator, dict):  # the clean preset hashes as the simulator before presets
-        from fewshotgait.data.simulator.trial import for_hashing as simulator_for_hashing
+        from fewshotgait.data.simulator import for_hashing as simulator_for_hashing
 
         hashed["data"]["simulator"] = simulator_for_hashing(simulator)
     return hashed
@@ -252,7 +252,7 @@ def resolve(suite: dict, overrides: list[str], registry: dict, source: str = "su
 def _apply_simulator_preset(config: dict, layers: list[dict]) -> None:
     """[data.simulator] keys no layer set take the value of the chosen preset (explicit beats
     preset), so the resolved config, and with it the manifest, holds the effective values."""
-    from fewshotgait.data.simulator.trial import apply_preset
+    from fewshotgait.data.simulator import apply_preset
 
     explicit: set[str] = set()
     for layer in layers:

@@ -112,7 +112,7 @@ def loss(pooled: dict, target: dict = PAPER_DE) -> float:
 
 def candidate_overrides(candidate: dict) -> list[str]:
     """--set lines for one candidate (subject_style_scale expanded onto STYLE_SCALED)."""
-    from fewshotgait.data.simulator.trial import preset_values
+    from fewshotgait.data.simulator import preset_values
 
     before = preset_values("clean")
     lines = []
