@@ -364,6 +364,13 @@ def test_explicit_values_beat_the_preset_and_the_resolved_config_holds_effective
     assert SimulatorConfig().preset == "calibrated" and SimulatorConfig().raw_capacitance is True
     kept = dataclasses.replace(SimulatorConfig(preset="clean"), subjects=3)
     assert kept.subject_tails == "soft2" and kept.subjects == 3
+    # explicit wins even when it equals the calibrated default (clean's is 2.5), and replace, which
+    # passes every field, re-applies no preset
+    assert SimulatorConfig(preset="clean", subject_shape_rms_deg=3.75).subject_shape_rms_deg == 3.75
+    relabelled = dataclasses.replace(SimulatorConfig(preset="clean"), preset="calibrated")
+    assert relabelled.preset == "calibrated" and relabelled.raw_capacitance is False
+    with pytest.raises(TypeError, match="no_such_knob"):
+        SimulatorConfig(no_such_knob=1.0)
     registry = discover()
     suite, _ = read_suite("quick")
     config = resolve(suite, ["data.simulator.preset='clean'", "data.simulator.spike_rate_per_min=2.0"], registry)

@@ -1,6 +1,6 @@
 """The simulator's gait-timing defaults are numbers of the reference file (kinematics.json) or derived
 from them: each literal in SimulatorConfig is checked against its source, so the two cannot drift
-apart (the README's parameter table cites the same derivations)."""
+apart (the parameter table of `docs/SIMULATOR.md` cites the same derivations)."""
 from __future__ import annotations
 
 import pytest

@@ -2,7 +2,7 @@
 
 Everything here is population-level (no randomness): the mean hip and knee sagittal angle over one
 gait cycle of one leg for a mode, incline and speed, the stance share, and the cadence. The
-simulator (simulator.py) adds subjects, strides and the sensor on top.
+simulator adds subjects (population.py), strides (gait.py) and the sensor (sensor.py) on top.
 
 Conventions (those of the reference file): the cycle runs 0-100 % from ipsilateral heel strike to
 the next ipsilateral heel strike; hip flexion and knee flexion are positive, in degrees. Templates
