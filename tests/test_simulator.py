@@ -13,19 +13,19 @@ from scipy.stats import spearmanr
 
 from fewshotgait.data.schema import MODES, Dataset
 from fewshotgait.data.simulator import kinematics as kin
-from fewshotgait.data.simulator.trial import (
+from fewshotgait.data.simulator import (
     CHANNELS,
     DATASET_NAME,
     PRESETS,
     REALISM_FIELDS,
     SimulatorConfig,
-    _subject_params,
     play_operators,
     preset_values,
     protocol,
     simulate,
     simulate_with_truth,
 )
+from fewshotgait.data.simulator.population import _subject_params
 from fewshotgait.errors import DataError
 from fewshotgait.report.plots import plot_trial
 
@@ -364,6 +364,13 @@ def test_explicit_values_beat_the_preset_and_the_resolved_config_holds_effective
     assert SimulatorConfig().preset == "calibrated" and SimulatorConfig().raw_capacitance is True
     kept = dataclasses.replace(SimulatorConfig(preset="clean"), subjects=3)
     assert kept.subject_tails == "soft2" and kept.subjects == 3
+    # explicit wins even when it equals the calibrated default (clean's is 2.5), and replace, which
+    # passes every field, re-applies no preset
+    assert SimulatorConfig(preset="clean", subject_shape_rms_deg=3.75).subject_shape_rms_deg == 3.75
+    relabelled = dataclasses.replace(SimulatorConfig(preset="clean"), preset="calibrated")
+    assert relabelled.preset == "calibrated" and relabelled.raw_capacitance is False
+    with pytest.raises(TypeError, match="no_such_knob"):
+        SimulatorConfig(no_such_knob=1.0)
     registry = discover()
     suite, _ = read_suite("quick")
     config = resolve(suite, ["data.simulator.preset='clean'", "data.simulator.spike_rate_per_min=2.0"], registry)
@@ -405,7 +412,7 @@ def test_student_t_subject_effects_have_heavier_tails_than_the_soft_cap():
 
 
 def test_anthropometrics_follow_the_papers_distribution_and_set_the_sensor_geometry():
-    from fewshotgait.data.simulator.trial import _anthropometrics
+    from fewshotgait.data.simulator.population import _anthropometrics
 
     c = SimulatorConfig()
     rng = np.random.default_rng(0)
@@ -521,7 +528,7 @@ def test_label_jitter_moves_phase_boundaries_by_the_stated_spread_and_never_the_
 
 def test_day_shift_moves_every_sensor():
     """Re-donning for the stair day shifts the gain and offset of each of the four sensors."""
-    from fewshotgait.data.simulator.trial import _day_params
+    from fewshotgait.data.simulator.population import _day_params
 
     c = SimulatorConfig()
     for s in (1, 2, 3):

@@ -1,12 +1,12 @@
 """The simulator's gait-timing defaults are numbers of the reference file (kinematics.json) or derived
 from them: each literal in SimulatorConfig is checked against its source, so the two cannot drift
-apart (the README's parameter table cites the same derivations)."""
+apart (the parameter table of `docs/SIMULATOR.md` cites the same derivations)."""
 from __future__ import annotations
 
 import pytest
 
 from fewshotgait.data.simulator import kinematics as kin
-from fewshotgait.data.simulator.trial import SimulatorConfig
+from fewshotgait.data.simulator import SimulatorConfig
 
 DEFAULT = SimulatorConfig()
 
