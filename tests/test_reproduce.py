@@ -18,7 +18,7 @@ from fewshotgait.harness import tuned_lrs as tuned
 from fewshotgait.harness.config import read_suite, resolve
 from fewshotgait.harness.registry import discover
 from fewshotgait.harness.run_folder import RunFolder
-from fewshotgait.tuning import job as tuning
+from fewshotgait.tuning import objective as tuning
 from fewshotgait.workflows.reproduce import tuning_stages, unpinned_methods
 
 TINY = Path(__file__).parent / "suites" / "tiny.toml"

@@ -16,7 +16,9 @@ from fewshotgait.data.windows import WindowedData
 from fewshotgait.harness.cells import Harness
 from fewshotgait.harness.config import read_suite, resolve
 from fewshotgait.harness.registry import discover
-from fewshotgait.tuning import job as tuning
+from fewshotgait.tuning import job
+from fewshotgait.tuning import objective as inner_objective
+from fewshotgait.tuning.search import best_probe, search
 from fewshotgait.util.progress import Progress
 
 TINY = Path(__file__).parent / "suites" / "tiny.toml"
@@ -49,11 +51,11 @@ def test_search_finds_the_maximiser_of_a_known_objective(optimum):
     def objective(x):  # smooth, unimodal in log10(lr), maximum 0.95 at x = optimum
         return 0.9 * math.exp(-(x - optimum) ** 2 / (2 * 0.8 ** 2)) + 0.05
 
-    probes = tuning.search(objective, (-7.0, -1.0), budget=12, initial_points=3, seed=1)
+    probes = search(objective, (-7.0, -1.0), budget=12, initial_points=3, seed=1)
     assert len(probes) == 12
     assert [p.kind for p in probes[:3]] == ["random"] * 3
     assert all(-7.0 <= p.log10_lr <= -1.0 for p in probes)
-    best = tuning.best_probe(probes)
+    best = best_probe(probes)
     assert abs(best.log10_lr - optimum) < 0.1
     assert best.objective == pytest.approx(objective(best.log10_lr))
     # Three stratified random probes: one in each third of the range.
@@ -67,10 +69,10 @@ def test_a_resumed_search_probes_what_an_uninterrupted_one_does():
         calls.append(x)
         return -(x + 4.2) ** 2
 
-    straight = tuning.search(objective, (-7.0, -1.0), budget=8, initial_points=3, seed=5)
+    straight = search(objective, (-7.0, -1.0), budget=8, initial_points=3, seed=5)
     calls.clear()
-    first = tuning.search(objective, (-7.0, -1.0), budget=3, initial_points=3, seed=5)
-    resumed = tuning.search(objective, (-7.0, -1.0), budget=8, initial_points=3, seed=5, history=first)
+    first = search(objective, (-7.0, -1.0), budget=3, initial_points=3, seed=5)
+    resumed = search(objective, (-7.0, -1.0), budget=8, initial_points=3, seed=5, history=first)
     assert len(calls) == 3 + 5  # the 3 logged probes are replayed, not evaluated again
     assert [(p.log10_lr, p.objective) for p in resumed] == [(p.log10_lr, p.objective) for p in straight]
 
@@ -82,7 +84,7 @@ def test_no_window_of_the_held_out_subject_enters_tuning(tmp_path, harness_datas
     config = resolve(suite, ["run.folds=['S01']", "run.methods=['maml','tl']", "tune.budget=2",
                              "tune.validation_subjects=1", "run.eval_stride=1"], registry)
     config["suite"]["name"] = "tiny"
-    monkeypatch.setattr(tuning, "dataset_for", lambda c: harness_dataset)
+    monkeypatch.setattr(job, "dataset_for", lambda c: harness_dataset)
     k = config["data"]["window"]
     # Independent truth: who owns each frame of the concatenated recording, from the trial order.
     owner = np.concatenate([np.full(t.frames, t.subject, dtype=object) for t in harness_dataset.trials])
@@ -128,8 +130,8 @@ def test_no_window_of_the_held_out_subject_enters_tuning(tmp_path, harness_datas
             now.update(before)
 
     monkeypatch.setattr(Harness, "evaluate_cell", evaluate_cell)
-    results = tuning.tune(config, registry, "all", tmp_path / "tune", tuned=tmp_path / "tuned",
-                          progress=Progress(enabled=False))
+    results = job.tune(config, registry, "all", tmp_path / "tune", tuned=tmp_path / "tuned",
+                       progress=Progress(enabled=False))
     assert [r.method for r in results] == ["maml", "tl"] and all(len(r.probes) == 2 for r in results)
 
     def frames_owners(ends: list[np.ndarray]) -> set:
@@ -164,7 +166,7 @@ def test_tune_lr_refuses_a_method_that_does_not_fine_tune(tmp_path, cli):
 
 def test_interrupted_tuning_resumes_from_its_probe_log(tmp_path, cli, monkeypatch, recordings):
     calls = []
-    real_score = tuning.score
+    real_score = inner_objective.score
 
     def counting_score(*args, **kwargs):
         calls.append(args[-1])
@@ -172,7 +174,7 @@ def test_interrupted_tuning_resumes_from_its_probe_log(tmp_path, cli, monkeypatc
             raise KeyboardInterrupt
         return real_score(*args, **kwargs)
 
-    monkeypatch.setattr(tuning, "score", counting_score)
+    monkeypatch.setattr(inner_objective, "score", counting_score)
     common = ["tune-lr", "--method", "tl", "--suite", TINY, "--data", recordings, "--set", "tune.outer_folds=1",
               "--tuned-dir", tmp_path / "tuned"]
     out = tmp_path / "tune"
@@ -285,7 +287,5 @@ def test_set_inner_lr_beats_a_tuned_alpha(tmp_path):
     block, _ = resolve_lrs(free, registry, "f", set(), tmp_path)
     assert free["maml"]["inner_lr"] == 0.05 and block["maml"]["value"] == 0.05 and block["maml"]["source"] == "tuned"
     # tune-lr all with parameter inner_lr picks the methods that have an alpha.
-    from fewshotgait.tuning.job import methods_to_tune
-
     both = resolve({}, ["tune.parameter='inner_lr'", "run.methods=['maml','fomaml','tl','de']"], registry)
-    assert methods_to_tune(both, registry, "all") == ["maml", "fomaml"]
+    assert job.methods_to_tune(both, registry, "all") == ["maml", "fomaml"]

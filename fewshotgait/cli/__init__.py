@@ -277,7 +277,8 @@ def tune_lr(method, suite, budget, overrides, data_dir, seed, out_dir, force, tu
     from fewshotgait.harness.config import resolve_run
     from fewshotgait.harness.registry import discover
     from fewshotgait.harness.run_folder import default_out
-    from fewshotgait.tuning.job import probe_table, tune
+    from fewshotgait.tuning.job import tune
+    from fewshotgait.tuning.tables import probe_table
 
     registry = discover()
     extra = with_precision(overrides, precision) + ([f"tune.budget={budget}"] if budget is not None else [])

@@ -26,7 +26,8 @@ from fewshotgait.harness.tuned_lrs import pinned_methods
 from fewshotgait.report.bundle import report, write_outputs
 from fewshotgait.report.compare import Comparison, Run, against_paper, to_json, to_markdown
 from fewshotgait.report.paper import load as load_paper
-from fewshotgait.tuning.job import TuneResult, tune
+from fewshotgait.tuning.job import tune
+from fewshotgait.tuning.search import TuneResult
 from fewshotgait.util.atomic import atomic_write_text
 from fewshotgait.util.progress import Progress
 from fewshotgait.workflows.run import run_suite

@@ -1,0 +1,152 @@
+"""What one probe of `fewshotgait tune-lr` scores: the inner-fold objective over the harness (the
+search that chooses the probes: fewshotgait.tuning.search; the job: fewshotgait.tuning.job).
+
+- Outer folds: the first `tune.outer_folds` of run.folds (0: all of them). For each,
+  `tune.validation_subjects` validation subjects are drawn (seeded) from the fold's training
+  subjects; each gives an inner fold whose pre-training uses the remaining training subjects only
+  (neither the outer held-out subject nor the validation subject).
+- One lr: the method is adapted with it on the validation subject's calibration sets at the
+  suite's S3 point (report.s3_calibration_seconds, report.s3_steps, run.protocol, `tune.repeats`
+  calibration draws) and scored on its evaluation windows. Metrics are aggregated within an inner
+  fold (report.aggregate), then averaged across inner folds, and
+      objective = (phase accuracy + mode accuracy) / 2 - tune.incline_weight * min(RMSE_deg, 90)
+  (a NaN RMSE counts as 90; a point whose predictions diverged scores accuracy 0 and RMSE 90). The
+  outer held-out subject's windows never enter it.
+- Cost: inner pre-trainings go through Harness.pretrained, cached in <out>/artifacts by the hash of
+  their inputs (Harness.pretrain_key), so a new lr only adapts and scores.
+"""
+from __future__ import annotations
+
+import contextlib
+import copy
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from fewshotgait.data.windows import Fold
+from fewshotgait.errors import ConfigError
+from fewshotgait.harness.cells import Harness, derive_seed
+from fewshotgait.harness.metrics import METRICS
+
+RMSE_CAP = 90.0  # degrees: the most an incline RMSE may cost (and what a NaN one costs)
+
+
+def objective_value(metrics: dict, incline_weight: float) -> float:
+    rmse = metrics.get("incline_rmse")
+    rmse = RMSE_CAP if rmse is None or not math.isfinite(rmse) else min(rmse, RMSE_CAP)
+    return (metrics["phase_accuracy"] + metrics["mode_accuracy"]) / 2 - incline_weight * rmse
+
+
+def objective_text(config: dict) -> str:
+    report, tune = config["report"], config["tune"]
+    text = (f"mean of gait-phase and mode accuracy at {report['s3_calibration_seconds']:g} s calibration,"
+            f" {report['s3_steps']} steps ({config['run']['protocol']} protocol), on inner validation subjects")
+    if tune["incline_weight"]:
+        text += f", minus {tune['incline_weight']:g} x incline RMSE (deg, capped at {RMSE_CAP:g})"
+    return text
+
+
+@dataclass(frozen=True)
+class InnerFold:
+    outer: str  # the outer held-out subject (never used here)
+    fold: Fold  # held_out = the validation subject; train_subjects = the rest of the outer training set
+
+
+def tuning_config(config: dict) -> dict:
+    """The suite's configuration reduced to the S3 point, for the tuning harness."""
+    tuned = copy.deepcopy(config)
+    tuned["grid"] = {"calibration_seconds": [float(config["report"]["s3_calibration_seconds"])],
+                     "steps": [int(config["report"]["s3_steps"])]}
+    tuned["run"]["repeats"] = config["tune"]["repeats"]
+    return tuned
+
+
+def inner_folds(harness: Harness) -> list[InnerFold]:
+    tune = harness.config["tune"]
+    outer = harness.folds
+    if tune["outer_folds"] > len(outer):
+        raise ConfigError(f"tune.outer_folds={tune['outer_folds']} but the suite has {len(outer)} folds")
+    chosen = outer if tune["outer_folds"] == 0 else outer[:tune["outer_folds"]]
+    folds = []
+    for fold in chosen:
+        train = list(fold.train_subjects)
+        k = tune["validation_subjects"]
+        if k > len(train) - 1:
+            raise ConfigError(f"tune.validation_subjects={k}, but outer fold {fold.held_out} has {len(train)} training"
+                              " subjects and at least one must remain for pre-training")
+        rng = np.random.default_rng(derive_seed(harness.seed, "tune-validation", fold.held_out))
+        order = rng.permutation(len(train))
+        for i in sorted(order[:k]):
+            folds.append(InnerFold(fold.held_out, Fold(train[i], tuple(s for s in train if s != train[i]))))
+    return folds
+
+
+def check_points(harness: Harness, folds: list[InnerFold]) -> None:
+    for item in folds:
+        if not harness.points(item.fold, 0)[0]:
+            raise ConfigError(f"validation subject {item.fold.held_out}: no trial is long enough for"
+                              f" {harness.config['grid']['calibration_seconds'][0]:g} s of calibration plus"
+                              f" {harness.config['run']['min_evaluation_seconds']:g} s of evaluation")
+
+
+def point_values(record: dict) -> dict:
+    """A record's metrics; a point whose predictions diverged (no metrics) scores accuracy 0, RMSE 90."""
+    if record.get("status", "ok") == "ok" and record.get("metrics"):
+        return record["metrics"]
+    return {"phase_accuracy": 0.0, "mode_accuracy": 0.0, "incline_rmse": RMSE_CAP}
+
+
+def score(harness: Harness, method, name: str, folds: list[InnerFold], lr: float) -> tuple[float, dict]:
+    """The objective of one value: adapt and score on every inner fold's validation subject.
+
+    tune.parameter = "lr": `lr` is the fine-tuning lr. "inner_lr" (MAML, FOMAML): `lr` is alpha, the
+    method is meta-trained at it on each inner fold (tune.meta_epochs, if > 0, replaces the suite's
+    meta-epochs inside tuning), and it fine-tunes at alpha unless `<name>.lr` is set. A validation
+    subject's metrics are aggregated as report.aggregate says (mode_mean by default:
+    fewshotgait.report.tables.aggregate)."""
+    tune = harness.config["tune"]
+    per_fold = []
+    with tuned_setting(harness, method, tune, lr):
+        for item in folds:
+            pretrained = harness.pretrained(method, item.fold)
+            records = [r for repeat in range(tune["repeats"])
+                       for r in harness.evaluate_cell(method, name, pretrained, item.fold, repeat,
+                                                      lr=lr if tune["parameter"] == "lr" else None)]
+            metrics = fold_metrics(records, harness.config["report"]["aggregate"])
+            per_fold.append({"outer": item.outer, "validation": item.fold.held_out, "points": len(records),
+                             "diverged": sum(r.get("status", "ok") != "ok" for r in records), **metrics})
+    metrics = {m: float(np.mean([f[m] for f in per_fold])) for m in METRICS}
+    return objective_value(metrics, tune["incline_weight"]), {"metrics": metrics, "folds": per_fold}
+
+
+def fold_metrics(records: list[dict], how: str) -> dict:
+    """One validation subject's metrics over its records (a diverged point counts as accuracy 0 and RMSE
+    90, with the mean window count of the others)."""
+    from fewshotgait.report.tables import aggregate
+
+    counts = [r["metrics"]["n"] for r in records if r.get("metrics")]
+    fill = float(np.mean(counts)) if counts else 1.0
+    filled = [{"mode": r.get("mode"), "metrics": {**point_values(r), "n": (r.get("metrics") or {}).get("n", fill)}}
+              for r in records]
+    return {m: aggregate(filled, m, how) for m in METRICS}
+
+
+@contextlib.contextmanager
+def tuned_setting(harness: Harness, method, tune: dict, value: float):
+    """For tune.parameter = "inner_lr": the harness's config holds the probe's alpha (and the tuning
+    meta-epochs) while the probe runs; pre-training artifacts are keyed by them, so each probe
+    meta-trains once per inner fold and a resumed tuning reuses it."""
+    if tune["parameter"] == "lr":
+        yield
+        return
+    section = harness.config[method.settings_section]
+    saved = dict(section)
+    section[tune["parameter"]] = float(value)
+    if tune["meta_epochs"] > 0 and "meta_epochs" in section:
+        section["meta_epochs"] = tune["meta_epochs"]
+    try:
+        yield
+    finally:
+        section.clear()
+        section.update(saved)
