@@ -1,8 +1,8 @@
 """`fewshotgait bench`: the naive references it measures against (fewshotgait.bench.naive) agree with the
 engine, and --smoke runs.
 
-The timings themselves are not tested (benchmarks are not timed tests); the figures are in the
-README's Performance section."""
+The timings themselves are not tested (benchmarks are not timed tests); the figures are in
+`docs/PERFORMANCE.md`."""
 import json
 import subprocess
 import sys
@@ -12,7 +12,8 @@ import torch
 
 from fewshotgait import model
 from fewshotgait.bench import naive
-from fewshotgait.bench import runner as bench
+from fewshotgait.bench.estimate import paper_estimate
+from fewshotgait.bench.micro import engine_meta_test, meta_test_sets, random_labels, random_windows
 from fewshotgait.engine import metagrad as engine
 from fewshotgait.engine.metagrad import MetaConfig, TaskBatch
 from fewshotgait.model import FEATURE_EXTRACTOR_FROZEN, ModelConfig
@@ -27,8 +28,8 @@ def test_loop_reference_and_engine_compute_the_same_meta_gradient(first_order, d
     params = model.init_params(SMALL, g, dtype=dtype)
     buffers = model.init_buffers(SMALL, dtype=dtype)
     B, n, m = 3, 8, 10
-    tasks = TaskBatch(bench.random_windows((B, n), g, SMALL, dtype), bench.random_labels((B, n), g, SMALL, dtype),
-                      bench.random_windows((B, m), g, SMALL, dtype), bench.random_labels((B, m), g, SMALL, dtype))
+    tasks = TaskBatch(random_windows((B, n), g, SMALL, dtype), random_labels((B, n), g, SMALL, dtype),
+                      random_windows((B, m), g, SMALL, dtype), random_labels((B, m), g, SMALL, dtype))
     want_value, want = naive.loop_meta_grad(params, buffers, tasks, 0.1, first_order)
     # The reference loop is also what engine's own per-task path computes.
     _, per_task = engine.meta_loss_and_grad(params, buffers, tasks, MetaConfig(inner_lr=0.1, first_order=first_order))
@@ -42,7 +43,7 @@ def test_loop_reference_and_engine_compute_the_same_meta_gradient(first_order, d
 @pytest.mark.parametrize("bn,frozen", [("calibration", False), ("running", False), ("running", True)])
 def test_naive_and_engine_meta_test_give_the_same_metrics(bn, frozen):
     cfg = ModelConfig(window=16, conv_filters=5, kernel_size=5, feature_dim=10, head_hidden=8)
-    pretrained, calibrations, evaluations = bench.meta_test_sets(cfg, 3, 12, 40)
+    pretrained, calibrations, evaluations = meta_test_sets(cfg, 3, 12, 40)
     pretrained.params = {k: v.double() for k, v in pretrained.params.items()}
     pretrained.buffers = {k: v.double() for k, v in pretrained.buffers.items()}
     calibrations = [type(c)(c.x.double(), type(c.y)(c.y.mode, c.y.phase, c.y.incline.double())) for c in calibrations]
@@ -50,7 +51,7 @@ def test_naive_and_engine_meta_test_give_the_same_metrics(bn, frozen):
     trainable = [k for k in pretrained.params if k not in FEATURE_EXTRACTOR_FROZEN] if frozen else None
     args = (pretrained, calibrations, evaluations, [0, 1, 3], 0.05, bn, trainable)
     slow = naive.naive_meta_test(*args)
-    fast = bench.engine_meta_test(*args)
+    fast = engine_meta_test(*args)
     assert naive.max_metric_diff(fast, slow) < 1e-9
     assert all(set(r) == {0, 1, 3} for r in fast)
     # Fine-tuning changes something: the step counts are really different models.
@@ -63,7 +64,7 @@ def test_paper_estimate_adds_up():
               "supervised": {"max_epochs": 2, "samples_per_epoch": 50, "validation_windows": 5, "bn_stat_windows": 5}}
     rates = {"meta_so": 10.0, "meta_fo": 20.0, "supervised": 100.0, "eval_single": 10.0, "eval_predictions": 1000.0,
              "finetune_calibration": 40.0, "finetune_running": 40.0, "finetune_frozen": 40.0}
-    est = bench.paper_estimate(counts, rates)
+    est = paper_estimate(counts, rates)
     assert est["meta_train_second_order_s"] == 2 * 10 * 3 / 10
     assert est["supervised_pretrain_s"] == 2 * 2 * (50 / 100 + 10 / 10)
     assert est["finetune_s"] == 2 * 100 * 4 / 40  # maml only: DE never fine-tunes
@@ -96,3 +97,12 @@ def test_bench_smoke_writes_its_figures(tmp_path):
     assert "Targets" in proc.stdout
     # What a user reads names the README, never the project's issue tracker.
     assert "issue" not in proc.stdout.lower() and "issue" not in out.read_text().lower()
+
+
+def test_the_probe_entry_wants_its_run_folder():
+    """`python -m fewshotgait.bench.probe OUT` is the probe's one entry (bench_rss_probe runs it):
+    without OUT it refuses with a usage line and exit 2, before any data is made."""
+    proc = subprocess.run([sys.executable, "-m", "fewshotgait.bench.probe"], capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stdout == "" and "the following arguments are required: out" in proc.stderr

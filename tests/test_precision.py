@@ -12,7 +12,7 @@ from test_harness import harness_for  # tests/ is on sys.path (pytest rootdir-re
 
 from fewshotgait import model
 from fewshotgait.bench.naive import grad_diff
-from fewshotgait.bench.runner import random_labels, random_windows
+from fewshotgait.bench.micro import random_labels, random_windows
 from fewshotgait.engine import metagrad as engine
 from fewshotgait.engine import precision
 from fewshotgait.errors import ConfigError

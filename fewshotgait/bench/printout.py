@@ -1,0 +1,107 @@
+"""The rich printout of `fewshotgait bench`: one table of the measurements, engine beside
+reference, then the targets met."""
+from __future__ import annotations
+
+from rich.table import Table
+
+
+def print_bench(console, r: dict) -> None:
+    title = (f"fewshotgait bench{' --smoke (tiny sizes: figures not meaningful)' if r['smoke'] else ''} - {r['date']},"
+             f" {r['cpu']}, {r['threads']} threads, torch {r['torch']}, load {r['load_avg_start']} -> {r['load_avg_end']}")
+    t = Table(title=title)
+    for column in ("measure", "engine", "reference", "speedup", "note"):
+        t.add_column(column)
+    engine_rows(t, r)
+    suite_rows(t, r)
+    bf16_rows(t, r)
+    cost_rows(t, r)
+    console.print(t)
+    console.print(targets_table(r))
+    load_note(console, r)
+
+
+def engine_rows(t: Table, r: dict) -> None:
+    """GEMM, meta-training, meta-testing, pre-training and evaluation: the engine against its reference."""
+    t.add_row("fp32 GEMM", f"{r['gemm_gflops']} GFLOP/s", f"{r['gemm_gflops_model_shape']} (model shape)", "", "1024^2")
+    fl = r["flops_per_task"]
+    for order in ("second_order", "first_order"):
+        m = r["meta_train"][order]
+        t.add_row(f"meta-train {order.replace('_', ' ')} (tasks/s)", str(m["engine_tasks_per_s"]), str(m["loop_tasks_per_s"]),
+                  f"x{m['speedup']}", f"{m['fraction_of_gemm']:.0%} of GEMM at {fl[order] / 1e9:.2f} GFLOP/task;"
+                  f" grad diff {m['max_rel_grad_diff']:.1e}")
+    step = r["meta_train"]["training_step_tasks_per_s"]
+    t.add_row("meta-train step incl. sampling + Adam", f"SO {step['second_order']} / FO {step['first_order']} tasks/s",
+              "", "", f"meta-batch {r['meta_train']['meta_batch']}")
+    mt = r["meta_test"]
+    t.add_row("meta-test (fine-tunes/s)", str(mt["engine_finetunes_per_s"]), str(mt["naive_finetunes_per_s"]),
+              f"x{mt['speedup']}", f"{mt['sets']} sets x {mt['calibration_windows']} cal / {mt['evaluation_windows']}"
+              f" eval windows, steps {mt['steps']}; metric diff {mt['max_metric_diff']:.1e}")
+    t.add_row("supervised pre-training (samples/s)", str(r["pretrain_samples_per_s"]),
+              str(r["pretrain_reference_samples_per_s"]),
+              f"x{r['pretrain_samples_per_s'] / r['pretrain_reference_samples_per_s']:.2f}", "batch 200 + Adam")
+    u = r["unit_costs"]
+    t.add_row("evaluation (windows/s)", str(u["evaluation_windows_per_s_single"]),
+              str(u["evaluation_windows_per_s_reference"]),
+              f"x{u['evaluation_windows_per_s_single'] / u['evaluation_windows_per_s_reference']:.2f}",
+              f"{u['evaluation_window_predictions_per_s']} window-predictions/s scoring 5 step counts at once")
+
+
+def suite_rows(t: Table, r: dict) -> None:
+    """eval_stride 5 against 1, and the quick suite end to end (when the suites ran)."""
+    if r.get("eval_stride"):
+        e = r["eval_stride"]
+        t.add_row("eval_stride 5 vs 1", f"{e['adapt_and_evaluate_s_stride5']} s", f"{e['adapt_and_evaluate_s_stride1']} s",
+                  f"saves {e['saved_s']} s", f"max change {e['max_accuracy_change_pp']} pp, "
+                  f"{e['max_incline_rmse_change_deg']} deg ({e['cells_compared']} cells)")
+        t.add_row("quick suite end to end", f"{r['quick_suite_s']} s", "", "", "fewshotgait run --suite quick")
+
+
+def bf16_rows(t: Table, r: dict) -> None:
+    """bf16 against fp32: the micro-benchmarks, and the quick suite end to end (when it ran)."""
+    p = r["bf16"]
+    native = "native bf16 (AVX512-BF16/AMX)" if p["native_bf16"] else "bf16 emulated here: expect no gain"
+    for order in ("second_order", "first_order"):
+        m = p[f"meta_train_{order}"]
+        t.add_row(f"bf16 meta-train {order.replace('_', ' ')} (tasks/s)", str(m["bf16_tasks_per_s"]),
+                  f"{m['fp32_tasks_per_s']} (fp32)", f"x{m['speedup']}",
+                  f"grad diff {m['max_rel_grad_diff']:.1e}; {native}")
+    t.add_row("bf16 supervised step (samples/s)", str(p["pretrain"]["bf16_samples_per_s"]),
+              f"{p['pretrain']['fp32_samples_per_s']} (fp32)", f"x{p['pretrain']['speedup']}", "gradient only")
+    t.add_row("bf16 meta-test (fine-tunes/s)", str(p["meta_test"]["bf16_finetunes_per_s"]),
+              f"{p['meta_test']['fp32_finetunes_per_s']} (fp32)", f"x{p['meta_test']['speedup']}",
+              f"metric diff {p['meta_test']['max_metric_diff']:.1e} (random model and windows)")
+    if r.get("bf16_quick_suite") and "error" in r["bf16_quick_suite"]:
+        t.add_row("bf16 quick suite end to end", "[red]failed[/red]", "", "", r["bf16_quick_suite"]["error"][-200:])
+    elif r.get("bf16_quick_suite"):
+        q = r["bf16_quick_suite"]
+        t.add_row("bf16 quick suite end to end", f"{q['bf16_s']} s", f"{q['fp32_s']} s (fp32)", f"x{q['speedup']}",
+                  f"metric change max {q['max_accuracy_change_pp']} pp (mean {q['mean_accuracy_change_pp']}),"
+                  f" {q['max_incline_rmse_change_deg']} deg ({q['cells_compared']} cells)")
+
+
+def cost_rows(t: Table, r: dict) -> None:
+    """Peak RSS and the paper suite's estimate."""
+    t.add_row("peak RSS", f"{r['peak_rss_mb']} MB", "", "", r["peak_rss"]["probe"][:90])
+    est = r["paper_suite"]["estimate"]
+    note = ", ".join(f"{k.removesuffix('_s')} {v / 60:.0f} min" for k, v in est.items() if k != "total_s")
+    if "measured_cells_s" in r["paper_suite"]:
+        note += f"; adaptation + evaluation through the harness (probe x folds x repeats) {r['paper_suite']['measured_cells_s'] / 60:.0f} min"
+    t.add_row("paper suite estimate", f"{r['paper_suite_estimate_s'] / 3600:.2f} h", "", "", note)
+
+
+def targets_table(r: dict) -> Table:
+    tt = Table(title="Targets (README, Performance)")
+    for column in ("target", "value", "required", "met"):
+        tt.add_column(column)
+    for name, v in r["targets"].items():
+        tt.add_row(name, str(v["value"]), v["target"], "[green]yes[/green]" if v["met"] else "[red]no[/red]")
+    return tt
+
+
+def load_note(console, r: dict) -> None:
+    """A note when other processes loaded the machine as the bench started."""
+    load = (r["load_avg_start"] or [0])[0]  # 1-minute load before the bench added its own
+    if load > 0.5 * (r["cpu_count"] or 1):
+        console.print(f"[yellow]note[/yellow]: 1-minute load average {load} on {r['cpu_count']} cores when the bench"
+                      " started: other processes shared the CPU, so absolute figures are low (the per-task loop"
+                      " suffers most: its many small parallel regions stall when a core is taken).")

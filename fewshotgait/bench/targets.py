@@ -1,0 +1,38 @@
+"""The performance targets of `fewshotgait bench` (`docs/PERFORMANCE.md`), and which a bench result meets."""
+from __future__ import annotations
+
+TARGETS = {
+    "fraction_of_gemm": 0.5,
+    "meta_test_speedup": 3.0,
+    "eval_stride_pp": 0.5,
+    "eval_stride_deg": 0.05,
+    "peak_rss_mb": 2048.0,
+    "paper_suite_s": 3 * 3600.0,
+    "quick_suite_s": 180.0,
+}
+
+
+def targets(r: dict) -> dict:
+    out = {}
+    for order in ("second_order", "first_order"):
+        v = r["meta_train"][order]["fraction_of_gemm"]
+        out[f"meta_train_{order}_fraction_of_gemm"] = {"value": v, "target": f">= {TARGETS['fraction_of_gemm']}",
+                                                        "met": v >= TARGETS["fraction_of_gemm"]}
+    v = r["meta_test"]["speedup"]
+    out["meta_test_speedup"] = {"value": v, "target": f">= {TARGETS['meta_test_speedup']}",
+                                "met": v >= TARGETS["meta_test_speedup"]}
+    if r.get("eval_stride"):
+        e = r["eval_stride"]
+        out["eval_stride_accuracy_pp"] = {"value": e["max_accuracy_change_pp"], "target": f"<= {TARGETS['eval_stride_pp']}",
+                                          "met": e["max_accuracy_change_pp"] <= TARGETS["eval_stride_pp"]}
+        out["eval_stride_incline_deg"] = {"value": e["max_incline_rmse_change_deg"],
+                                          "target": f"<= {TARGETS['eval_stride_deg']}",
+                                          "met": e["max_incline_rmse_change_deg"] <= TARGETS["eval_stride_deg"]}
+    out["peak_rss_mb"] = {"value": r["peak_rss_mb"], "target": f"<= {TARGETS['peak_rss_mb']:.0f}",
+                          "met": r["peak_rss_mb"] <= TARGETS["peak_rss_mb"]}
+    out["paper_suite_estimate_s"] = {"value": r["paper_suite_estimate_s"], "target": f"<= {TARGETS['paper_suite_s']:.0f}",
+                                     "met": r["paper_suite_estimate_s"] <= TARGETS["paper_suite_s"]}
+    if r.get("quick_suite_s") is not None:
+        out["quick_suite_s"] = {"value": r["quick_suite_s"], "target": f"<= {TARGETS['quick_suite_s']:.0f}",
+                                "met": r["quick_suite_s"] <= TARGETS["quick_suite_s"]}
+    return out
