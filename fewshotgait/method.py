@@ -10,10 +10,9 @@ Predictor per step count 0..steps, all from ONE adaptation run, so a 0-4 step sw
 4-step run. It must not change `pretrained` (work on copies: the engine's functions never write to
 their inputs). `finetuning` (a FineTuning) is the suite's fine-tuning protocol: what one step is,
 which BatchNorm statistics the method uses, the loss weights; a method should honour it.
-A method may implement `adapt` (one set) instead: the base class derives either from the other,
-and plugins written against the older `adapt(pretrained, calibration, steps, lr, seed)` /
-`adapt_many(pretrained, calibrations, steps, lr, seed)` signatures keep working (they are called
-without `finetuning`, and the manifest records that they did not receive it).
+A method may implement `adapt` (one set) instead: the base class derives either from the other.
+Both take `finetuning`: a plugin whose adapt/adapt_many cannot (the older five-argument signature)
+is listed as broken at discovery, with the signature it needs (interface_problem).
 
 Methods whose `pretraining` key and settings agree share one pre-training artifact per fold
 (DE, TL and SFT share the supervised model); the harness computes it once and caches it by a
@@ -190,7 +189,7 @@ class Method:
         """Adapt to each calibration set; override this one (it can batch the sets)."""
         if type(self).adapt is Method.adapt:
             raise NotImplementedError(f"{type(self).__name__} implements neither adapt_many nor adapt")
-        return [call_adapt(self.adapt, pretrained, c, steps, lr, seed + i, finetuning)
+        return [self.adapt(pretrained, c, steps, lr, seed + i, finetuning=finetuning)
                 for i, c in enumerate(calibrations)]
 
     def adapt(self, pretrained: Pretrained, calibration: Calibration, steps: int, lr: float, seed: int,
@@ -198,40 +197,38 @@ class Method:
         """One calibration set: adapt_many of one."""
         if type(self).adapt_many is Method.adapt_many:
             raise NotImplementedError(f"{type(self).__name__} implements neither adapt_many nor adapt")
-        return call_adapt(self.adapt_many, pretrained, [calibration], steps, lr, seed, finetuning)[0]
-
-
-def takes_finetuning(function) -> bool:
-    """Whether a method's adapt/adapt_many accepts the `finetuning` argument (plugins written before it
-    existed do not)."""
-    try:
-        parameters = inspect.signature(function).parameters.values()
-    except (TypeError, ValueError):
-        return False
-    return any(p.name == "finetuning" or p.kind is inspect.Parameter.VAR_KEYWORD for p in parameters)
-
-
-def call_adapt(function, pretrained, calibrations, steps, lr, seed, finetuning):
-    if takes_finetuning(function):
-        return function(pretrained, calibrations, steps, lr, seed, finetuning=finetuning)
-    return function(pretrained, calibrations, steps, lr, seed)
+        return self.adapt_many(pretrained, [calibration], steps, lr, seed, finetuning=finetuning)[0]
 
 
 def adapt_sets(method, pretrained: Pretrained, calibrations: list[Calibration], steps: int, lr: float, seed: int,
                finetuning: FineTuning) -> list[list[Predictor]]:
     """What the harness calls: the method's adapt_many (or, for an object without one, adapt per set)."""
     if callable(getattr(method, "adapt_many", None)):
-        return call_adapt(method.adapt_many, pretrained, calibrations, steps, lr, seed, finetuning)
-    return [call_adapt(method.adapt, pretrained, c, steps, lr, seed + i, finetuning)
+        return method.adapt_many(pretrained, calibrations, steps, lr, seed, finetuning=finetuning)
+    return [method.adapt(pretrained, c, steps, lr, seed + i, finetuning=finetuning)
             for i, c in enumerate(calibrations)]
 
 
-def honours_finetuning(method) -> bool:
-    """Whether the harness can hand `finetuning` to this method (recorded in the manifest)."""
-    if isinstance(method, Method):
-        own = type(method).adapt_many is not Method.adapt_many
-        return takes_finetuning(method.adapt_many if own else method.adapt)
-    return takes_finetuning(getattr(method, "adapt_many", None) or method.adapt)
+ADAPT_SIGNATURES = {"adapt_many": "adapt_many(pretrained, calibrations, steps, lr, seed, finetuning)",
+                    "adapt": "adapt(pretrained, calibration, steps, lr, seed, finetuning)"}
+
+
+def signature_problem(obj) -> str | None:
+    """Why the harness's call of obj's adapt_many/adapt would not bind, or None: the five positional
+    arguments and `finetuning=` by keyword, as adapt_sets calls them."""
+    for name, wanted in ADAPT_SIGNATURES.items():
+        function = getattr(obj, name, None)
+        if not callable(function):
+            continue
+        try:
+            signature = inspect.signature(function)
+        except (TypeError, ValueError):  # no signature to read (a builtin): the call itself will tell
+            continue
+        try:
+            signature.bind(None, None, None, None, None, finetuning=None)
+        except TypeError:
+            return f"{name}{signature} does not take `finetuning`; the signature is {wanted}"
+    return None
 
 
 REQUIRED_ATTRIBUTES = ("name", "description", "pretraining", "settings_section", "settings_defaults",
@@ -250,6 +247,9 @@ def interface_problem(obj) -> str | None:
             return "implements neither adapt_many() nor adapt()"
     elif not (callable(getattr(obj, "adapt_many", None)) or callable(getattr(obj, "adapt", None))):
         return "missing method adapt_many() (or adapt())"
+    problem = signature_problem(obj)
+    if problem:
+        return problem
     lo, hi = obj.tunable
     if not (0 < lo < hi):
         return f"tunable range {obj.tunable!r} is not 0 < low < high"

@@ -47,7 +47,7 @@ class DiesOnS03(Method):
         pretrained.info["train"] = sorted({t.subject for t in context.tasks})
         return pretrained
 
-    def adapt(self, pretrained, calibration, steps, lr, seed):
+    def adapt(self, pretrained, calibration, steps, lr, seed, finetuning):
         if os.environ.get("FEWSHOTGAIT_TEST_DIE") == "1" and "S03" not in pretrained.info["train"]:
             os._exit(3)
         return finetune(pretrained, calibration, steps, lr, bn="calibration")

@@ -1,5 +1,5 @@
 """The fine-tuning protocol (method.FineTuning): step definitions, BatchNorm statistics, loss weights,
-MAML's lr tied to alpha, and plugins written before it existed."""
+MAML's lr tied to alpha, and the error a plugin without `finetuning` in its signature gets."""
 from __future__ import annotations
 
 import json
@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from fewshotgait import model
-from fewshotgait.method import Calibration, FineTuning, Method, Pretrained, adapt_sets, honours_finetuning
+from fewshotgait.method import Calibration, FineTuning, Method, Pretrained, adapt_sets, interface_problem
 from fewshotgait.model import Labels, LossWeights, ModelConfig
 from fewshotgait.training import finetune_many, finetune_reference, minibatch_plan
 
@@ -87,13 +87,23 @@ def test_loss_weights_change_the_fine_tuned_parameters():
 
 
 class OldStyle(Method):
-    """A plugin written before FineTuning existed: adapt with the five-argument signature."""
+    """A plugin with the older five-argument adapt: no `finetuning`."""
     name, description, default_lr, pretraining, settings_section = "old", "old", 1e-3, "supervised", "supervised"
-    calls: list = []
 
     def adapt(self, pretrained, calibration, steps, lr, seed):
-        OldStyle.calls.append(seed)
         return finetune_many(pretrained, [calibration], steps, lr, bn="running")[0]
+
+
+class OldDuck:
+    """The same without the base class: adapt_many with five arguments."""
+    name, description, default_lr, pretraining, settings_section = "duck", "duck", 1e-3, "supervised", "supervised"
+    settings_defaults, tunable = {}, (1e-5, 1e-1)
+
+    def pretrain(self, context):
+        raise NotImplementedError
+
+    def adapt_many(self, pretrained, calibrations, steps, lr, seed):
+        raise AssertionError("never called")
 
 
 class NewStyle(Method):
@@ -105,18 +115,47 @@ class NewStyle(Method):
         return finetune_many(pretrained, calibrations, steps, lr, finetuning)
 
 
-def test_old_plugins_keep_working_and_new_ones_receive_the_protocol():
+class KeywordsOnly(Method):
+    """`finetuning` reached through **kwargs binds too."""
+    name, description, default_lr, pretraining, settings_section = "kw", "kw", 1e-3, "supervised", "supervised"
+
+    def adapt(self, pretrained, calibration, steps, lr, seed, **options):
+        return finetune_many(pretrained, [calibration], steps, lr, options["finetuning"])[0]
+
+
+def test_a_plugin_without_finetuning_is_refused_with_the_signature_it_needs():
+    assert interface_problem(OldStyle()) == (
+        "adapt(pretrained, calibration, steps, lr, seed) does not take `finetuning`; the signature is"
+        " adapt(pretrained, calibration, steps, lr, seed, finetuning)")
+    assert interface_problem(OldDuck()) == (
+        "adapt_many(pretrained, calibrations, steps, lr, seed) does not take `finetuning`; the signature is"
+        " adapt_many(pretrained, calibrations, steps, lr, seed, finetuning)")
+    assert interface_problem(NewStyle()) is None and interface_problem(KeywordsOnly()) is None
+
+
+def test_the_discovery_lists_an_old_signature_plugin_as_broken_without_stopping():
+    from importlib.metadata import EntryPoint
+
+    from fewshotgait.harness.registry import _load
+
+    entry = _load(EntryPoint("old", f"{__name__}:OldStyle", "fewshotgait.methods"), "old-plugin", "0.1")
+    assert entry.method is None
+    assert entry.error.startswith("does not satisfy the Method interface: adapt(")
+    assert "adapt(pretrained, calibration, steps, lr, seed, finetuning)" in entry.error
+    assert _load(EntryPoint("new", f"{__name__}:NewStyle", "fewshotgait.methods"), "new-plugin", "0.1").error is None
+
+
+def test_methods_receive_the_protocol_from_either_entry_point():
     pre, sets = pretrained_and_sets()
     ft = FineTuning(step="sum", bn_stats="calibration")
-    OldStyle.calls.clear()
-    runs = adapt_sets(OldStyle(), pre, sets, 2, 0.01, 40, ft)
-    assert OldStyle.calls == [40, 41, 42] and len(runs) == 3 and len(runs[0]) == 3
-    assert not honours_finetuning(OldStyle()) and honours_finetuning(NewStyle())
+    NewStyle.seen.clear()
     adapt_sets(NewStyle(), pre, sets, 1, 0.01, 0, ft)
-    assert NewStyle.seen[-1] is ft
+    assert len(NewStyle.seen) == 1 and NewStyle.seen[0] is ft
     # The single-set call is derived from adapt_many (and the other way round).
     one = NewStyle().adapt(pre, sets[0], 1, 0.01, 0, ft)
     assert_runs_close([one], [finetune_many(pre, sets[:1], 1, 0.01, ft)[0]])
+    runs = adapt_sets(KeywordsOnly(), pre, sets, 1, 0.01, 0, ft)
+    assert_runs_close(runs, finetune_many(pre, sets, 1, 0.01, ft))
 
 
 def run_tiny(tmp_path, *overrides, name="run"):

@@ -58,6 +58,30 @@ def test_broken_plugin_is_a_warning_without_traceback(site):
         assert name in proc.stdout
 
 
+OLD_SIGNATURE = """from fewshotgait.method import Method
+
+
+class Old(Method):
+    name, description, default_lr, pretraining, settings_section = "old", "old", 1e-3, "supervised", "supervised"
+
+    def adapt_many(self, pretrained, calibrations, steps, lr, seed):
+        raise AssertionError("never called")
+"""
+
+
+def test_a_plugin_with_the_old_adapt_signature_is_one_warning_naming_the_new_one(site):
+    fake_distribution(site, "old-signature", {"old": "old_plugin:Old"}, "old_plugin", OLD_SIGNATURE)
+    entries = {e["name"]: e for e in json.loads(fewshotgait(site, "methods", "--json").stdout)}
+    assert entries["old"]["error"] == (
+        "does not satisfy the Method interface: adapt_many(pretrained, calibrations, steps, lr, seed) does not"
+        " take `finetuning`; the signature is adapt_many(pretrained, calibrations, steps, lr, seed, finetuning)")
+    proc = fewshotgait(site, "methods")
+    assert proc.returncode == 0 and "Traceback" not in proc.stderr
+    (warning,) = [line for line in proc.stderr.splitlines() if "old" in line]
+    assert warning.startswith("fewshotgait: warning:") and "finetuning)" in warning
+    assert "heads" in proc.stdout and "maml" in proc.stdout  # the host goes on
+
+
 def test_autoload_can_be_disabled(site):
     proc = fewshotgait(site, "methods", "--json", env_extra={"FEWSHOTGAIT_DISABLE_PLUGIN_AUTOLOAD": "1"})
     assert {e["name"] for e in json.loads(proc.stdout)} == BUILTINS

@@ -36,14 +36,14 @@ class Raises(Method):
     def pretrain(self, context):
         return random_init(context)
 
-    def adapt(self, pretrained, calibration, steps, lr, seed):
+    def adapt(self, pretrained, calibration, steps, lr, seed, finetuning):
         raise ValueError("adapt exploded")
 
 
 class NaNs(Raises):
     description = "predicts NaN"
 
-    def adapt(self, pretrained, calibration, steps, lr, seed):
+    def adapt(self, pretrained, calibration, steps, lr, seed, finetuning):
         def predict(x):
             n = len(x)
             return Outputs(torch.full((n, 5), float("nan")), torch.full((n, 4), float("nan")),
@@ -309,7 +309,7 @@ class KeepsAnArray(Method):
         pretrained.info["table"] = np.zeros(3)
         return pretrained
 
-    def adapt(self, pretrained, calibration, steps, lr, seed):
+    def adapt(self, pretrained, calibration, steps, lr, seed, finetuning):
         return finetune(pretrained, calibration, steps, lr, bn="calibration")
 '''
 

@@ -35,7 +35,6 @@ from fewshotgait.method import (
     PretrainContext,
     Pretrained,
     adapt_sets,
-    honours_finetuning,
     predict_many,
 )
 from fewshotgait.model import Labels, ModelConfig
@@ -406,9 +405,6 @@ class Harness:
     def manifest(self, plan: Plan) -> dict:
         methods = {n: {"package": self.registry[n].package, "version": self.registry[n].version,
                        "target": self.registry[n].target,
-                       # Plugins written before FineTuning existed are called without it.
-                       "receives_finetuning": (honours_finetuning(self.registry[n].method)
-                                               if self.registry[n].method is not None else None),
                        "bn_stats": self.config.get(n, {}).get("bn_stats")}
                    for n in self.config["run"]["methods"]}
         return {
