@@ -166,8 +166,8 @@ def random_init(ctx: PretrainContext) -> Pretrained:
 
 
 def _protocol(finetuning: FineTuning | None, bn: str | None, weights: LossWeights | None) -> FineTuning:
-    """The FineTuning to use; `bn=` and `weights=` (the keywords of plugins written before FineTuning)
-    override its fields."""
+    """The FineTuning to use; `bn=` and `weights=`, a shorthand for a one-off call (the benchmarks, the
+    tests), override its fields."""
     finetuning = FineTuning() if finetuning is None else finetuning
     changes = {}
     if bn is not None:
