@@ -1,5 +1,6 @@
-"""The package's shape: imports run one way (no cycle among fewshotgait's modules, lazy in-function
-imports included) and no function is defined twice.
+"""The package's shape: imports run down the package's levels (LEVELS) and have no cycle, lazy
+in-function imports included; every module has a level; no function is defined twice or is over 80
+lines.
 
 The import graph is read from the source with ast, not from sys.modules: a lazy import inside a
 function is an edge too, because calling that function needs the module it names.
@@ -91,6 +92,69 @@ def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
     return None
 
 
+# The package's levels, lowest first. A module may import a module of a lower level, or of its own
+# level only inside its own part (the first name after `fewshotgait.`): workflows may not import
+# bench, nor util errors. Where the proposal puts two parts side by side but one imports the other,
+# the importer stands a rung higher: model under engine (engine computes on model's parameters),
+# method under training (training builds method's Predictors).
+LEVELS: list[tuple[str, ...]] = [
+    ("util", "errors", "version"),
+    ("data", "data.simulator"),
+    ("model",),
+    ("engine",),
+    ("method",),
+    ("training",),
+    ("harness",),
+    ("report",),
+    ("tuning",),
+    ("workflows", "bench"),
+    ("api", ""),  # "": the package itself, whose __init__ imports api lazily
+    ("cli",),
+]
+# The parts a level names, and the level of each: data.simulator is named so that a new subpackage
+# has to be placed (test_every_module_has_a_level), and it belongs to the part `data`.
+PLACES = {place: rung for rung, places in enumerate(LEVELS) for place in places}
+
+
+def part(module: str) -> str:
+    """fewshotgait.harness.cells -> harness; fewshotgait -> "" (the package itself shares api's part)."""
+    name = module.split(".")[1] if "." in module else ""
+    return "api" if name == "" else name
+
+
+def level(module: str, places: dict[str, int] = PLACES) -> int | None:
+    """The level of the longest place that contains `module`, or None if none does ("" is the package
+    itself only: a new top-level module is placed on purpose too)."""
+    parts = module.split(".")[1:]
+    for depth in range(len(parts), 0, -1):
+        place = ".".join(parts[:depth])
+        if place in places:
+            return places[place]
+    return places.get("") if not parts else None
+
+
+def upward_edges(graph: dict[str, set[str]], places: dict[str, int] = PLACES) -> list[str]:
+    """Every import that goes up a level, or sideways into another part of the same level."""
+    wrong = []
+    for module, targets in sorted(graph.items()):
+        for target in sorted(targets):
+            mine, theirs = level(module, places), level(target, places)
+            if mine is None or theirs is None:
+                continue  # an unplaced module is test_every_module_has_a_level's to report
+            if theirs > mine or (theirs == mine and part(module) != part(target)):
+                wrong.append(f"{module} (level {mine}) imports {target} (level {theirs})")
+    return wrong
+
+
+def unplaced(found: dict[str, Path], places: dict[str, int] = PLACES) -> list[str]:
+    """Modules without a level, and subpackages below the top that LEVELS does not name (a new
+    subpackage is placed on purpose, not by its parent's default)."""
+    missing = [name for name in found if level(name, places) is None]
+    nested = [name for name, path in found.items()
+              if path.name == "__init__.py" and name.count(".") >= 2 and name.split(".", 1)[1] not in places]
+    return sorted(missing + nested)
+
+
 # ------------------------------------------------------------------------ the checker is right
 def test_the_cycle_finder_finds_a_lazy_import_cycle(tmp_path):
     pkg = tmp_path / PACKAGE
@@ -109,12 +173,86 @@ def test_the_cycle_finder_finds_a_lazy_import_cycle(tmp_path):
     assert find_cycle(graph) is None
 
 
+def test_the_level_checker_sees_an_upward_a_sideways_and_an_unplaced_import(tmp_path):
+    pkg = tmp_path / PACKAGE
+    (pkg / "low").mkdir(parents=True)
+    (pkg / "high").mkdir()
+    (pkg / "side").mkdir()
+    (pkg / "low" / "nested").mkdir()
+    for init in ("", "low/", "high/", "side/", "low/nested/"):
+        (pkg / f"{init}__init__.py").write_text("")
+    (pkg / "low" / "a.py").write_text("def f():\n    from fewshotgait.high import b\n")  # lazy, upward
+    (pkg / "low" / "c.py").write_text("from fewshotgait.low import a\n")  # its own part: fine
+    (pkg / "high" / "b.py").write_text("from fewshotgait.low.c import x\nfrom ..side import d\n")
+    (pkg / "side" / "d.py").write_text("import os\n")
+    (pkg / "stray.py").write_text("")
+    places = {"": 2, "low": 0, "high": 1, "side": 1}
+    graph = {name: imports_of(name, path, set(modules(pkg))) for name, path in modules(pkg).items()}
+    assert upward_edges(graph, places) == [
+        "fewshotgait.high.b (level 1) imports fewshotgait.side.d (level 1)",  # sideways at one level
+        "fewshotgait.low.a (level 0) imports fewshotgait.high.b (level 1)",  # upward, lazily
+    ]
+    # a top-level module and a subpackage that nobody placed are reported (not given a parent's level)
+    assert unplaced(modules(pkg), places) == ["fewshotgait.low.nested", "fewshotgait.stray"]
+    places.update({"stray": 0, "low.nested": 0})
+    assert unplaced(modules(pkg), places) == []
+    del places[""]
+    assert unplaced(modules(pkg), places) == ["fewshotgait"]
+    assert level("fewshotgait.data.simulator.trial") == level("fewshotgait.data.schema") < level("fewshotgait.engine.fused")
+
+
+def function_lengths(root: Path = ROOT) -> dict[str, int]:
+    """file:function -> lines from `def` to the last line, for every function and method (nested too)."""
+    lengths = {}
+    for path in modules(root).values():
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                lengths[f"{path.relative_to(root.parent).as_posix()}:{node.name}"] = node.end_lineno - node.lineno + 1
+    return lengths
+
+
+def test_the_length_finder_counts_methods_and_nested_functions(tmp_path):
+    pkg = tmp_path / PACKAGE
+    pkg.mkdir()
+    inner = "".join(f"            x{i} = {i}\n" for i in range(90))
+    (pkg / "a.py").write_text(f"class C:\n    def m(self):\n        def inner():\n{inner}\n        return 1\n")
+    assert function_lengths(pkg) == {"fewshotgait/a.py:m": 94, "fewshotgait/a.py:inner": 91}
+
+
 # ----------------------------------------------------------------------------- the package
 def test_no_import_cycle_among_the_package_modules():
     graph = import_graph()
     assert "fewshotgait.harness.cells" in graph and "fewshotgait.harness.run_folder" in graph["fewshotgait.harness.cells"]
     cycle = find_cycle(graph)
     assert cycle is None, "import cycle: " + " -> ".join(cycle)
+
+
+def test_imports_run_down_the_package_levels():
+    graph = import_graph()
+    assert "fewshotgait.api" in graph["fewshotgait"]  # the lazy API is an edge, and a legal one
+    wrong = upward_edges(graph)
+    order = " < ".join("/".join(p or "fewshotgait" for p in places) for places in LEVELS)
+    assert not wrong, f"imports against the package order ({order}):\n" + "\n".join(wrong)
+
+
+def test_every_module_has_a_level():
+    missing = unplaced(modules())
+    assert not missing, "place these in LEVELS (tests/test_architecture.py): " + ", ".join(missing)
+
+
+MAX_FUNCTION_LINES = 80
+# Being split on other branches right now (issue 20): tolerated by name until they land, and then
+# this set must be emptied (the test fails on an entry that is no longer long).
+BEING_SPLIT = {"fewshotgait/data/simulator/trial.py:_simulate_trial", "fewshotgait/bench/runner.py:run_bench"}
+
+
+def test_no_function_is_over_80_lines():
+    lengths = function_lengths()
+    long = {name: n for name, n in lengths.items() if n > MAX_FUNCTION_LINES}
+    new = [f"{name}: {n} lines" for name, n in sorted(long.items()) if name not in BEING_SPLIT]
+    assert not new, f"functions over {MAX_FUNCTION_LINES} lines:\n" + "\n".join(new)
+    done = sorted(BEING_SPLIT - set(long))
+    assert not done, f"no longer over {MAX_FUNCTION_LINES} lines (or gone): remove from BEING_SPLIT: {done}"
 
 
 def top_level_functions(path: Path) -> list[ast.FunctionDef]:
