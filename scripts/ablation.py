@@ -1,17 +1,18 @@
-"""Ablation of the protocol choices the paper leaves open (README "Ablation").
+"""Ablation of the protocol choices the paper leaves open (`docs/PROTOCOL.md`, "Ablation").
 
-Runs one base configuration, then re-scores the same pre-trained models under each alternative
-choice (the choices are fine-tuning settings, never pre-training keys, so the artifacts are reused),
-and prints the S3 averages and the stair/treadmill split per method and variant, with each
-variant's effect on the paper's claims that depend on it.
+Runs one base configuration, then each alternative choice on the same pre-trained models (the
+choices are fine-tuning settings, never pre-training keys, so the base's artifacts are copied and
+reused), and writes and prints the S3 averages and the stairs-minus-treadmill difference per method
+and variant (ablation.json, ablation.md). What a variant does to the paper's claims is
+`fewshotgait compare <out>/<variant> --paper`.
 
     python scripts/ablation.py --out results/ablation [--suite S3] [--set KEY=VALUE ...]
 
-Variants: base (the defaults: MAML/FOMAML fine-tune at alpha, one full-batch step on the mean loss,
-BatchNorm statistics per method's default, pooled metrics); paper-lr (MAML/FOMAML at the paper's
-3e-4); sum (one full-batch step on the summed loss); minibatch (one epoch of 32-window batches);
-bn-swapped (every method with the other BatchNorm statistics); per-task (the base records
-aggregated per trial instead of pooled: a report setting, no re-run).
+Variants: base (the suite's defaults: MAML/FOMAML fine-tune at alpha, one full-batch step on the
+mean loss, each method's default BatchNorm statistics, the suite's report.aggregate); paper-lr
+(MAML/FOMAML at the paper's 3e-4); sum (one full-batch step on the summed loss); minibatch (one
+epoch of 32-window batches); bn-swapped (every method with the other BatchNorm statistics);
+per-task (the base records aggregated per trial: a report setting, no re-run).
 """
 from __future__ import annotations
 
@@ -28,6 +29,7 @@ from fewshotgait.harness.registry import discover
 from fewshotgait.harness.tuned_lrs import pinned_methods
 from fewshotgait.report.bundle import report
 from fewshotgait.report.tables import build
+from fewshotgait.util.atomic import atomic_write_text
 from fewshotgait.workflows.run import run_suite
 
 VARIANTS = {
@@ -83,7 +85,7 @@ def main() -> int:
                                                  {**manifest["config"]["report"], "aggregate": "per_task"}))
             seconds["per-task"] = 0.0
     document = {"suite": args.suite, "overrides": args.overrides, "seconds": seconds, "variants": results}
-    (args.out / "ablation.json").write_text(json.dumps(document, indent=2) + "\n")
+    atomic_write_text(args.out / "ablation.json", json.dumps(document, indent=2) + "\n")
     lines = ["| variant | method | phase acc | mode acc | incline RMSE | stairs - treadmill: phase | incline |",
              "|---|---|---|---|---|---|---|"]
     for variant, rows in results.items():
@@ -91,7 +93,7 @@ def main() -> int:
             lines.append(f"| {variant} | {method} | {row['phase_accuracy']:.3f} | {row['mode_accuracy']:.3f} |"
                          f" {row['incline_rmse']:.2f} | {row['phase_accuracy_stairs_minus_treadmill']:+.3f} |"
                          f" {row['incline_rmse_stairs_minus_treadmill']:+.2f} |")
-    (args.out / "ablation.md").write_text("\n".join(lines) + "\n")
+    atomic_write_text(args.out / "ablation.md", "\n".join(lines) + "\n")
     print("\n".join(lines))
     print(f"seconds per variant: {seconds}")
     return 0

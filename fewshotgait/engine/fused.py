@@ -19,14 +19,17 @@ so conv.bias cancels exactly, as it does in BatchNorm.
 What is built on it (all equal to the plain model.forward / autograd computation to float
 precision; tests/test_fused.py and tests/test_engine.py check it):
 
-- `forward_loss_and_grads`: the loss and its gradient per task for a batch of tasks (or
-  calibration sets, padded and weighted), with a hand-written backward that stays differentiable
-  (so autograd can differentiate it once more for second-order MAML).
+- `shared_forward_and_grads`: the loss and its gradient per task for a batch of tasks at shared
+  parameters, with a hand-written backward that stays differentiable (so autograd can
+  differentiate it once more for second-order MAML); `_per_task_forward_and_grads` the same at
+  per-task parameters (calibration sets, padded and weighted).
 - `meta_loss_and_grad`: MAML / FOMAML meta-gradient of a meta-batch, all tasks at once, no vmap.
   The adapted features weight W1' = W1 - a*G_i is never formed: G_i = corr(dM_i, E_i) + dc_i q_i
   enters the query's M'_i through a (C*k x C*k) banded operator K(E_i, E''_i), so the per-task
   work stays in the C*k = 400 dimensional input space and the big GEMMs are shared by all tasks.
-- `finetune_many`: full-batch SGD fine-tuning of many calibration sets at once.
+- `loss_and_grad`: model.loss of one batch and its gradient (a supervised training step).
+- `finetune_many`: SGD fine-tuning of many calibration sets at once, by any of method.FineTuning's
+  step rules (a full-batch step on the mean or the summed loss, or an epoch of mini-batches).
 - `predict_many`: outputs of several parameter sets (e.g. every fine-tuning step) on the same
   windows, one GEMM for all their first layers.
 """

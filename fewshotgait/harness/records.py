@@ -2,8 +2,9 @@
 
 The harness builds every record through `point_record` or `failed_record`, RunFolder adds the
 cell bookkeeping (`cell`, `cell_records`) when it appends a cell, and the reporters read the
-fields named here. FIELDS says what each field means; the README's table of record fields is
-checked against it (tests/test_architecture.py), so the manual and the writer cannot drift.
+fields named here. FIELDS says what each field means; the table of record fields in
+`docs/USAGE.md` is checked against it (tests/test_records.py), so the manual and the writer cannot
+drift.
 
 `metrics` and `timing` are nested dicts typed loosely on purpose: methods and measurements may add
 keys to them (a new metric, a deployment timing) without a schema change.
