@@ -83,6 +83,32 @@ def test_exported_model_scores_what_the_run_recorded(subject_run, tmp_path):
     assert checked == len(records) > 0
 
 
+def test_export_adapts_on_the_set_and_seeds_the_harness_used(subject_run, monkeypatch):
+    """Export's adaptation is the run's own: the harness's calls of adapt_sets for the cell, seen by
+    a spy, hand the same calibration set, seed and FineTuning (mini-batch seed included)."""
+    import fewshotgait.harness.cells as cells
+    import fewshotgait.method as method_module
+
+    _, run = subject_run
+    calls = []
+    real = method_module.adapt_sets
+
+    def spy(method, pretrained, calibrations, steps, lr, seed, finetuning):
+        calls.append((seed, finetuning, [c.x for c in calibrations]))
+        return real(method, pretrained, calibrations, steps, lr, seed, finetuning)
+
+    monkeypatch.setattr(method_module, "adapt_sets", spy)  # export imports it when called
+    monkeypatch.setattr(cells, "adapt_sets", spy)
+    _, harness, fold, _, _ = adapted(run.path, "maml", "S02")
+    (exported,) = calls
+    calls.clear()
+    method = harness.method_of("maml")
+    harness.evaluate_cell(method, "maml", harness.folder.load_artifact(harness.pretrain_key(method, fold)[0]), fold, 0)
+    assert len(calls) == 2  # one adaptation per calibration length, 1.5 s then 3.5 s (the S3 length)
+    assert exported[:2] == calls[1][:2] and exported[0] != calls[0][0]
+    assert len(exported[2]) == len(calls[1][2]) == 1 and torch.equal(exported[2][0], calls[1][2][0])
+
+
 def test_example_script_runs_the_export_on_a_recording(subject_run, tmp_path):
     where, run = subject_run
     model_path = export(run.path, "tl", "S01", tmp_path / "tl.pt")["torchscript"]

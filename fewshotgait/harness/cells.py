@@ -351,30 +351,38 @@ class Harness:
             self.progress.cell(f"{fold.held_out} {name} repeat {repeat}")
             yield fold, name, repeat
 
+    def adaptation_groups(self, points: list[Point], protocol: str | None = None) -> list[list[Point]]:
+        """The points adapted together, in order: ADAPT_BATCH trials at a time (protocol "task"), or
+        per calibration length, shortest first, every trial of it pooled into one set ("subject")."""
+        if (self.config["run"]["protocol"] if protocol is None else protocol) == "task":
+            return [points[i:i + ADAPT_BATCH] for i in range(0, len(points), ADAPT_BATCH)]
+        lengths = sorted({p.calibration_seconds for p in points})
+        return [[p for p in points if p.calibration_seconds == s] for s in lengths]
+
+    def adaptation_seeds(self, fold: Fold, name: str, repeat: int, group_index: int) -> tuple[int, int]:
+        """(the seed the method's adapt gets, FineTuning.seed: the mini-batch order) of one adaptation
+        group of a cell; export re-derives a run's adaptation with the same."""
+        group_seed = derive_seed(derive_seed(self.seed, fold.held_out, name, repeat), group_index)
+        return group_seed, derive_seed(group_seed, "minibatch")
+
     def evaluate_cell(self, method, name: str, pretrained: Pretrained, fold: Fold, repeat: int,
                       lr: float | None = None) -> list[Record]:
         """Records of one cell; `lr` (tune-lr's probe) replaces the configured learning rate."""
         steps = sorted(self.config["grid"]["steps"])
         points, _ = self.points(fold, repeat)
-        seed = derive_seed(self.seed, fold.held_out, name, repeat)
         lr = self.lr_of(name, method) if lr is None else float(lr)
         protocol = self.config["run"]["protocol"]
         records = []
-        if protocol == "task":
-            groups = [points[i:i + ADAPT_BATCH] for i in range(0, len(points), ADAPT_BATCH)]
-        else:  # one adaptation per subject and calibration length, on all its trials pooled
-            lengths = sorted({p.calibration_seconds for p in points})
-            groups = [[p for p in points if p.calibration_seconds == s] for s in lengths]
-        for group_index, group in enumerate(groups):
+        for group_index, group in enumerate(self.adaptation_groups(points)):
             if protocol == "task":
                 calibrations = [self.calibration(p.calibration) for p in group]
             else:
                 calibrations = [self.calibration(np.concatenate([p.calibration for p in group]))]
             started = time.perf_counter()
-            group_seed = derive_seed(seed, group_index)
+            group_seed, order_seed = self.adaptation_seeds(fold, name, repeat, group_index)
             with precision.scope(self.precision):
                 trajectories = adapt_sets(method, pretrained, calibrations, max(steps), lr, group_seed,
-                                          self.finetuning(name, derive_seed(group_seed, "minibatch")))
+                                          self.finetuning(name, order_seed))
             per_step = (time.perf_counter() - started) / len(calibrations) / max(1, max(steps))
             for index, point in enumerate(group):
                 which = index if protocol == "task" else 0

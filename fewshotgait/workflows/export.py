@@ -97,8 +97,7 @@ def adapted(run_dir: str | Path, method_name: str, subject: str, steps: int | No
     from fewshotgait.data.datasets import dataset_for, load_data
     from fewshotgait.data.schema import Dataset
     from fewshotgait.engine.precision import scope
-    from fewshotgait.harness.cells import Harness, MethodFailure, data_fingerprint, derive_seed
-    from fewshotgait.harness.deployment import calibration_at
+    from fewshotgait.harness.cells import Harness, MethodFailure, data_fingerprint
     from fewshotgait.harness.registry import discover
     from fewshotgait.harness.run_folder import RunFolder
     from fewshotgait.method import adapt_sets
@@ -137,12 +136,16 @@ def adapted(run_dir: str | Path, method_name: str, subject: str, steps: int | No
     report = config["report"]
     seconds = report["s3_calibration_seconds"]
     steps = report["s3_steps"] if steps is None else steps
-    calibration = calibration_at(harness, fold, 0, seconds, pooled=True)
-    lengths = sorted(set(config["grid"]["calibration_seconds"]))
-    group = lengths.index(seconds) if seconds in lengths else 0
-    seed = derive_seed(derive_seed(harness.seed, subject, method_name, 0), group)  # the harness's, protocol subject
+    # The run's own adaptation at that length under protocol "subject" (every trial pooled), repeat 0:
+    # its calibration set and seeds as Harness.evaluate_cell makes them (the shortest length if
+    # `seconds` is not on the grid, as deployment.calibration_at).
+    groups = harness.adaptation_groups(harness.points(fold, 0)[0], protocol="subject")
+    lengths = [group[0].calibration_seconds for group in groups]
+    index = lengths.index(seconds) if seconds in lengths else 0
+    calibration = harness.calibration(np.concatenate([p.calibration for p in groups[index]]))
+    seed, order_seed = harness.adaptation_seeds(fold, method_name, 0, index)
     lr = harness.lr_of(method_name, method)
-    finetuning = harness.finetuning(method_name, derive_seed(seed, "minibatch"))
+    finetuning = harness.finetuning(method_name, order_seed)
     with scope(harness.precision):
         predictor = adapt_sets(method, pretrained, [calibration], steps, lr, seed, finetuning)[0][steps]
     info = {"method": method_name, "subject": subject, "steps": steps, "calibration_seconds": seconds,
