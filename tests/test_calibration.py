@@ -12,11 +12,11 @@ from fewshotgait.harness.registry import discover
 from fewshotgait.workflows.simfit import (
     FIT_SCALE,
     FREE_PARAMETERS,
-    PAPER_DE,
     STYLE_SCALED,
     candidate_overrides,
     grid,
     loss,
+    paper_de,
     pooled_de,
 )
 
@@ -64,10 +64,28 @@ def test_the_default_average_weighs_each_mode_equally():
     assert result["modes"]["phase_accuracy"]["SA"] == pytest.approx(0.6)  # only S01 has SA
 
 
+# The paper's DE row as printed: the S3 averages (Table I) and the per-mode values (Table II).
+PRINTED_DE = {
+    "average": {"phase_accuracy": 0.78, "mode_accuracy": 0.75, "incline_rmse": 9.51},
+    "modes": {
+        "phase_accuracy": {"LW": 0.87, "RA": 0.82, "RD": 0.82, "SA": 0.73, "SD": 0.66},
+        "mode_accuracy": {"LW": 0.49, "RA": 0.95, "RD": 0.62, "SA": 0.76, "SD": 0.82},
+        "incline_rmse": {"LW": 3.89, "RA": 3.55, "RD": 5.64, "SA": 17.79, "SD": 18.47},
+    },
+}
+
+
+def test_the_fit_targets_the_papers_de_row_from_the_reference_file():
+    target = paper_de()
+    assert target == PRINTED_DE
+    assert [list(target), list(target["average"]), list(target["modes"]["incline_rmse"])] == [
+        list(PRINTED_DE), list(PRINTED_DE["average"]), list(PRINTED_DE["modes"]["incline_rmse"])]  # calibration.json's order
+
+
 def test_loss_is_zero_at_the_paper_and_grows_away_from_it():
-    at_paper = {"average": dict(PAPER_DE["average"]), "modes": {k: dict(v) for k, v in PAPER_DE["modes"].items()}}
+    at_paper = {"average": dict(PRINTED_DE["average"]), "modes": {k: dict(v) for k, v in PRINTED_DE["modes"].items()}}
     assert loss(at_paper) == 0.0
-    off = {"average": {**PAPER_DE["average"], "phase_accuracy": 0.81}, "modes": at_paper["modes"]}
+    off = {"average": {**PRINTED_DE["average"], "phase_accuracy": 0.81}, "modes": at_paper["modes"]}
     assert loss(off) == pytest.approx((0.03 / 0.03) ** 2)
 
 

@@ -18,16 +18,18 @@ from fewshotgait.data.schema import MODES
 from fewshotgait.errors import ConfigError
 from fewshotgait.util.atomic import atomic_write_text
 
-#: Paper, S3 (3.5 s calibration, 4 steps), the DE row: averages (Table I, per-subject table) and the
-#: per-mode values of Table II. Incline RMSE in degrees.
-PAPER_DE = {
-    "average": {"phase_accuracy": 0.78, "mode_accuracy": 0.75, "incline_rmse": 9.51},
-    "modes": {
-        "phase_accuracy": {"LW": 0.87, "RA": 0.82, "RD": 0.82, "SA": 0.73, "SD": 0.66},
-        "mode_accuracy": {"LW": 0.49, "RA": 0.95, "RD": 0.62, "SA": 0.76, "SD": 0.82},
-        "incline_rmse": {"LW": 3.89, "RA": 3.55, "RD": 5.64, "SA": 17.79, "SD": 18.47},
-    },
-}
+def paper_de() -> dict:
+    """The paper's DE row of S3 (3.5 s calibration, 4 steps) from fewshotgait/reference/paper_results.json:
+    {"average": the S3 averages (Table I), "modes": {metric: the per-mode values (Table II)}}, means
+    only, incline RMSE in degrees."""
+    from fewshotgait.harness.metrics import METRICS
+    from fewshotgait.report import paper
+
+    results = paper.load()
+    modes = results.tables["modes"]
+    return {"average": {m: results.s3_average(m, "de")["mean"] for m in METRICS},
+            "modes": {m: {c: modes.cell(m, "de", c)["mean"] for c in modes.columns} for m in METRICS}}
+
 
 #: The scale of one fit evaluation: the `paper` suite as it is (all nine subjects and folds, 120 s
 #: treadmill trials, every stair trial, the full supervised budget), DE only, at the one grid point
@@ -101,7 +103,10 @@ def pooled_de(records: list[dict], method: str = "de", how: str = "mode_mean") -
     return out
 
 
-def loss(pooled: dict, target: dict = PAPER_DE) -> float:
+def loss(pooled: dict, target: dict | None = None) -> float:
+    """The fit's loss: squared distances to `target` (the paper's DE row by default) in LOSS_SCALE
+    units, the per-mode terms weighted by MODE_WEIGHT."""
+    target = paper_de() if target is None else target
     total = sum(((pooled["average"][k] - target["average"][k]) / s) ** 2 for k, s in LOSS_SCALE.items())
     for k, s in LOSS_SCALE.items():
         for mode, want in target["modes"][k].items():
@@ -169,7 +174,7 @@ def fit(out: str | Path, parameters: dict = FREE_PARAMETERS, extra: list[str] = 
         a = pooled["average"]
         log(f"[{i + 1}/{len(grid(parameters))}] {candidate}: phase {a['phase_accuracy']:.3f}"
             f" mode {a['mode_accuracy']:.3f} incline {a['incline_rmse']:.2f} deg  loss {row['loss']:.1f}")
-        result = {"scale": FIT_SCALE + list(extra), "target": PAPER_DE, "loss_scale": LOSS_SCALE,
+        result = {"scale": FIT_SCALE + list(extra), "target": paper_de(), "loss_scale": LOSS_SCALE,
                   "mode_weight": MODE_WEIGHT, "candidates": rows,
                   "best": min(rows, key=lambda r: r["loss"])}
         atomic_write_text(out / "calibration.json", json.dumps(result, indent=2) + "\n")
