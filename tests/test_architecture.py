@@ -243,16 +243,11 @@ def test_every_module_has_a_level():
 MAX_FUNCTION_LINES = 80
 # Being split on other branches right now (issue 20): tolerated by name until they land, and then
 # this set must be emptied (the test fails on an entry that is no longer long).
-BEING_SPLIT = {"fewshotgait/data/simulator/trial.py:_simulate_trial", "fewshotgait/bench/runner.py:run_bench"}
-
-
 def test_no_function_is_over_80_lines():
     lengths = function_lengths()
     long = {name: n for name, n in lengths.items() if n > MAX_FUNCTION_LINES}
-    new = [f"{name}: {n} lines" for name, n in sorted(long.items()) if name not in BEING_SPLIT]
-    assert not new, f"functions over {MAX_FUNCTION_LINES} lines:\n" + "\n".join(new)
-    done = sorted(BEING_SPLIT - set(long))
-    assert not done, f"no longer over {MAX_FUNCTION_LINES} lines (or gone): remove from BEING_SPLIT: {done}"
+    over = [f"{name}: {n} lines" for name, n in sorted(long.items())]
+    assert not over, f"functions over {MAX_FUNCTION_LINES} lines:\n" + "\n".join(over)
 
 
 def top_level_functions(path: Path) -> list[ast.FunctionDef]:
