@@ -90,7 +90,7 @@ def cost_rows(t: Table, r: dict) -> None:
 
 
 def targets_table(r: dict) -> Table:
-    tt = Table(title="Targets (README, Performance)")
+    tt = Table(title="Targets (docs/PERFORMANCE.md)")
     for column in ("target", "value", "required", "met"):
         tt.add_column(column)
     for name, v in r["targets"].items():
