@@ -6,6 +6,7 @@ Methods stay a few lines each by composing these; a plugin may use them too.
 from __future__ import annotations
 
 import dataclasses
+from collections import Counter
 from collections.abc import Collection
 
 import numpy as np
@@ -36,6 +37,12 @@ SUPERVISED_DEFAULTS = {
     "bn_stat_windows": 20_000,  # windows for the deployment BatchNorm statistics
     "fused": True,  # gradients by fewshotgait.engine.fused (same values as autograd, faster)
 }
+
+#: finetune_many calls by the path they took: "fused" (fewshotgait.engine.fused) or "reference" (one
+#: finetune_reference per set, where fused.supports refuses the parameters). The fallback is silent
+#: by design; tests that compare the two paths read this, so that a fallback fails them instead of
+#: comparing the reference with itself.
+FINETUNE_PATHS: Counter[str] = Counter()
 
 MAML_DEFAULTS = {
     "meta_epochs": 200,  # each iterates over all training tasks
@@ -203,11 +210,13 @@ def finetune_many(pretrained: Pretrained, calibrations: list[Calibration], steps
     if not calibrations:
         return []
     if fused.supports(pretrained.params):
+        FINETUNE_PATHS["fused"] += 1
         runs = fused.finetune_many(pretrained.params, pretrained.buffers, [c.x for c in calibrations],
                                    [c.y for c in calibrations], lr, steps, bn=ft.bn_stats, trainable=trainable,
                                    weights=ft.weights, step=ft.step,
                                    batches=minibatch_plan(calibrations, steps, ft) if ft.step == "minibatch" else None)
         return [[Predictor(p, pretrained.buffers, stats) for p, stats in run] for run in runs]
+    FINETUNE_PATHS["reference"] += 1
     return [finetune_reference(pretrained, c, steps, lr, ft, trainable=trainable, batches=batches)
             for c, batches in zip(calibrations, minibatch_plan(calibrations, steps, ft) if ft.step == "minibatch"
                                   else [None] * len(calibrations))]

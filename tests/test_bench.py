@@ -9,6 +9,7 @@ import sys
 
 import pytest
 import torch
+from fast_path import FINETUNE_PATHS, META_GRAD_PATHS, only_fused  # tests/ is on sys.path
 
 from fewshotgait import model
 from fewshotgait.bench import naive
@@ -33,8 +34,9 @@ def test_loop_reference_and_engine_compute_the_same_meta_gradient(first_order, d
     # The reference loop is also what engine's own per-task path computes.
     _, per_task = engine.meta_loss_and_grad(params, buffers, tasks, MetaConfig(inner_lr=0.1, first_order=first_order))
     assert naive.grad_diff(per_task, want) < rel
-    value, got = engine.meta_loss_and_grad(params, buffers, tasks,
-                                           MetaConfig(inner_lr=0.1, first_order=first_order, fused=True))
+    with only_fused(META_GRAD_PATHS):
+        value, got = engine.meta_loss_and_grad(params, buffers, tasks,
+                                               MetaConfig(inner_lr=0.1, first_order=first_order, fused=True))
     torch.testing.assert_close(value, want_value, rtol=rel, atol=0)
     assert naive.grad_diff(got, want) < rel
 
@@ -50,7 +52,8 @@ def test_naive_and_engine_meta_test_give_the_same_metrics(bn, frozen):
     trainable = [k for k in pretrained.params if k not in FEATURE_EXTRACTOR_FROZEN] if frozen else None
     args = (pretrained, calibrations, evaluations, [0, 1, 3], 0.05, bn, trainable)
     slow = naive.naive_meta_test(*args)
-    fast = bench.engine_meta_test(*args)
+    with only_fused(FINETUNE_PATHS):
+        fast = bench.engine_meta_test(*args)
     assert naive.max_metric_diff(fast, slow) < 1e-9
     assert all(set(r) == {0, 1, 3} for r in fast)
     # Fine-tuning changes something: the step counts are really different models.

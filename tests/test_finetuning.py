@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from fast_path import FINETUNE_PATHS, only_fused  # tests/ is on sys.path
 
 from fewshotgait import model
 from fewshotgait.method import Calibration, FineTuning, Method, Pretrained, adapt_sets, honours_finetuning
@@ -45,7 +46,8 @@ def assert_runs_close(got, want, rel=1e-9):
 def test_fused_fine_tuning_equals_the_autograd_reference(step, bn):
     pre, sets = pretrained_and_sets()
     ft = FineTuning(step=step, batch_size=4, bn_stats=bn, weights=LossWeights(0.5, 0.3, 0.2), seed=11)
-    got = finetune_many(pre, sets, 3, 0.05 if step != "sum" else 0.005, ft)
+    with only_fused(FINETUNE_PATHS):
+        got = finetune_many(pre, sets, 3, 0.05 if step != "sum" else 0.005, ft)
     plans = minibatch_plan(sets, 3, ft) if step == "minibatch" else [None] * len(sets)
     want = [finetune_reference(pre, c, 3, 0.05 if step != "sum" else 0.005, ft, batches=b) for c, b in zip(sets, plans)]
     assert_runs_close(got, want)
@@ -57,7 +59,8 @@ def test_fused_fine_tuning_equals_the_autograd_reference(step, bn):
 
 def test_summed_loss_is_the_mean_loss_at_n_times_the_lr():
     pre, sets = pretrained_and_sets()
-    summed = finetune_many(pre, sets, 2, 0.003, FineTuning(step="sum"))
+    with only_fused(FINETUNE_PATHS):
+        summed = finetune_many(pre, sets, 2, 0.003, FineTuning(step="sum"))
     for run, c in zip(summed, sets):
         mean = finetune_reference(pre, c, 2, 0.003 * len(c.x), FineTuning(step="mean"))
         assert_runs_close([run], [mean])

@@ -2,6 +2,7 @@
 fine-tuning trajectories (padded batches, both BatchNorm modes, frozen layers) and predictions."""
 import pytest
 import torch
+from fast_path import FINETUNE_PATHS, META_GRAD_PATHS, only_fused  # tests/ is on sys.path
 
 from fewshotgait import model
 from fewshotgait.engine import fused
@@ -54,7 +55,8 @@ def test_meta_gradient_equals_the_per_task_loop(cfg, first_order, dtype, rel):
     want_value, want = engine.meta_loss_and_grad(params, buffers, tasks, MetaConfig(inner_lr=0.1, first_order=first_order))
     cfg_fused = MetaConfig(inner_lr=0.1, first_order=first_order, fused=True)
     assert engine.fused_applies(params, cfg_fused)
-    value, got = engine.meta_loss_and_grad(params, buffers, tasks, cfg_fused)
+    with only_fused(META_GRAD_PATHS):
+        value, got = engine.meta_loss_and_grad(params, buffers, tasks, cfg_fused)
     torch.testing.assert_close(value, want_value, rtol=rel, atol=0)
     assert_grads_close(got, want, rel)
     assert torch.equal(got["conv.bias"], torch.zeros_like(got["conv.bias"]))  # BN cancels it exactly
@@ -67,6 +69,24 @@ def test_fused_falls_back_where_it_does_not_apply():
     assert not engine.fused_applies({**params, "extra.weight": params["conv.bias"]}, MetaConfig(fused=True))
 
 
+def test_a_fallback_is_counted_and_fails_the_guard(monkeypatch):
+    """The guard the comparisons here rely on: a call that falls back counts as the reference path."""
+    params, buffers, g = setup(SMALL)
+    tasks = TaskBatch(windows((2, 4), g, D64, SMALL), labels((2, 4), g, D64, SMALL),
+                      windows((2, 5), g, D64, SMALL), labels((2, 5), g, D64, SMALL))
+    with pytest.raises(AssertionError, match="got {'per_task': 1}"):
+        with only_fused(META_GRAD_PATHS):
+            engine.meta_loss_and_grad(params, buffers, tasks, MetaConfig(inner_steps=2, fused=True))
+    calibration = Calibration(windows((6,), g, D64, SMALL), labels((6,), g, D64, SMALL))
+    monkeypatch.setattr(fused, "supports", lambda params: False)  # as for a model the fused path does not know
+    with pytest.raises(AssertionError, match="got {'reference': 1}"):
+        with only_fused(FINETUNE_PATHS):
+            finetune_many(Pretrained(params, buffers), [calibration], 1, 0.05)
+    with pytest.raises(AssertionError, match="got no call"):
+        with only_fused(FINETUNE_PATHS):
+            pass
+
+
 @pytest.mark.parametrize("cfg", [SMALL, ODD], ids=["small", "odd"])
 @pytest.mark.parametrize("bn", ["running", "calibration"])
 @pytest.mark.parametrize("frozen", [False, True])
@@ -76,7 +96,8 @@ def test_finetune_many_equals_one_reference_run_per_set(cfg, bn, frozen):
     sizes = (7, 12, 5)  # different sizes: padded and weighted in one batch
     calibrations = [Calibration(windows((n,), g, D64, cfg), labels((n,), g, D64, cfg)) for n in sizes]
     trainable = [k for k in params if k not in FEATURE_EXTRACTOR_FROZEN] if frozen else None
-    runs = finetune_many(pretrained, calibrations, 3, 0.05, bn=bn, trainable=trainable)
+    with only_fused(FINETUNE_PATHS):
+        runs = finetune_many(pretrained, calibrations, 3, 0.05, bn=bn, trainable=trainable)
     x_eval = windows((40,), g, D64, cfg)
     for cal, run in zip(calibrations, runs):
         want = finetune_reference(pretrained, cal, 3, 0.05, bn=bn, trainable=trainable)

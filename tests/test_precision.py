@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import pytest
 import torch
+from fast_path import FINETUNE_PATHS, META_GRAD_PATHS, only_fused  # tests/ is on sys.path
 from test_harness import harness_for  # tests/ is on sys.path (pytest rootdir-relative import)
 
 from fewshotgait import model
@@ -37,11 +38,14 @@ def test_bf16_meta_gradient_is_close_to_fp64_and_not_fp32_exact(first_order):
     tasks = task_batch(g)
     meta = engine.MetaConfig(inner_lr=0.01, first_order=first_order, fused=True)
     d64 = lambda t: t.double() if t.is_floating_point() else t  # noqa: E731
-    exact = engine.meta_loss_and_grad({k: d64(v) for k, v in params.items()}, {k: d64(v) for k, v in buffers.items()},
-                                      engine.TaskBatch(*(torch.utils._pytree.tree_map(d64, f) for f in tasks)), meta)[1]
-    fp32 = engine.meta_loss_and_grad(params, buffers, tasks, meta)[1]
-    with precision.scope("bf16"):
-        bf16 = engine.meta_loss_and_grad(params, buffers, tasks, meta)[1]
+    with only_fused(META_GRAD_PATHS):
+        exact = engine.meta_loss_and_grad({k: d64(v) for k, v in params.items()},
+                                          {k: d64(v) for k, v in buffers.items()},
+                                          engine.TaskBatch(*(torch.utils._pytree.tree_map(d64, f) for f in tasks)),
+                                          meta)[1]
+        fp32 = engine.meta_loss_and_grad(params, buffers, tasks, meta)[1]
+        with precision.scope("bf16"):
+            bf16 = engine.meta_loss_and_grad(params, buffers, tasks, meta)[1]
     assert grad_diff(fp32, exact) < 1e-4
     # bfloat16 has an 8-bit mantissa (relative step 2^-8 = 0.4%): errors of a few % at most.
     assert 1e-4 < grad_diff(bf16, exact) < 0.05
@@ -72,7 +76,8 @@ def test_bf16_finetune_and_predictions_match_fp32_closely(bn):
     x = random_windows((200,), g, CFG)
 
     def outputs():
-        runs = finetune_many(pretrained, calibrations, 3, 0.05, bn=bn)
+        with only_fused(FINETUNE_PATHS):
+            runs = finetune_many(pretrained, calibrations, 3, 0.05, bn=bn)
         return [predict_many(run, x) for run in runs]
 
     fp32 = outputs()

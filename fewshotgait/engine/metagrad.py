@@ -27,6 +27,7 @@ grad L_q(theta') (no double-backward graph is built).
 """
 from __future__ import annotations
 
+from collections import Counter
 from collections.abc import Callable, Collection
 from dataclasses import dataclass
 from typing import Any, NamedTuple
@@ -41,6 +42,11 @@ from fewshotgait.engine import fused
 from fewshotgait.model import BNStats, Buffers, Labels, LossWeights, Params
 
 LossFn = Callable[[Params, Any], Tensor]
+
+#: meta_loss_and_grad calls by the path they took: "fused", or "per_task" (the loop, or its vmap
+#: with MetaConfig.batched), which MetaConfig(fused=True) also takes, silently, where
+#: fused_applies is false. Tests that compare the paths read this, so that a fallback fails them.
+META_GRAD_PATHS: Counter[str] = Counter()
 
 
 @dataclass(frozen=True)
@@ -223,7 +229,9 @@ def meta_loss_and_grad(
     inner step, the query windows' in the outer loss (per task, also under vmap).
     """
     if cfg.fused and fused_applies(params, cfg, trainable):
+        META_GRAD_PATHS["fused"] += 1
         return fused.meta_loss_and_grad(params, buffers, tasks, cfg.inner_lr, cfg.first_order, weights)
+    META_GRAD_PATHS["per_task"] += 1
     return maml_grad(
         dcnn_loss_fn(buffers, weights, "batch"),
         params,
