@@ -2,7 +2,9 @@
 from __future__ import annotations
 
 import json
+import time
 
+import pytest
 import torch
 
 from fewshotgait.harness import deployment
@@ -55,8 +57,30 @@ def test_one_step_is_timed_as_1_step_minus_0_steps_and_latency_at_batch_1():
     block = deployment.measure(method, None, calibration, predictor, 1e-3, 0, None)
     assert sorted(method.steps) == [0] * deployment.FINETUNE_REPEATS + [1] * deployment.FINETUNE_REPEATS
     assert method.calls == [(1, 4, 50)] * (deployment.LATENCY_WARMUP + deployment.LATENCY_CALLS)
-    assert block["finetune_step_s"] >= 0 and block["latency_ms"] > 0 and block["calibration_windows"] == 30
+    # Counting's steps cost next to nothing (the step time itself: test_the_step_time_is_one_steps_cost_without_the_setup).
+    assert block["finetune_step_s"] == pytest.approx(0, abs=0.005)
+    assert block["latency_ms"] > 0 and block["calibration_windows"] == 30
     assert block["parameters"] is None and block["model_bytes"] is None  # a plugin predictor without params
+
+
+class Sleeping(Method):
+    """A method whose adaptation takes `setup_s` plus `step_s` per step of wall time (and no other)."""
+
+    default_lr = 1e-3
+
+    def __init__(self, setup_s, step_s):
+        self.setup_s, self.step_s = setup_s, step_s
+
+    def adapt_many(self, pretrained, calibrations, steps, lr, seed, finetuning=None):
+        time.sleep(self.setup_s + self.step_s * steps)
+        return [[None] * (steps + 1) for _ in calibrations]
+
+
+@pytest.mark.parametrize("step_s", [0.02, 0.0])
+def test_the_step_time_is_one_steps_cost_without_the_setup(step_s):
+    # A few ms either way: time.sleep overshoots by up to about a scheduler tick on a loaded machine.
+    measured = deployment.finetune_step_seconds(Sleeping(0.03, step_s), None, None, 1e-3, 0, None)
+    assert measured == pytest.approx(step_s, abs=0.008)
 
 
 def test_a_method_that_never_fine_tunes_has_no_step_time():

@@ -38,14 +38,25 @@ def site(tmp_path):
 def test_methods_lists_builtins_plugins_and_broken_ones(site):
     proc = fewshotgait(site, "methods", "--json")
     assert proc.returncode == 0, proc.stderr
-    entries = {e["name"]: e for e in json.loads(proc.stdout)}
+    raw = json.loads(proc.stdout)
+    entries = {e["name"]: e for e in raw}
     assert BUILTINS <= set(entries)
     assert all(entries[n]["package"] == "fewshotgait" and entries[n]["error"] is None for n in BUILTINS)
     assert entries["heads"]["package"] == "fewshotgait-heads" and entries["heads"]["error"] is None
     assert "plugin exploded at import" in entries["kaput"]["error"]
     assert "does not satisfy the Method interface" in entries["shapeless"]["error"]
-    # Duplicate registrations are one entry.
-    assert len([e for e in entries.values() if e["name"] == "maml"]) == 1
+    # One entry per method in what is printed (counted in the raw list: the dict above would hide a duplicate).
+    assert sorted(e["name"] for e in raw) == sorted(entries) and [e["name"] for e in raw].count("maml") == 1
+
+
+def test_a_second_package_registering_a_taken_name_is_a_broken_entry_beside_the_first(tmp_path):
+    site = tmp_path / "site"
+    fake_distribution(site, "maml-again", {"maml": "fewshotgait_methods.maml:MAML"})
+    proc = fewshotgait(site, "methods", "--json")
+    assert proc.returncode == 0, proc.stderr
+    maml = [e for e in json.loads(proc.stdout) if e["name"] == "maml"]
+    assert [(e["package"], e["error"]) for e in maml] == [("fewshotgait", None),
+                                                         ("maml-again", "name already registered by fewshotgait")]
 
 
 def test_broken_plugin_is_a_warning_without_traceback(site):

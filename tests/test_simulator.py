@@ -101,10 +101,17 @@ def test_protocol_trials_ids_labels_and_durations(small):
 
 
 def test_full_protocol_size_without_simulating():
-    specs = protocol(SimulatorConfig())
+    config = SimulatorConfig()
+    specs = protocol(config)
     assert len(specs) == 3 * 2 + 2 * 2 * 3 * 2 + 2 * 5
-    # 9 subjects x 30 treadmill trials x 120 s + 9 x 10 stair trials x ~10 s, at 100 Hz
-    assert 9 * 30 * 12000 + 9 * 10 * 1000 == 3_330_000
+    # The paper's size as docs/SIMULATOR.md states it, from the default configuration: 360 trials of
+    # 120 s (treadmill, day 0) or ~10 s (stairs, day 1; the length varies by trial) at 100 Hz, 3.3 M
+    # frames nominal.
+    days = [sp.day for sp in specs]
+    assert days == [0] * 30 + [1] * 10
+    seconds = config.treadmill_seconds * days.count(0) + config.stair_seconds * days.count(1)
+    assert config.subjects * len(specs) == 360
+    assert config.subjects * seconds * config.fs_hz == pytest.approx(3.33e6)
 
 
 # ---------------------------------------------------------------------------------------- phases
