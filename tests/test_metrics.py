@@ -1,0 +1,74 @@
+"""metrics.point_metrics against values worked out by hand on six windows: the accuracies, the
+incline RMSE over the windows, and the confusion counts in the orientation the docs state (README,
+records fields: "rows true and columns predicted G1-G4")."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from fewshotgait.harness.metrics import bootstrap_interval, point_metrics
+from fewshotgait.model import Labels, Outputs
+
+
+def logits_predicting(classes: list[int], n: int) -> torch.Tensor:
+    """Logits whose argmax is `classes` (the other classes get smaller, unequal scores)."""
+    out = torch.linspace(0.0, 0.5, n).repeat(len(classes), 1)
+    out[torch.arange(len(classes)), torch.tensor(classes)] = 3.0
+    return out
+
+
+#                 window:  0    1    2    3     4     5
+TRUE_PHASE = [0, 1, 1, 2, 3, 3]
+PRED_PHASE = [0, 2, 1, 2, 0, 3]  # right: 0, 2, 3, 5 -> 4/6
+TRUE_MODE = [0, 0, 1, 2, 3, 4]
+PRED_MODE = [0, 1, 1, 2, 4, 0]  # right: 0, 2, 3 -> 3/6
+TRUE_INCLINE = [0.0, 0.0, 5.0, -5.0, 10.0, 0.0]
+PRED_INCLINE = [1.0, -1.0, 5.0, -2.0, 6.0, 0.0]  # errors 1, -1, 0, 3, -4, 0: squares sum to 27
+
+
+def case(rows=slice(None)):
+    y = Labels(torch.tensor(TRUE_MODE)[rows], torch.tensor(TRUE_PHASE)[rows],
+               torch.tensor(TRUE_INCLINE, dtype=torch.float32)[rows])
+    outputs = Outputs(logits_predicting(PRED_MODE, 5)[rows], logits_predicting(PRED_PHASE, 4)[rows],
+                      torch.tensor(PRED_INCLINE, dtype=torch.float32)[rows])
+    return outputs, y
+
+
+def test_accuracies_rmse_and_count_of_a_worked_case():
+    m = point_metrics(*case())
+    assert m["n"] == 6
+    assert m["phase_accuracy"] == pytest.approx(4 / 6, abs=1e-15)
+    assert m["mode_accuracy"] == pytest.approx(3 / 6, abs=1e-15)
+    # The root of the mean square over the windows (27 / 6), not the mean absolute error (9 / 6).
+    assert m["incline_rmse"] == pytest.approx(math.sqrt(27 / 6), abs=1e-12)
+
+
+def test_confusion_rows_are_true_phases_and_columns_predicted():
+    m = point_metrics(*case())
+    assert m["confusion"] == [
+        [1, 0, 0, 0],  # true G1: predicted G1 (window 0)
+        [0, 1, 1, 0],  # true G2: G2 (window 2) and G3 (window 1)
+        [0, 0, 1, 0],  # true G3: G3 (window 3)
+        [1, 0, 0, 1],  # true G4: G1 (window 4) and G4 (window 5)
+    ]
+    # The diagonal is the correct windows.
+    assert np.trace(m["confusion"]) / m["n"] == m["phase_accuracy"]
+
+
+def test_pooled_rmse_of_two_points_is_the_rmse_over_all_their_windows():
+    """How the report pools points (weighted by window count, on the mean square) gives back the
+    RMSE over the union of their windows."""
+    first, second = point_metrics(*case(slice(0, 2))), point_metrics(*case(slice(2, 6)))
+    assert first["incline_rmse"] == pytest.approx(1.0, abs=1e-12)  # errors 1, -1
+    assert second["incline_rmse"] == pytest.approx(math.sqrt(25 / 4), abs=1e-12)  # errors 0, 3, -4, 0
+    pooled = bootstrap_interval([first["incline_rmse"], second["incline_rmse"]], weights=[2, 4], rms=True)
+    assert pooled["mean"] == pytest.approx(math.sqrt(27 / 6), abs=1e-12)
+
+
+def test_a_non_finite_incline_estimate_gives_nan_not_an_error():
+    outputs, y = case()
+    outputs = outputs._replace(incline=torch.tensor([float("inf")] + PRED_INCLINE[1:]))
+    assert math.isnan(point_metrics(outputs, y)["incline_rmse"])
