@@ -127,18 +127,21 @@ def test_a_run_on_data_in_memory_needs_the_data_again(readme_run, tmp_path):
         export(run.path, "tl", "S01", tmp_path / "m.pt", data=other)
 
 
-def test_onnx_is_written_and_agrees_when_the_onnx_package_is_there(subject_run, tmp_path):
-    onnx = pytest.importorskip("onnx", reason="onnx is optional; without it export writes TorchScript only")
+def test_onnx_is_written_and_agrees_with_torchscript(subject_run, tmp_path):
+    # onnx is optional for users but in the test extra, so this runs wherever the tests do.
+    import onnx
     from onnx.reference import ReferenceEvaluator
 
     where, run = subject_run
     written = export(run.path, "tl", "S02", tmp_path / "tl.pt")
     onnx.checker.check_model(onnx.load(str(written["onnx"])))
     module, _ = load(written["torchscript"])
-    x = torch.randn(5, 4, 50, generator=torch.Generator().manual_seed(0))
+    x = torch.randn(64, 4, 50, generator=torch.Generator().manual_seed(0))
     outputs = ReferenceEvaluator(str(written["onnx"])).run(None, {"x": x.numpy()})
+    # float32 outputs up to ~4 in size: 1.5e-6 (3 ulp) is the largest difference measured with
+    # onnx 1.23.2; 1e-5 leaves room for another numpy's summation order.
     for a, b in zip(module(x), outputs):
-        np.testing.assert_allclose(a.detach().numpy(), b, rtol=1e-4, atol=1e-4)
+        np.testing.assert_allclose(a.detach().numpy(), b, rtol=0, atol=1e-5)
 
 
 def test_without_onnx_export_says_why(subject_run, tmp_path, monkeypatch):
