@@ -1,8 +1,8 @@
 """`fewshotgait bench`: the naive references it measures against (fewshotgait.bench.naive) agree with the
 engine, and --smoke runs.
 
-The timings themselves are not tested (benchmarks are not timed tests); the figures are in the
-README's Performance section."""
+The timings themselves are not tested (benchmarks are not timed tests); the figures are in
+docs/PERFORMANCE.md."""
 import json
 import subprocess
 import sys
@@ -86,10 +86,13 @@ def test_bench_smoke_writes_its_figures(tmp_path):
     assert set(r["flops_per_task"]) >= {"second_order", "first_order"}
     for order in ("second_order", "first_order"):
         assert set(r["meta_train"][order]) >= {"engine_tasks_per_s", "loop_tasks_per_s", "speedup", "fraction_of_gemm"}
-        assert r["meta_train"][order]["max_rel_grad_diff"] < 1e-5
+        # float64, fused against the loop: 1.8e-16 measured (docs/PERFORMANCE.md reports 2e-16).
+        assert r["meta_train"][order]["max_rel_grad_diff"] < 1e-14
         assert r["flops_per_task"][order] > 0
     assert set(r["meta_test"]) >= {"engine_finetunes_per_s", "naive_finetunes_per_s", "speedup"}
-    assert r["meta_test"]["max_metric_diff"] < 1e-4
+    # float32 fine-tuning, engine against naive: the incline RMSE moves by 6e-9 measured (3e-9 reported);
+    # the accuracies agree exactly.
+    assert r["meta_test"]["max_metric_diff"] < 5e-7
     p = r["bf16"]
     for order in ("second_order", "first_order"):  # bf16 moves the gradient, a little
         assert 0 < p[f"meta_train_{order}"]["max_rel_grad_diff"] < 0.1

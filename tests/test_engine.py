@@ -60,8 +60,9 @@ def test_second_order_equals_closed_form(batched, steps):
     w, support, query = lin_tasks()
     value, grads = engine.maml_grad(squared_loss, w, support, query, lr=0.05, steps=steps, batched=batched)
     want_value, want_grad = closed_form_maml(w["w"], support, query, 0.05, steps)
-    torch.testing.assert_close(value, want_value, rtol=1e-10, atol=1e-10)
-    torch.testing.assert_close(grads["w"], want_grad, rtol=1e-6, atol=1e-10)
+    # float64 against its closed form: 4e-16 relative measured, every entry of the gradient 0.5 or more.
+    torch.testing.assert_close(value, want_value, rtol=1e-14, atol=0)
+    torch.testing.assert_close(grads["w"], want_grad, rtol=1e-14, atol=0)
 
 
 @pytest.mark.parametrize("batched", [False, True])
@@ -69,7 +70,7 @@ def test_first_order_drops_the_hessian_term(batched):
     w, support, query = lin_tasks()
     _, fo = engine.maml_grad(squared_loss, w, support, query, lr=0.05, steps=1, first_order=True, batched=batched)
     _, so = engine.maml_grad(squared_loss, w, support, query, lr=0.05, steps=1, batched=batched)
-    torch.testing.assert_close(fo["w"], first_order_closed_form(w["w"], support, query, 0.05), rtol=1e-10, atol=1e-10)
+    torch.testing.assert_close(fo["w"], first_order_closed_form(w["w"], support, query, 0.05), rtol=1e-14, atol=0)
     assert (fo["w"] - so["w"]).abs().max() > 1e-2 * so["w"].abs().max()  # H_s != 0 here
 
 
