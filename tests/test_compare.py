@@ -210,8 +210,9 @@ def test_bad_folders_and_arguments_are_one_line_and_exit_2(tmp_path, cli, args, 
     RunFolder(tmp_path / "empty").prepare({"config": {"report": {}}, "config_hash": "x"}, force=False)
     result = cli("compare", *args(tmp_path))
     assert result.exit_code == 2
-    assert result.stderr.strip().splitlines() == [f"fewshotgait: error: {result.stderr.strip()[20:]}"]
-    assert message in result.stderr and result.stdout == ""
+    lines = result.stderr.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("fewshotgait: error: ") and message in lines[0]
+    assert result.stdout == ""
 
 
 def test_a_run_at_another_s3_point_or_protocol_says_so(tmp_path, cli):

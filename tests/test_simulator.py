@@ -336,29 +336,55 @@ def test_invalid_config_is_refused():
 
 
 # ------------------------------------------------------------------------- presets and realism
-def _fingerprint(ds) -> str:
+def _fingerprint(ds) -> dict:
+    """An exact hash of what no vectorised float computation produces (ids, lengths, labels, the
+    time axis, each trial's incline and speed), and per channel float64 sums of the signals: the
+    plain sum, the sum of squares, and a sum with integer weights (-8..8) that a change of the
+    waveform moves. A float32 value that another numpy build rounds the other way moves these by
+    ~1e-7 of a value (3e-8 of the sum would need every value to move); another draw moves them by
+    percents."""
     h = hashlib.sha256()
     for t in ds.trials:
         h.update(f"{t.subject}|{t.trial}|{t.frames}".encode())
-        for a in (t.signals, t.mode, t.phase, t.incline_deg, t.speed_mps, t.time_s):
+        for a in (t.mode, t.phase, t.incline_deg, t.speed_mps, t.time_s):
             h.update(np.ascontiguousarray(a).tobytes())
-    return h.hexdigest()
+    signals = np.concatenate([t.signals for t in ds.trials]).astype(np.float64)
+    weights = (np.arange(len(signals)) * 7919 % 17 - 8).astype(np.float64)[:, None]
+    terms = {"sum": signals, "sum_sq": signals ** 2, "weighted": weights * signals}
+    return {"exact": h.hexdigest(), **{k: (v.sum(0), np.abs(v).sum(0)) for k, v in terms.items()}}
 
 
-# Recorded from the simulator before issue 16 (commit 72dcde4), same configurations and seed.
+def _matches(fingerprint: dict, expected: dict) -> bool:
+    return fingerprint["exact"] == expected["exact"] and all(
+        np.all(np.abs(fingerprint[k][0] - np.array(expected[k])) <= 3e-8 * fingerprint[k][1])
+        for k in ("sum", "sum_sq", "weighted"))
+
+
+# The simulator before issue 16 (commit 72dcde4), same configurations and seed. Computed where the
+# SHA-256 of the raw float32 signals still equalled the one recorded at 72dcde4 (71c34bf5..., e83c8dbd...),
+# so these are that simulator's values; the signals are no longer hashed bit for bit, since the last
+# bit of a float32 can change with the numpy build.
 BEFORE_REALISM = {
-    "small": "71c34bf520a1fede236098d6275ca763cbcff59339d2ef1904c94c552ff154b0",
-    "quick": "e83c8dbde512351a8c5341bb6cad951875276e2edab7509aea220f6f285ebc64",
+    "small": {"exact": "f863d915a7a6014fad9b33fe231854a57c87039f418fbfd63de97418f7878402",
+              "sum": [98177.76586866, 96476.50816524, 103702.47997200, 104907.80774915],
+              "sum_sq": [121298.07610446, 117644.68954393, 136616.28593748, 139124.10552786],
+              "weighted": [4.14205050, -11.07525325, 6.99967790, 5.47487175]},
+    "quick": {"exact": "420b4aec828437eb99036072ebc284f0fabeab4835aa907cc301c37cf0c1fef0",
+              "sum": [161845.50593579, 164937.05260563, 176693.35431480, 178889.70616210],
+              "sum_sq": [193888.58843735, 201615.69175926, 231843.74613523, 236958.36095471],
+              "weighted": [-3.03713870, 1.57376897, -3.78768837, -3.63562858]},
 }
 
 
-def test_clean_preset_reproduces_the_simulator_before_realism_bit_for_bit():
+def test_clean_preset_reproduces_the_simulator_before_realism():
     small = simulate(SimulatorConfig(preset="clean", subjects=2, treadmill_seconds=10), seed=0)
     quick = simulate(SimulatorConfig(preset="clean", subjects=4, treadmill_seconds=20.0,
                                      treadmill_trials_per_condition=1, stair_trials=2), seed=0)
-    assert _fingerprint(small) == BEFORE_REALISM["small"]
-    assert _fingerprint(quick) == BEFORE_REALISM["quick"]
-    assert _fingerprint(simulate(SMALL, seed=0)) != BEFORE_REALISM["small"]  # the default is not clean
+    assert _matches(_fingerprint(small), BEFORE_REALISM["small"])
+    assert _matches(_fingerprint(quick), BEFORE_REALISM["quick"])
+    assert not _matches(_fingerprint(simulate(SMALL, seed=0)), BEFORE_REALISM["small"])  # the default is not clean
+    other = _fingerprint(simulate(SimulatorConfig(preset="clean", subjects=2, treadmill_seconds=10), seed=1))
+    assert not _matches({**other, "exact": BEFORE_REALISM["small"]["exact"]}, BEFORE_REALISM["small"])  # the sums see a redraw
 
 
 def test_explicit_values_beat_the_preset_and_the_resolved_config_holds_effective_values():
@@ -583,7 +609,8 @@ def test_a_clean_configuration_hashes_as_before_the_realism_fields():
     before = {"subjects", "treadmill_seconds", "treadmill_trials_per_condition", "stair_trials", "stair_seconds",
               "stair_seconds_sd", "fs_hz", "lw_speeds_mps", "ramp_speeds_mps", "ramp_angles_deg", "stair_rise_m",
               "stair_run_m", "stair_speed_range_mps"} | (set(PRESETS["clean"]) - set(REALISM_FIELDS))
-    assert len(before) == 65  # the fields of the simulator before presets (commit 72dcde4)
+    # Every field is one of the simulator's before presets or a realism field (65 before: commit 72dcde4).
+    assert before == {f.name for f in dataclasses.fields(SimulatorConfig)} - set(REALISM_FIELDS)
     registry = discover()
     suite, _ = read_suite("quick")
     clean = resolve(suite, ["data.simulator.preset='clean'"], registry)
