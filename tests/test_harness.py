@@ -41,6 +41,30 @@ def fewshotgait(*args, **kwargs):
                           text=True, **kwargs)
 
 
+# How long a run being interrupted may take to write the cells the interrupt waits for. A safety
+# net only: the interrupt itself waits for progress, however long that takes on a loaded machine.
+INTERRUPT_SAFETY_S = 900
+
+
+def start_then_wait_for_cells(args, out: Path, cells: int, **popen) -> subprocess.Popen:
+    """Start `fewshotgait ARGS --out OUT` in its own process group and return once `cells` complete
+    cells are in OUT's records.jsonl (the caller then signals it); fails the test, clearly, if the
+    run ends first or writes nothing within INTERRUPT_SAFETY_S."""
+    proc = subprocess.Popen([sys.executable, "-m", "fewshotgait.cli", *map(str, args), "--out", str(out)],
+                            start_new_session=True, **popen)
+    folder, deadline = RunFolder(out), time.monotonic() + INTERRUPT_SAFETY_S
+    while len(folder.completed_cells()) < cells:
+        if proc.poll() is not None:
+            pytest.fail(f"the run ended (exit {proc.returncode}) before it had written {cells} cell(s) to interrupt")
+        if time.monotonic() > deadline:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+            pytest.fail(f"safety timeout: fewer than {cells} cell(s) after {INTERRUPT_SAFETY_S} s; the run is"
+                        " stuck, or this machine is far slower than any the test was sized for")
+        time.sleep(0.1)
+    return proc
+
+
 def test_t_interval_equals_scipy():
     values = [0.71, 0.84, 0.79, 0.92, 0.66, 0.75]
     lo, hi = stats.t.interval(0.95, len(values) - 1, loc=np.mean(values), scale=stats.sem(values))
@@ -120,23 +144,19 @@ def test_subject_protocol_runs_one_adaptation_per_subject(tmp_path, harness_data
 
 
 def test_interrupted_run_resumes_to_the_same_records(tmp_path, recordings):
-    common = ["run", "--suite", TINY, "--data", recordings, "--set", "run.methods=['ri','tl']"]
+    # Six repeats, as test_reliability's interrupt: the kill comes once the first cell is written,
+    # with 35 cells still to run, so a watcher that a loaded machine schedules late still kills mid-run.
+    common = ["run", "--suite", TINY, "--data", recordings, "--set", "run.methods=['ri','tl']",
+              "--set", "run.repeats=6"]
     reference = fewshotgait(*common, "--out", tmp_path / "ref")
     assert reference.returncode == 0, reference.stderr
     out = tmp_path / "killed"
-    proc = subprocess.Popen([sys.executable, "-m", "fewshotgait.cli", *map(str, common), "--out", str(out)],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
-    records = out / "records.jsonl"
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and proc.poll() is None:
-        if records.is_file() and records.read_text().count("\n") > 0:
-            break
-        time.sleep(0.05)
+    proc = start_then_wait_for_cells(common, out, 1, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
-    partial = RunFolder(out).read_records()
-    total = len(RunFolder(tmp_path / "ref").read_records())
-    assert 0 < len(partial) < total, "the kill should land mid-run"
+    partial = RunFolder(out).completed_cells()
+    total = RunFolder(tmp_path / "ref").completed_cells()
+    assert len(total) == 3 * 2 * 6 and 0 < len(partial) < len(total), "the kill should land mid-run"
     resumed = fewshotgait(*common, "--out", out)
     assert resumed.returncode == 0, resumed.stderr
     assert "resuming" in resumed.stderr

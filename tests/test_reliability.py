@@ -6,7 +6,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -188,32 +187,30 @@ def test_same_seed_same_records(tmp_path, harness_dataset):
     assert metric_view(folder_a.read_records()) != metric_view(folder_c.read_records())
 
 
-@pytest.mark.parametrize("sig,after_lines", [(signal.SIGINT, 1), (signal.SIGKILL, 40)])
-def test_interrupt_then_resume_equals_uninterrupted(tmp_path, harness_dataset, sig, after_lines):
+@pytest.mark.parametrize("sig,after_cells", [(signal.SIGINT, 1), (signal.SIGKILL, 2)])
+def test_interrupt_then_resume_equals_uninterrupted(tmp_path, harness_dataset, sig, after_cells):
+    from test_harness import start_then_wait_for_cells
+
     recordings = tmp_path / "rec"
     write_recordings(harness_dataset, recordings)
-    # Six repeats: after the first cell lands, 71 cells (and two pre-trainings) remain, so a watcher
-    # that a loaded machine schedules late still signals mid-run (with 2 repeats it once came too late).
+    # Six repeats: the signal comes once the first cells are written, with 34 or more of the 36 cells
+    # still to run, so a watcher that a loaded machine schedules late still signals mid-run (with 2
+    # repeats it once came too late).
     common = ["run", "--suite", TINY, "--data", recordings, "--set", "run.methods=['de','tl']",
               "--set", "run.repeats=6"]
     reference = fewshotgait(*common, "--out", tmp_path / "ref")
     assert reference.returncode == 0, reference.stderr
     out = tmp_path / "cut"
-    proc = subprocess.Popen([sys.executable, "-m", "fewshotgait.cli", *map(str, common), "--out", str(out)],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True)
-    deadline = time.monotonic() + 120
-    records = out / "records.jsonl"
-    while time.monotonic() < deadline and proc.poll() is None:
-        if records.is_file() and records.read_text().count("\n") >= after_lines:
-            break
-        time.sleep(0.02)
+    proc = start_then_wait_for_cells(common, out, after_cells, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                                     text=True)
     os.killpg(proc.pid, sig)
     _, err = proc.communicate()
     from fewshotgait.harness.run_folder import LOCK
 
     assert (out / LOCK).exists()  # a killed run leaves its lock file: the resume below is not blocked by it
-    total = len(RunFolder(tmp_path / "ref").read_records())
-    assert 0 < len(RunFolder(out).read_records()) < total, "the signal should land mid-run"
+    total = RunFolder(tmp_path / "ref").completed_cells()
+    assert len(total) == 3 * 2 * 6 and 0 < len(RunFolder(out).completed_cells()) < len(total), \
+        "the signal should land mid-run"
     if sig == signal.SIGINT:
         assert proc.returncode == 130 and "interrupted" in err and "Traceback" not in err
     assert fewshotgait("report", out, "--no-files").returncode == 0  # readable, no torn record
