@@ -9,6 +9,7 @@ import sys
 
 import pytest
 import torch
+from fast_path import FINETUNE_PATHS, META_GRAD_PATHS, only_fused  # tests/ is on sys.path
 
 from fewshotgait import model
 from fewshotgait.bench import naive
@@ -34,8 +35,9 @@ def test_loop_reference_and_engine_compute_the_same_meta_gradient(first_order, d
     # The reference loop is also what engine's own per-task path computes.
     _, per_task = engine.meta_loss_and_grad(params, buffers, tasks, MetaConfig(inner_lr=0.1, first_order=first_order))
     assert naive.grad_diff(per_task, want) < rel
-    value, got = engine.meta_loss_and_grad(params, buffers, tasks,
-                                           MetaConfig(inner_lr=0.1, first_order=first_order, fused=True))
+    with only_fused(META_GRAD_PATHS):
+        value, got = engine.meta_loss_and_grad(params, buffers, tasks,
+                                               MetaConfig(inner_lr=0.1, first_order=first_order, fused=True))
     torch.testing.assert_close(value, want_value, rtol=rel, atol=0)
     assert naive.grad_diff(got, want) < rel
 
@@ -51,7 +53,8 @@ def test_naive_and_engine_meta_test_give_the_same_metrics(bn, frozen):
     trainable = [k for k in pretrained.params if k not in FEATURE_EXTRACTOR_FROZEN] if frozen else None
     args = (pretrained, calibrations, evaluations, [0, 1, 3], 0.05, bn, trainable)
     slow = naive.naive_meta_test(*args)
-    fast = engine_meta_test(*args)
+    with only_fused(FINETUNE_PATHS):
+        fast = engine_meta_test(*args)
     assert naive.max_metric_diff(fast, slow) < 1e-9
     assert all(set(r) == {0, 1, 3} for r in fast)
     # Fine-tuning changes something: the step counts are really different models.
@@ -84,10 +87,13 @@ def test_bench_smoke_writes_its_figures(tmp_path):
     assert set(r["flops_per_task"]) >= {"second_order", "first_order"}
     for order in ("second_order", "first_order"):
         assert set(r["meta_train"][order]) >= {"engine_tasks_per_s", "loop_tasks_per_s", "speedup", "fraction_of_gemm"}
-        assert r["meta_train"][order]["max_rel_grad_diff"] < 1e-5
+        # float64, fused against the loop: 1.8e-16 measured (docs/PERFORMANCE.md reports 2e-16).
+        assert r["meta_train"][order]["max_rel_grad_diff"] < 1e-14
         assert r["flops_per_task"][order] > 0
     assert set(r["meta_test"]) >= {"engine_finetunes_per_s", "naive_finetunes_per_s", "speedup"}
-    assert r["meta_test"]["max_metric_diff"] < 1e-4
+    # float32 fine-tuning, engine against naive: the incline RMSE moves by 6e-9 measured (3e-9 reported);
+    # the accuracies agree exactly.
+    assert r["meta_test"]["max_metric_diff"] < 5e-7
     p = r["bf16"]
     for order in ("second_order", "first_order"):  # bf16 moves the gradient, a little
         assert 0 < p[f"meta_train_{order}"]["max_rel_grad_diff"] < 0.1
