@@ -1,6 +1,12 @@
 """A run folder written before the package moved into subpackages (commit 6024a1a, tests/data/README.md)
 still reports, resumes and compares unchanged, and its configuration hash and tuned lr still match.
 
+The folder's manifest says report.aggregate = "mode_mean" and has no report.confusion (it predates
+the key, which then means "windows"). Since issue 22 the defaults are "per_condition" for both, and
+report settings are part of the configuration hash (a new default changes the hash of a NEW run's
+config, as it should). So resuming the old folder needs its own report settings back: OLD_REPORT
+passes them, exactly as a user resuming such a folder would.
+
 Nothing on disk names a module (records and manifests are JSON, artifacts tensors and JSON), so a
 move of code must leave all of this byte-for-byte as that commit wrote it.
 """
@@ -17,6 +23,7 @@ OLD_RUN = DATA / "run_before_layout"
 EXPECTED = DATA / "run_before_layout_expected"
 SUITE = Path(__file__).resolve().parent / "suites" / "tiny.toml"
 ALL_SIX = ["--set", "run.methods=['maml','fomaml','ri','de','tl','sft']", "--set", "run.repeats=1"]
+OLD_REPORT = ["--set", "report.aggregate=mode_mean", "--set", "report.confusion=windows"]  # the module docstring
 REWRITTEN = ["summary.json", "table_s1.md", "table_s1.csv", "table_s1.tex", "table_s2.md", "table_s2.csv",
              "table_s2.tex", "table_s3_modes.md", "table_s3_modes.csv", "table_s3_modes.tex",
              "table_s3_subjects.md", "table_s3_subjects.csv", "table_s3_subjects.tex",
@@ -69,7 +76,7 @@ def test_an_old_run_folder_resumes_with_its_hash_and_artifacts(cli, old_run):
     (old_run / "records.jsonl").write_text(kept, encoding="utf-8")
     artifacts = sorted(p.name for p in (old_run / "artifacts").iterdir())
 
-    result = cli("run", "--suite", SUITE, *ALL_SIX, "--out", old_run)
+    result = cli("run", "--suite", SUITE, *ALL_SIX, *OLD_REPORT, "--out", old_run)
     assert result.exit_code == 0, result.output
 
     after = cell_records(old_run / "records.jsonl")
@@ -101,7 +108,7 @@ def test_the_configuration_hash_and_a_tuned_lr_from_before_still_match(tmp_path)
 
     manifest = json.loads((OLD_RUN / "manifest.json").read_text(encoding="utf-8"))
     registry = discover()
-    config = resolve_run(str(SUITE), [ALL_SIX[1], ALL_SIX[3]], None, None, registry)
+    config = resolve_run(str(SUITE), ALL_SIX[1::2] + OLD_REPORT[1::2], None, None, registry)
     fingerprint = data_fingerprint(dataset_for(config))
     assert stable_hash({"config": for_hashing(config), "data": fingerprint}) == manifest["config_hash"]
 

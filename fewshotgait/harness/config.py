@@ -16,7 +16,11 @@ from fewshotgait.errors import ConfigError
 from fewshotgait.model import ModelConfig
 from fewshotgait.util.toml import tomllib
 
-AGGREGATIONS = ("mode_mean", "pooled", "per_task")  # report.aggregate; fewshotgait/report/tables.py implements them
+# report.aggregate, report.interval and report.confusion; fewshotgait/report/tables.py implements them
+# (docs/STATISTICS.md: what each means and where each default comes from).
+AGGREGATIONS = ("per_condition", "mode_mean", "pooled", "per_task")
+INTERVAL_KINDS = ("bootstrap", "t", "paper")
+CONFUSION_WEIGHTINGS = ("per_condition", "windows")
 
 def _suites_dir() -> Path:
     try:  # installed (wheel or editable): the package fewshotgait_suites is the folder suites/
@@ -54,13 +58,20 @@ def core_defaults() -> dict:
         "grid": {"calibration_seconds": [3.5], "steps": [0, 1, 2, 3, 4]},
         "report": {"s1_steps": 4, "s2_calibration_seconds": 3.5, "s3_calibration_seconds": 3.5, "s3_steps": 4,
                    "confusion_steps": 2,
-                   # Within a subject: "mode_mean" (pooled within each mode, then the mean over modes: what
-                   # the paper's tables imply), "pooled" (correct / total over all its evaluation windows,
-                   # RMSE pooled over them) or "per_task" (mean of per-trial values). fewshotgait/report/tables.py.
-                   "aggregate": "mode_mean",
+                   # Within a subject: "per_condition" (pooled within each condition unit, a treadmill
+                   # mode x angle x speed or a stair trial, then the mean over units: the weights that
+                   # reproduce the paper's Table I accuracy Averages from its Table II), "mode_mean"
+                   # (pooled within each mode, then the mean over modes), "pooled" (correct / total over
+                   # all its evaluation windows, RMSE pooled over them) or "per_task" (mean of per-trial
+                   # values). fewshotgait/report/tables.py, docs/STATISTICS.md.
+                   "aggregate": "per_condition",
                    # Across subjects: "bootstrap" (95% percentile, inside the values' range, so accuracy
-                   # stays in [0, 1]) or "t" (Student-t, symmetric). fewshotgait/harness/metrics.py.
-                   "interval": "bootstrap"},
+                   # stays in [0, 1]), "t" (Student-t, symmetric), or "paper" (the paper's: a t-interval over
+                   # the pooled subject x unit values, with the across-subject t-interval beside it).
+                   "interval": "bootstrap",
+                   # Gait-phase confusion: "per_condition" (normalised within each condition unit, then the
+                   # mean over units and subjects, as the averages weigh) or "windows" (counts summed).
+                   "confusion": "per_condition"},
         "model": model,
         "loss": {"gait": 0.6, "incline": 0.2, "mode": 0.2},
         # What one fine-tuning step is (fewshotgait.method.FineTuning; the paper does not say):
@@ -89,7 +100,8 @@ def core_defaults() -> dict:
 # Keys added after run folders and tuned files already existed, with the value that behaves as
 # their absence: a configuration hashes without them when they hold it, so those folders still
 # resume and those tuned lrs still match.
-LATER_KEYS = {("run", "precision"): "fp32", ("report", "aggregate"): "pooled", ("report", "interval"): "bootstrap"}
+LATER_KEYS = {("run", "precision"): "fp32", ("report", "aggregate"): "pooled", ("report", "interval"): "bootstrap",
+              ("report", "confusion"): "windows"}
 
 
 def for_hashing(config: dict) -> dict:
@@ -273,8 +285,12 @@ def validate(config: dict, registry: dict) -> None:
     if config["report"]["aggregate"] not in AGGREGATIONS:
         raise ConfigError(f"report.aggregate: expected one of {', '.join(AGGREGATIONS)},"
                           f" got {config['report']['aggregate']!r}")
-    if config["report"]["interval"] not in ("bootstrap", "t"):  # metrics.INTERVALS
-        raise ConfigError(f"report.interval: expected bootstrap or t, got {config['report']['interval']!r}")
+    if config["report"]["interval"] not in INTERVAL_KINDS:
+        raise ConfigError(f"report.interval: expected one of {', '.join(INTERVAL_KINDS)},"
+                          f" got {config['report']['interval']!r}")
+    if config["report"]["confusion"] not in CONFUSION_WEIGHTINGS:
+        raise ConfigError(f"report.confusion: expected one of {', '.join(CONFUSION_WEIGHTINGS)},"
+                          f" got {config['report']['confusion']!r}")
     if run["repeats"] < 1:
         raise ConfigError(f"run.repeats: must be at least 1, got {run['repeats']}")
     if run["eval_stride"] < 1:

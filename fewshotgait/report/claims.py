@@ -1,29 +1,64 @@
-"""The paper's qualitative claims as named checks on a run's tables.
+"""The paper's claims, each encoded from the sentence that states it, as checks on a run's tables.
 
-Each claim states the paper's sentence and the exact criterion used here. A check reads the run's
-tables (fewshotgait.report.tables.build: "s1", "s2", "s3_subjects", "s3_modes", and the gait-phase
-confusion counts) and returns pass, fail or not testable, with the numbers behind the verdict.
-Only the paper's five methods take part (maml, ri, de, tl, sft); fomaml and plugins have no
-paper claim. Means are compared as computed (not rounded); the numbers are printed with them.
+Each claim carries its source: the paper's section and a short quotation (or, marked as such, the
+project's paraphrase; claim 4 is read from Table I, no sentence states it). A claim is a list of
+comparisons; each comparison is pass, fail or not distinguishable, and so is the claim: fail if
+any comparison fails, pass if all pass, otherwise not distinguishable. A claim whose table,
+method or grid point is missing is "not testable".
+
+How a comparison decides (docs/STATISTICS.md, "Claims"):
+
+- With per-subject values (a run's tables carry them, `Table.values`): a paired t-test across the
+  subjects both methods hold, on the per-subject differences d (signed so that d > 0 is the claimed
+  direction). "A better than B": pass if mean(d) >= MIN_EFFECT and the two-sided p < ALPHA; fail if
+  mean(d) <= -MIN_EFFECT and p < ALPHA; otherwise not distinguishable. "A about equal to B" (an
+  equivalence, two one-sided tests at ALPHA): pass if the 90% t-interval of mean(d) lies inside
+  (-MARGIN, +MARGIN); fail if it lies wholly outside that band; otherwise not distinguishable.
+  The paired t-test, not Wilcoxon: the claims are about the tables' means, which is what the t-test
+  tests (Wilcoxon tests a pseudo-median); it gives the interval an equivalence needs; and with 5
+  subjects or fewer an exact Wilcoxon cannot reach p < 0.05 whatever the data (2 / 2^n).
+- Without them (the paper's own tables, which print means only): the point comparison of the
+  means. "Better": pass if the difference is >= MIN_EFFECT, fail if <= -MIN_EFFECT, otherwise not
+  distinguishable; "about equal": pass if |difference| <= MARGIN, else fail. MIN_EFFECT is no finer
+  than the paper's printed resolution (0.01).
+
+Only the paper's five methods take part (maml, ri, de, tl, sft); fomaml and plugins have no paper
+claim. `evaluate_on_paper` runs every claim on the paper's Tables I and II, where Table I's Average
+also stands for the S1 point at 3.5 s and the S2 point at 4 steps (the same calibration and steps);
+the other S1 and S2 points and the confusion matrices are figures only.
 """
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+import numpy as np
+from scipy import stats
+
 from fewshotgait.data.schema import PHASES
 
-PASS, FAIL, NOT_TESTABLE = "pass", "fail", "not testable"
+PASS, FAIL, NOT_DISTINGUISHABLE, NOT_TESTABLE = "pass", "fail", "not distinguishable", "not testable"
+STATUSES = (PASS, FAIL, NOT_DISTINGUISHABLE, NOT_TESTABLE)
 BASELINES = ("ri", "de", "tl", "sft")
+PAPER_METHODS = ("maml", *BASELINES)
 PRETRAINED = ("maml", "de", "tl", "sft")  # the paper's methods with a pre-training stage
 SUPERVISED = ("de", "tl", "sft")
 TREADMILL, STAIRS = ("LW", "RA", "RD"), ("SA", "SD")
 OUTPUTS = ("phase_accuracy", "mode_accuracy", "incline_rmse")
 SHORT = {"phase_accuracy": "phase", "mode_accuracy": "mode", "incline_rmse": "incline"}
+
+ALPHA = 0.05  # two-sided level of the paired t-test; the equivalence uses two one-sided tests at it
+# The smallest difference a "better" claim counts: one printed unit of the paper's accuracy tables;
+# a tenth of a degree of incline RMSE.
+MIN_EFFECT = {"phase_accuracy": 0.01, "mode_accuracy": 0.01, "incline_rmse": 0.1}
+# The band an "about equal" claim allows (the project's choice; the paper gives none).
+MARGIN = {"phase_accuracy": 0.03, "mode_accuracy": 0.03, "incline_rmse": 0.5}
 RI_PHASE_BELOW = 0.5
 RI_MODE_AT_LEAST = 0.95
-S1_FROM_SECONDS = 2.5
-S2_FROM_STEPS = 2
+S1_BEST_FROM_SECONDS = 2.0  # "as calibration data increases to 2 s and beyond"
+S1_SUFFICIENT_ABOVE_SECONDS = 2.5  # "with sufficient calibration data (e.g., >2.5 s)": 3.0 and 3.5 s
+S2_FROM_STEPS = 2  # "with just one or two fine-tuning steps"
 # With four phases in a cycle, two of the three wrong phases of any true phase are adjacent to it:
 # errors spread evenly over the wrong phases would be 2/3 adjacent.
 ADJACENT_CHANCE = 2 / 3
@@ -35,12 +70,22 @@ class Verdict:
     claim: str  # the paper's claim, in short
     criterion: str  # exactly what is checked
     status: str = NOT_TESTABLE
-    numbers: list[str] = field(default_factory=list)  # the values behind the verdict
-    reason: str = ""  # why it failed or could not be tested
+    numbers: list[str] = field(default_factory=list)  # each comparison, with the values behind it
+    reason: str = ""  # why it could not be tested
+    source: str = ""  # the paper's section
+    quote: str = ""  # the sentence (or the project's paraphrase, `quoted` False)
+    quoted: bool = True
+    comparisons: list[dict] = field(default_factory=list)  # {"what", "status", "test", "detail"}
+    coverage: str = ""  # what part of the claim the tables could not reach
 
     def to_json(self) -> dict:
         return {"number": self.number, "claim": self.claim, "criterion": self.criterion, "status": self.status,
-                "numbers": self.numbers, "reason": self.reason}
+                "numbers": self.numbers, "reason": self.reason, "source": self.source, "quote": self.quote,
+                "quoted": self.quoted, "comparisons": self.comparisons, "coverage": self.coverage}
+
+    def add(self, what: str, status: str, test: str, detail: str) -> None:
+        self.comparisons.append({"what": what, "status": status, "test": test, "detail": detail})
+        self.numbers.append(f"{what}: {status} ({detail})")
 
 
 class Untestable(Exception):
@@ -51,32 +96,32 @@ def fmt(metric: str, value: float) -> str:
     return f"{value:.2f}" if metric == "incline_rmse" else f"{value:.3f}"
 
 
-def better(metric: str, a: float, b: float, ties: bool) -> bool:
-    """a better than b (or equal, with `ties`); incline RMSE: lower is better."""
-    if ties and a == b:
-        return True
-    return a < b if metric == "incline_rmse" else a > b
-
-
 TABLE_NAMES = {"s1": "S1 table", "s2": "S2 table", "s3_subjects": "S3 results", "s3_modes": "per-mode table"}
 
 
 class View:
-    """Means of a run's tables, raising Untestable for what is missing."""
+    """Means (and per-subject values) of a run's tables, raising Untestable for what is missing."""
 
-    def __init__(self, tables: dict, confusion: dict | None = None):
+    def __init__(self, tables: dict, confusion: dict | None = None, partial: dict | None = None):
         self.tables = tables
         self.confusion = confusion or {}
+        self.partial = partial or {}  # table key -> what that table lacks (the paper's S1/S2 points)
+        self.read: set[str] = set()
 
     def table(self, key: str):
         table = self.tables.get(key)
         if table is None:
             raise Untestable(f"the run has no {TABLE_NAMES.get(key, key)}")
+        self.read.add(key)
         return table
 
     def mean(self, key: str, metric: str, method: str, column) -> float | None:
         cell = self.table(key).cells.get(metric, {}).get(method, {}).get(column)
         return None if not cell or cell.get("mean") is None else float(cell["mean"])
+
+    def values(self, key: str, metric: str, method: str, column) -> dict | None:
+        """{subject: value} behind a cell, or None when the table has none (the paper's tables)."""
+        return (getattr(self.table(key), "values", None) or {}).get(metric, {}).get(method, {}).get(column)
 
     def present(self, key: str, methods, column, metrics=OUTPUTS) -> list[str]:
         return [m for m in methods if all(self.mean(key, metric, m, column) is not None for metric in metrics)]
@@ -87,133 +132,210 @@ class View:
             raise Untestable(f"the run has no {method} values in its {TABLE_NAMES.get(key, key)}{where}")
 
 
-def listing(view: View, key: str, metric: str, methods, column) -> str:
-    return f"{SHORT[metric]}: " + ", ".join(f"{m} {fmt(metric, view.mean(key, metric, m, column))}" for m in methods)
+# ------------------------------------------------------------------------------- the comparisons
+def paired_differences(x: dict | None, y: dict | None) -> list[float] | None:
+    """x[s] - y[s] over the subjects both hold (at least 2), or None."""
+    if not x or not y:
+        return None
+    common = sorted(set(x) & set(y))
+    if len(common) < 2:
+        return None
+    return [float(x[s]) - float(y[s]) for s in common]
+
+
+def paired_t(differences: list[float], confidence: float) -> tuple[float, float, float, float]:
+    """(mean, two-sided p against 0, lo, hi of the `confidence` t-interval) of paired differences."""
+    d = np.asarray(differences, dtype=np.float64)
+    n, mean = len(d), float(d.mean())
+    se = float(d.std(ddof=1)) / math.sqrt(n)
+    if se == 0.0:  # every subject moved by the same amount: no spread to test against
+        return mean, (1.0 if mean == 0.0 else 0.0), mean, mean
+    p = float(2 * stats.t.sf(abs(mean) / se, n - 1))
+    half = float(stats.t.ppf(0.5 + confidence / 2, n - 1)) * se
+    return mean, p, mean - half, mean + half
+
+
+def greater(x_mean: float, y_mean: float, x_values, y_values, min_effect: float) -> tuple[str, str, str]:
+    """Is x above y? (status, test, detail) by the module's rule."""
+    d = paired_differences(x_values, y_values)
+    if d is None:
+        diff = round(x_mean - y_mean, 9)
+        status = PASS if diff >= min_effect else FAIL if diff <= -min_effect else NOT_DISTINGUISHABLE
+        return status, "point", f"difference {diff:+.3g}, minimum effect {min_effect:g}"
+    mean, p, _, _ = paired_t(d, 0.95)
+    shown = p < ALPHA
+    status = PASS if shown and mean >= min_effect else FAIL if shown and mean <= -min_effect else NOT_DISTINGUISHABLE
+    return status, "paired t", f"mean difference {mean:+.3g} over {len(d)} subjects, p = {p:.3g}"
+
+
+def within(x_mean: float, y_mean: float, x_values, y_values, margin: float) -> tuple[str, str, str]:
+    """Is x about equal to y, within +/- margin? (status, test, detail)."""
+    d = paired_differences(x_values, y_values)
+    if d is None:
+        diff = round(x_mean - y_mean, 9)
+        return (PASS if abs(diff) <= margin else FAIL), "point", f"difference {diff:+.3g}, margin {margin:g}"
+    mean, _, lo, hi = paired_t(d, 1 - 2 * ALPHA)  # the TOST interval: 90% for ALPHA 0.05
+    status = PASS if -margin < lo and hi < margin else FAIL if lo >= margin or hi <= -margin else NOT_DISTINGUISHABLE
+    return status, "paired t (TOST)", (f"mean difference {mean:+.3g} over {len(d)} subjects, 90% CI"
+                                       f" [{lo:+.3g}, {hi:+.3g}], margin {margin:g}")
+
+
+def better(view: View, verdict: Verdict, key: str, metric: str, a: str, b: str, column, label: str = "") -> None:
+    """Record "a better than b" in `metric` (lower incline RMSE is better)."""
+    ma, mb = view.mean(key, metric, a, column), view.mean(key, metric, b, column)
+    va, vb = view.values(key, metric, a, column), view.values(key, metric, b, column)
+    if metric == "incline_rmse":
+        status, test, detail = greater(mb, ma, vb, va, MIN_EFFECT[metric])
+    else:
+        status, test, detail = greater(ma, mb, va, vb, MIN_EFFECT[metric])
+    where = label or f"{SHORT[metric]}"
+    verdict.add(f"{where}: {a} {fmt(metric, ma)} better than {b} {fmt(metric, mb)}", status, test, detail)
+
+
+def similar(view: View, verdict: Verdict, key: str, metric: str, a: str, b: str, column, label: str = "") -> None:
+    ma, mb = view.mean(key, metric, a, column), view.mean(key, metric, b, column)
+    va, vb = view.values(key, metric, a, column), view.values(key, metric, b, column)
+    status, test, detail = within(ma, mb, va, vb, MARGIN[metric])
+    where = label or f"{SHORT[metric]}"
+    verdict.add(f"{where}: {a} {fmt(metric, ma)} about equal to {b} {fmt(metric, mb)}", status, test, detail)
+
+
+def level(verdict: Verdict, what: str, value: float, bound: float, below: bool) -> None:
+    """A mean against a fixed level (a point check: the level is the criterion, not a comparison)."""
+    ok = value < bound if below else value >= bound
+    verdict.add(f"{what} {value:.3f} {'<' if below else '>='} {bound:g}", PASS if ok else FAIL, "point",
+                "a fixed level")
+
+
+def need_others(view: View, key: str, methods, column, metrics=OUTPUTS, what: str = "baseline") -> list[str]:
+    others = view.present(key, methods, column, metrics)
+    if not others:
+        raise Untestable(f"no {what} ({', '.join(methods)}) in the run's {TABLE_NAMES.get(key, key)}")
+    return others
+
+
+def grid_columns(view: View, key: str, keep: Callable, what: str) -> list:
+    columns = [c for c in view.table(key).columns if keep(c)]
+    if not columns:
+        raise Untestable(f"the {TABLE_NAMES[key]} has no {what}")
+    return columns
 
 
 # ---------------------------------------------------------------------------------- the claims
-def claim_1(view: View, config: dict, verdict: Verdict) -> bool:
+def claim_1(view: View, config: dict, verdict: Verdict) -> None:
     view.need("s3_subjects", "maml", "Average")
-    others = view.present("s3_subjects", BASELINES, "Average")
-    if not others:
-        raise Untestable("no baseline (ri, de, tl, sft) in the run")
-    ok = True
     for metric in OUTPUTS:
-        maml = view.mean("s3_subjects", metric, "maml", "Average")
-        ok &= all(better(metric, maml, view.mean("s3_subjects", metric, m, "Average"), ties=True) for m in others)
-        verdict.numbers.append(listing(view, "s3_subjects", metric, ["maml", *others], "Average"))
-    return ok
+        for other in need_others(view, "s3_subjects", BASELINES, "Average"):
+            better(view, verdict, "s3_subjects", metric, "maml", other, "Average")
 
 
-def claim_2(view: View, config: dict, verdict: Verdict) -> bool:
-    table = view.table("s2")
-    steps = [s for s in table.columns if s >= S2_FROM_STEPS]
-    if not steps:
-        raise Untestable(f"the S2 grid has no step count >= {S2_FROM_STEPS}")
-    ok = True
-    for step in steps:
+def claim_2(view: View, config: dict, verdict: Verdict) -> None:
+    for step in grid_columns(view, "s2", lambda s: s >= S2_FROM_STEPS, f"step count >= {S2_FROM_STEPS}"):
         view.need("s2", "maml", step)
-        others = view.present("s2", BASELINES, step)
-        if not others:
-            raise Untestable(f"no baseline (ri, de, tl, sft) in the S2 table at {step} steps")
         for metric in OUTPUTS:
-            maml = view.mean("s2", metric, "maml", step)
-            ok &= all(better(metric, maml, view.mean("s2", metric, m, step), ties=True) for m in others)
-            verdict.numbers.append(f"{step} steps, " + listing(view, "s2", metric, ["maml", *others], step))
+            for other in need_others(view, "s2", BASELINES, step):
+                better(view, verdict, "s2", metric, "maml", other, step, f"{step} steps, {SHORT[metric]}")
     seconds = config["report"]["s2_calibration_seconds"]
     if seconds != 3.5:
-        verdict.numbers.append(f"(the run's S2 calibration is {seconds:g} s; the paper's 3.5 s)")
-    return ok
+        verdict.coverage = f"the run's S2 calibration is {seconds:g} s; the paper's 3.5 s"
 
 
-def claim_3(view: View, config: dict, verdict: Verdict) -> bool:
+def claim_3(view: View, config: dict, verdict: Verdict) -> None:
     if config["run"]["protocol"] != "task":
         raise Untestable(f"protocol '{config['run']['protocol']}': RI's mode accuracy of the paper comes from the"
                          " task protocol, where each calibration set holds its trial's mode")
     view.need("s3_subjects", "ri", "Average", ("phase_accuracy", "mode_accuracy"))
-    pretrained = view.present("s3_subjects", PRETRAINED, "Average", ("phase_accuracy",))
-    if not pretrained:
-        raise Untestable("no pre-trained method (maml, de, tl, sft) in the run")
-    phase = view.mean("s3_subjects", "phase_accuracy", "ri", "Average")
-    mode = view.mean("s3_subjects", "mode_accuracy", "ri", "Average")
-    verdict.numbers.append(listing(view, "s3_subjects", "phase_accuracy", ["ri", *pretrained], "Average"))
-    verdict.numbers.append(f"mode: ri {fmt('mode_accuracy', mode)}")
-    return (phase < RI_PHASE_BELOW and mode >= RI_MODE_AT_LEAST
-            and all(phase < view.mean("s3_subjects", "phase_accuracy", m, "Average") for m in pretrained))
+    for other in need_others(view, "s3_subjects", PRETRAINED, "Average", ("phase_accuracy",), "pre-trained method"):
+        better(view, verdict, "s3_subjects", "phase_accuracy", other, "ri", "Average")
+    level(verdict, "ri phase", view.mean("s3_subjects", "phase_accuracy", "ri", "Average"), RI_PHASE_BELOW, True)
+    level(verdict, "ri mode", view.mean("s3_subjects", "mode_accuracy", "ri", "Average"), RI_MODE_AT_LEAST, False)
 
 
-def claim_4(view: View, config: dict, verdict: Verdict) -> bool:
+def claim_4(view: View, config: dict, verdict: Verdict) -> None:
     view.need("s3_subjects", "de", "Average", ("incline_rmse",))
-    others = view.present("s3_subjects", ("maml", "ri", "tl", "sft"), "Average", ("incline_rmse",))
-    if not others:
-        raise Untestable("no other paper method in the run")
-    de = view.mean("s3_subjects", "incline_rmse", "de", "Average")
-    verdict.numbers.append(listing(view, "s3_subjects", "incline_rmse", ["de", *others], "Average"))
-    return all(de >= view.mean("s3_subjects", "incline_rmse", m, "Average") for m in others)
+    for other in need_others(view, "s3_subjects", ("maml", "ri", "tl", "sft"), "Average", ("incline_rmse",),
+                             "other paper method"):
+        better(view, verdict, "s3_subjects", "incline_rmse", other, "de", "Average")
 
 
-def stair_gap(view: View, metric: str, method: str) -> float:
-    """Mean over the stair modes minus mean over the treadmill modes, signed so that > 0 is worse on stairs."""
-    def group(modes):
-        return sum(view.mean("s3_modes", metric, method, mode) for mode in modes) / len(modes)
+def stair_gaps(view: View, metric: str, method: str) -> tuple[float, dict | None]:
+    """(gap of the mode means, per-subject gaps or None): mean over SA, SD minus mean over LW, RA,
+    RD, signed so that > 0 is worse on stairs."""
+    sign = 1.0 if metric == "incline_rmse" else -1.0
 
-    gap = group(STAIRS) - group(TREADMILL)
-    # Rounded off float noise (as tables.Table.ranks does), so equal mode means give a gap of exactly 0.
-    return round(gap if metric == "incline_rmse" else -gap, 12) + 0.0
+    def gap(value_of) -> float:
+        stairs = sum(value_of(m) for m in STAIRS) / len(STAIRS)
+        treadmill = sum(value_of(m) for m in TREADMILL) / len(TREADMILL)
+        return round(sign * (stairs - treadmill), 12) + 0.0  # float noise off: equal means give exactly 0
+
+    point = gap(lambda mode: view.mean("s3_modes", metric, method, mode))
+    by_mode = {mode: view.values("s3_modes", metric, method, mode) for mode in TREADMILL + STAIRS}
+    if not all(by_mode.values()):
+        return point, None
+    subjects = set.intersection(*(set(v) for v in by_mode.values()))
+    return point, {s: gap(lambda mode: by_mode[mode][s]) for s in sorted(subjects)}
 
 
-def claim_5(view: View, config: dict, verdict: Verdict) -> bool:
-    metrics = ("phase_accuracy", "incline_rmse")
+def claim_5(view: View, config: dict, verdict: Verdict) -> None:
     table = view.table("s3_modes")
     missing = [m for m in TREADMILL + STAIRS if m not in table.columns]
     if missing:
         raise Untestable(f"the per-mode table has no {', '.join(missing)}")
+    metrics = ("phase_accuracy", "incline_rmse")
     usable = [m for m in ("maml", *SUPERVISED)
               if all(view.mean("s3_modes", metric, m, mode) is not None
                      for metric in metrics for mode in TREADMILL + STAIRS)]
     if "maml" not in usable or len(usable) < 2:
         raise Untestable("needs maml and at least one of de, tl, sft in the per-mode table")
-    ok = True
     for metric in metrics:
-        gaps = {m: stair_gap(view, metric, m) for m in usable}
-        supervised = [m for m in usable if m != "maml"]
-        ok &= all(gaps[m] > 0 for m in supervised) and all(gaps["maml"] < gaps[m] for m in supervised)
+        gaps = {m: stair_gaps(view, metric, m) for m in usable}
         text = (lambda g: f"{g:+.2f} deg") if metric == "incline_rmse" else (lambda g: f"{g:+.3f}")
-        verdict.numbers.append(f"{SHORT[metric]} stair gap: " + ", ".join(f"{m} {text(gaps[m])}" for m in usable))
-    return ok
+        for m in usable[1:]:
+            point, values = gaps[m]
+            zeros = None if values is None else dict.fromkeys(values, 0.0)
+            status, test, detail = greater(point, 0.0, values, zeros, MIN_EFFECT[metric])
+            verdict.add(f"{SHORT[metric]} stair gap of {m} {text(point)} above 0", status, test, detail)
+        for m in usable[1:]:
+            status, test, detail = greater(gaps[m][0], gaps["maml"][0], gaps[m][1], gaps["maml"][1],
+                                           MIN_EFFECT[metric])
+            verdict.add(f"{SHORT[metric]} stair gap of maml {text(gaps['maml'][0])} below {m}'s", status, test,
+                        detail)
 
 
-def claim_6(view: View, config: dict, verdict: Verdict) -> bool:
-    table = view.table("s1")
-    lengths = [s for s in table.columns if s >= S1_FROM_SECONDS]
-    if not lengths:
-        raise Untestable(f"the S1 grid has no calibration length >= {S1_FROM_SECONDS:g} s")
-    ok = True
-    for seconds in lengths:
+def claim_6(view: View, config: dict, verdict: Verdict) -> None:
+    for seconds in grid_columns(view, "s1", lambda s: s > S1_SUFFICIENT_ABOVE_SECONDS,
+                                f"calibration length > {S1_SUFFICIENT_ABOVE_SECONDS:g} s"):
         view.need("s1", "ri", seconds, ("mode_accuracy",))
-        others = view.present("s1", SUPERVISED, seconds, ("mode_accuracy",))
-        if not others:
-            raise Untestable(f"none of de, tl, sft in the S1 table at {seconds:g} s")
-        ri = view.mean("s1", "mode_accuracy", "ri", seconds)
-        ok &= all(ri > view.mean("s1", "mode_accuracy", m, seconds) for m in others)
-        verdict.numbers.append(f"{seconds:g} s, " + listing(view, "s1", "mode_accuracy", ["ri", *others], seconds))
-    return ok
+        for other in need_others(view, "s1", SUPERVISED, seconds, ("mode_accuracy",), "pre-trained baseline"):
+            better(view, verdict, "s1", "mode_accuracy", "ri", other, seconds, f"{seconds:g} s, mode")
 
 
-def claim_7(view: View, config: dict, verdict: Verdict) -> bool:
-    metrics = ("mode_accuracy", "incline_rmse")
-    for method in ("sft", "de"):
-        view.need("s3_subjects", method, "Average", metrics)
-    ok = True
-    for metric in metrics:
-        ok &= better(metric, view.mean("s3_subjects", metric, "sft", "Average"),
-                     view.mean("s3_subjects", metric, "de", "Average"), ties=False)
-        verdict.numbers.append(listing(view, "s3_subjects", metric, ["sft", "de"], "Average"))
-    return ok
+def claim_7(view: View, config: dict, verdict: Verdict) -> None:
+    subjects_table = view.table("s3_subjects")
+    view.need("s3_subjects", "sft", "Average", ("incline_rmse",))
+    others = need_others(view, "s3_subjects", ("maml", "ri", "de", "tl"), "Average", ("incline_rmse",),
+                         "other paper method")
+    subjects = [c for c in subjects_table.columns if c != "Average"]
+    def lowest_at(subject) -> bool:
+        mine = view.mean("s3_subjects", "incline_rmse", "sft", subject)
+        theirs = [view.mean("s3_subjects", "incline_rmse", m, subject) for m in others]
+        return mine is not None and all(v is None or v > mine for v in theirs)
+
+    lowest = [s for s in subjects if lowest_at(s)]
+    most = len(lowest) > len(subjects) / 2
+    verdict.add(f"sft lowest incline RMSE for {len(lowest)} of {len(subjects)} subjects (more than half)",
+                PASS if most else FAIL, "count", "subjects: " + (", ".join(lowest) or "none"))
+    missing = [m for m in TREADMILL if m not in view.table("s3_modes").columns]
+    if missing:
+        raise Untestable(f"the per-mode table has no {', '.join(missing)}")
+    for mode in TREADMILL:
+        for other in view.present("s3_modes", others, mode, ("incline_rmse",)):
+            better(view, verdict, "s3_modes", "incline_rmse", "sft", other, mode, f"{mode}, incline")
 
 
-def adjacent_share(matrix) -> tuple[float | None, int]:
-    """(share of errors between cyclically adjacent phases, number of errors); share None without errors."""
+def adjacent_share(matrix) -> tuple[float | None, float]:
+    """(share of errors between cyclically adjacent phases, errors); share None without errors.
+    Counts or shares alike (report.confusion "windows" or "per_condition")."""
     n = len(PHASES)
     errors = adjacent = 0
     for i, row in enumerate(matrix):
@@ -224,18 +346,55 @@ def adjacent_share(matrix) -> tuple[float | None, int]:
     return (adjacent / errors if errors else None), errors
 
 
-def claim_8(view: View, config: dict, verdict: Verdict) -> bool:
-    methods = [m for m in ("maml", *BASELINES) if m in view.confusion]
+def claim_8(view: View, config: dict, verdict: Verdict) -> None:
+    methods = [m for m in PAPER_METHODS if m in view.confusion]
     if not methods:
         raise Untestable("the run has no gait-phase confusion counts at its confusion point")
-    ok = True
-    parts = []
     for method in methods:
         share, errors = adjacent_share(view.confusion[method])
-        parts.append(f"{method} {'no errors' if share is None else f'{share:.1%}'} of {errors}")
-        ok &= share is None or share > ADJACENT_CHANCE
-    verdict.numbers.append("adjacent share of errors: " + ", ".join(parts))
-    return ok
+        status = PASS if share is None or share > ADJACENT_CHANCE else FAIL
+        verdict.add(f"{method}: {'no errors' if share is None else f'{share:.1%}'} of errors adjacent"
+                    f" (more than {ADJACENT_CHANCE:.0%})", status, "point", f"errors {errors:g}")
+
+
+def claim_9(view: View, config: dict, verdict: Verdict) -> None:
+    for seconds in grid_columns(view, "s1", lambda s: s >= S1_BEST_FROM_SECONDS,
+                                f"calibration length >= {S1_BEST_FROM_SECONDS:g} s"):
+        view.need("s1", "maml", seconds)
+        for metric in OUTPUTS:
+            for other in need_others(view, "s1", BASELINES, seconds):
+                better(view, verdict, "s1", metric, "maml", other, seconds, f"{seconds:g} s, {SHORT[metric]}")
+
+
+def claim_10(view: View, config: dict, verdict: Verdict) -> None:
+    for seconds in grid_columns(view, "s1", lambda s: s > S1_SUFFICIENT_ABOVE_SECONDS,
+                                f"calibration length > {S1_SUFFICIENT_ABOVE_SECONDS:g} s"):
+        view.need("s1", "ri", seconds, ("incline_rmse",))
+        for other in need_others(view, "s1", ("tl", "sft"), seconds, ("incline_rmse",)):
+            similar(view, verdict, "s1", "incline_rmse", "ri", other, seconds, f"{seconds:g} s, incline")
+
+
+def claim_11(view: View, config: dict, verdict: Verdict) -> None:
+    if 0 not in view.table("s2").columns:
+        raise Untestable("the S2 table has no 0-step point")
+    for method in ("maml", "de"):
+        view.need("s2", method, 0)
+    similar(view, verdict, "s2", "phase_accuracy", "maml", "de", 0, "0 steps, phase")
+    for metric in ("mode_accuracy", "incline_rmse"):
+        better(view, verdict, "s2", metric, "de", "maml", 0, f"0 steps, {SHORT[metric]}")
+
+
+def claim_12(view: View, config: dict, verdict: Verdict) -> None:
+    for method in ("tl", "maml"):
+        view.need("s3_subjects", method, "Average", ("phase_accuracy",))
+    subjects = [c for c in view.table("s3_subjects").columns if c != "Average"]
+    for subject in subjects:
+        if len(view.present("s3_subjects", ("tl", "maml"), subject, ("phase_accuracy",))) == 2:
+            similar(view, verdict, "s3_subjects", "phase_accuracy", "tl", "maml", subject, f"{subject}, phase")
+    modes = view.table("s3_modes").columns
+    for mode in [m for m in modes if m != "Average"]:
+        if len(view.present("s3_modes", ("tl", "maml"), mode, ("phase_accuracy",))) == 2:
+            similar(view, verdict, "s3_modes", "phase_accuracy", "tl", "maml", mode, f"{mode}, phase")
 
 
 @dataclass(frozen=True)
@@ -243,51 +402,146 @@ class Claim:
     number: int
     claim: str
     criterion: str
-    check: Callable[[View, dict, Verdict], bool]
+    check: Callable[[View, dict, Verdict], None]
+    source: str  # the paper's section
+    quote: str  # the sentence, or the project's paraphrase (quoted False)
+    quoted: bool = True
 
+
+GENERALISATION = "Sec. V, Comparison on generalization across subjects and locomotion modes"
+DATA_EFFICIENCY = "Sec. V, Comparison on data efficiency of adaptation (S1)"
+COMPUTATION = "Sec. V, Comparison on computation efficiency of adaptation (S2)"
+BETTER = ("better: paired t across subjects, p < 0.05 and a mean difference of at least the minimum effect"
+          " (accuracy 0.01, incline 0.1 deg)")
+EQUAL = "about equal: paired t equivalence (TOST, 90% CI inside +/- 0.03 accuracy or 0.5 deg)"
 
 CLAIMS = (
     Claim(1, "MAML has the best S3 average on all three outputs",
-          "at the S3 point, MAML's across-subject mean is the highest gait-phase and mode accuracy and the lowest"
-          " incline RMSE among the paper's methods in the run (RI, DE, TL, SFT); a tie counts as best", claim_1),
-    Claim(2, "After 1-2 fine-tuning steps at 3.5 s, MAML beats every baseline on all three outputs (S2)",
-          f"in the S2 table, at every step count >= {S2_FROM_STEPS} of the grid, MAML's mean is better than or"
-          " equal to every baseline's (RI, DE, TL, SFT) on gait phase, mode and incline", claim_2),
-    Claim(3, "RI's gait-phase accuracy is far below the pre-trained methods, while its mode accuracy is high"
-             " (task protocol)",
-          f"task protocol; at the S3 point, RI's gait-phase accuracy is < {RI_PHASE_BELOW:g} and below every"
-          f" pre-trained method's (MAML, DE, TL, SFT), and its mode accuracy is >= {RI_MODE_AT_LEAST:g}", claim_3),
-    Claim(4, "DE has the worst incline RMSE",
-          "at the S3 point, no other paper method in the run has a higher incline RMSE than DE", claim_4),
-    Claim(5, "DE, TL and SFT are worse on stairs (SA/SD) than on the treadmill (LW/RA/RD); MAML much less so",
-          "per-mode table; stair gap = mean over SA, SD minus mean over LW, RA, RD of the mode means (signed so"
-          " that > 0 is worse on stairs); for gait phase and for incline RMSE, every one of DE, TL, SFT has a gap"
-          " > 0 and MAML's gap is smaller than each of theirs", claim_5),
-    Claim(6, "From 2.5 s of calibration, RI beats DE, TL and SFT on mode accuracy (S1)",
-          f"in the S1 table, at every calibration length >= {S1_FROM_SECONDS:g} s of the grid, RI's mode accuracy"
-          " is above each of DE's, TL's and SFT's", claim_6),
-    Claim(7, "SFT beats DE on mode accuracy and incline RMSE",
-          "at the S3 point, SFT's mode accuracy is above DE's and its incline RMSE below DE's", claim_7),
+          f"at the S3 point's Average, MAML better than each of RI, DE, TL, SFT on gait phase, mode and incline"
+          f" ({BETTER})", claim_1, GENERALISATION,
+          "MAML consistently outperforms all baselines on average, across subjects and locomotion modes"
+          " (encoded: the 'on average' part)"),
+    Claim(2, "With one or two fine-tuning steps, MAML outperforms every baseline on all three outputs (S2)",
+          f"in the S2 table, at every step count >= {S2_FROM_STEPS}, MAML better than each of RI, DE, TL, SFT on"
+          f" gait phase, mode and incline ({BETTER})", claim_2, COMPUTATION,
+          "with just one or two fine-tuning steps, MAML rapidly outperforms all baseline methods across all"
+          " three estimation problems"),
+    Claim(3, "RI's gait-phase accuracy is far below the pre-trained methods', its mode accuracy high (task protocol)",
+          f"task protocol; at the S3 Average, every pre-trained method (MAML, DE, TL, SFT) better than RI on gait"
+          f" phase ({BETTER}); RI's gait phase < {RI_PHASE_BELOW:g} and mode >= {RI_MODE_AT_LEAST:g} (the"
+          " project's levels for 'significantly' and 'strongly')", claim_3, DATA_EFFICIENCY,
+          "RI underperforms significantly in gait phase classification ... RI's comparatively stronger"
+          " performance in locomotion mode classification"),
+    Claim(4, "DE has the worst S3 incline RMSE (read from Table I)",
+          f"at the S3 Average, each of MAML, RI, TL, SFT better than DE on incline ({BETTER})", claim_4,
+          "Table I (no sentence states it)", "DE's incline RMSE is the highest in Table I's Average column",
+          quoted=False),
+    Claim(5, "DE, TL and SFT are worse on stairs than on the treadmill; MAML much less so",
+          f"per-mode table; stair gap = mean over SA, SD minus mean over LW, RA, RD (> 0: worse on stairs), per"
+          f" subject; for gait phase and incline, each of DE, TL, SFT has a gap above 0, and MAML's gap is below"
+          f" each of theirs ({BETTER})", claim_5, GENERALISATION,
+          "DE, TL, and SFT ... exhibit elevated errors in stair scenarios (SA and SD) compared to treadmill"
+          " walking (LW, RA, and RD). In contrast, MAML maintains robust performance across all locomotion modes"),
+    Claim(6, "With more than 2.5 s of calibration, RI beats DE, TL and SFT on mode accuracy (S1)",
+          f"in the S1 table, at every calibration length > {S1_SUFFICIENT_ABOVE_SECONDS:g} s (3.0 and 3.5 s in"
+          f" the paper), RI better than each of DE, TL, SFT on mode accuracy ({BETTER})", claim_6,
+          DATA_EFFICIENCY, "With sufficient calibration data (e.g., >2.5 s), RI surpasses all methods that rely on"
+          " pre-training, except MAML, in locomotion mode classification"),
+    Claim(7, "SFT has the lowest incline RMSE for most subjects and for LW, RA and RD",
+          f"S3: SFT's incline RMSE is the lowest of the paper's methods for more than half of the subjects (the"
+          f" paper: 6 of 9, all but Sub04, Sub06, Sub07; a count of point comparisons), and in LW, RA and RD SFT"
+          f" better than each other method on incline ({BETTER})", claim_7, GENERALISATION,
+          "SFT yields the lowest incline RMSE for most subjects (except Sub04, Sub06, and Sub07) and for most"
+          " locomotion modes (except SA and SD)"),
     Claim(8, "Gait-phase errors sit mostly between adjacent phases (G1-G2-G3-G4-G1 is a cycle)",
-          "gait-phase confusion counts at the confusion point: for every paper method, errors between adjacent"
-          f" phases are more than {ADJACENT_CHANCE:.0%} of its errors (the share if errors fell evenly on the"
-          " three wrong phases)", claim_8),
+          f"gait-phase confusion at the confusion point (report.confusion weighting): for every paper method,"
+          f" errors between adjacent phases are more than {ADJACENT_CHANCE:.0%} of its errors (the share if"
+          " errors fell evenly on the three wrong phases; a point check)", claim_8,
+          "Sec. V, Analysis of gait phase misclassification",
+          "Most gait phase misclassifications tend to occur between adjacent phases across all methods"),
+    Claim(9, "From 2 s of calibration, MAML is the best on all three outputs (S1)",
+          f"in the S1 table, at every calibration length >= {S1_BEST_FROM_SECONDS:g} s, MAML better than each of"
+          f" RI, DE, TL, SFT on gait phase, mode and incline ({BETTER})", claim_9, DATA_EFFICIENCY,
+          "As calibration data increases to 2 s and beyond, the proposed MAML-based estimation framework"
+          " consistently reaches the highest accuracy for all three estimation problems among all approaches"),
+    Claim(10, "With more than 2.5 s of calibration, RI's incline RMSE is about that of TL and SFT (S1)",
+          f"in the S1 table, at every calibration length > {S1_SUFFICIENT_ABOVE_SECONDS:g} s, RI's incline RMSE"
+          f" about equal to TL's and to SFT's ({EQUAL})", claim_10, DATA_EFFICIENCY,
+          "Also, RI achieves similar accuracy as TL and SFT in incline angle estimation"),
+    Claim(11, "At 0 steps MAML matches DE on gait phase and is slightly worse on mode and incline (S2)",
+          f"in the S2 table at 0 steps: MAML about equal to DE on gait phase ({EQUAL}); DE better than MAML on"
+          f" mode and incline ({BETTER}; 'slightly' sets no upper bound here)", claim_11, COMPUTATION,
+          "while MAML matches DE in gait phase classification at zero finte-tuning steps, it performs slightly"
+          " worse in locomotion mode and incline angle estimation"),
+    Claim(12, "TL is comparable to MAML on gait phase across all subjects and locomotion modes",
+          f"S3: TL's gait-phase accuracy about equal to MAML's for every subject (one value each: a point"
+          f" comparison) and in every mode ({EQUAL})", claim_12, GENERALISATION,
+          "TL performs comparably to MAML in gait phase classification across all subjects and locomotion modes"),
 )
 
 
-def evaluate(tables: dict, confusion: dict | None, config: dict) -> list[Verdict]:
-    """Every claim's verdict; `config` needs run.protocol and the report block."""
-    view = View(tables, confusion)
+def combine(comparisons: list[dict]) -> str:
+    statuses = [c["status"] for c in comparisons]
+    if not statuses:
+        return NOT_TESTABLE
+    if FAIL in statuses:
+        return FAIL
+    return PASS if all(s == PASS for s in statuses) else NOT_DISTINGUISHABLE
+
+
+def run_claims(view: View, config: dict) -> list[Verdict]:
     verdicts = []
     for claim in CLAIMS:
-        verdict = Verdict(claim.number, claim.claim, claim.criterion)
+        verdict = Verdict(claim.number, claim.claim, claim.criterion, source=claim.source, quote=claim.quote,
+                          quoted=claim.quoted)
+        view.read = set()
         try:
-            verdict.status = PASS if claim.check(view, config, verdict) else FAIL
+            claim.check(view, config, verdict)
+            verdict.status = combine(verdict.comparisons)
+            if verdict.status == NOT_TESTABLE:
+                verdict.reason = "nothing to compare"
         except Untestable as exc:
             verdict.status, verdict.reason = NOT_TESTABLE, str(exc)
             verdict.numbers.clear()
+            verdict.comparisons.clear()
+        partial = [view.partial[k] for k in sorted(view.read) if k in view.partial]
+        if partial and verdict.status != NOT_TESTABLE:
+            verdict.coverage = "; ".join(filter(None, [verdict.coverage, *partial]))
         verdicts.append(verdict)
     return verdicts
 
 
-__all__ = ["CLAIMS", "Verdict", "evaluate", "PASS", "FAIL", "NOT_TESTABLE", "adjacent_share"]
+def evaluate(tables: dict, confusion: dict | None, config: dict) -> list[Verdict]:
+    """Every claim's verdict on a run's tables; `config` needs run.protocol and the report block."""
+    return run_claims(View(tables, confusion), config)
+
+
+def paper_view(results) -> View:
+    """The paper's Tables I and II as a View; Table I's Average also as the S1 table's 3.5 s column
+    and the S2 table's 4-step column (S1 fixes 4 steps, S2 3.5 s: the S3 point is on both curves)."""
+    from fewshotgait.report.paper import as_tables
+    from fewshotgait.report.tables import Table
+
+    tables = as_tables(results)
+    average = tables["s3_subjects"]
+    seconds, steps = results.calibration_seconds, results.steps
+    for key, column, x in (("s1", seconds, "calibration seconds"), ("s2", steps, "steps")):
+        cells = {metric: {m: {column: row["Average"]} for m, row in by_method.items()}
+                 for metric, by_method in average.cells.items()}
+        tables[key] = Table(key, f"the paper's Table I Average as the {key.upper()} point", x, [column],
+                            list(average.methods), cells)
+    partial = {"s1": f"the paper's tables hold only the S1 point at {seconds:g} s (Table I's Average); its other"
+                     " lengths are a figure",
+               "s2": f"the paper's tables hold only the S2 point at {steps} steps (Table I's Average); its other"
+                     " step counts are a figure"}
+    return View(tables, None, partial)
+
+
+def evaluate_on_paper(results) -> list[Verdict]:
+    """Every claim on the paper's own tables (point comparisons: they print means only)."""
+    config = {"run": {"protocol": results.protocol}, "report": {"s2_calibration_seconds": results.calibration_seconds}}
+    return run_claims(paper_view(results), config)
+
+
+__all__ = ["CLAIMS", "Verdict", "evaluate", "evaluate_on_paper", "PASS", "FAIL", "NOT_DISTINGUISHABLE",
+           "NOT_TESTABLE", "adjacent_share", "ALPHA", "MIN_EFFECT", "MARGIN"]

@@ -28,7 +28,7 @@ from fewshotgait.harness.metrics import METRIC_TITLES, METRICS, t_interval, wilc
 from fewshotgait.harness.run_folder import RunFolder
 from fewshotgait.report import claims as claims_module
 from fewshotgait.report.bundle import report
-from fewshotgait.report.paper import PaperResults, as_tables
+from fewshotgait.report.paper import PaperResults
 from fewshotgait.report.tables import point_records, subject_aggregates
 
 AVERAGE, MODES_SECTION, SUBJECTS_SECTION = "S3 average", "per mode", "per subject"
@@ -198,9 +198,7 @@ def against_paper(run: Run, reference: PaperResults) -> Comparison:
     comparison.claims = claims_module.evaluate(run.built["tables"], run.built["confusion"], run.config)
     # The same checks on the paper's own tables: a criterion that fails there misreads the paper.
     # The paper gives S1, S2 and the confusion matrices as figures only: those claims are "figure".
-    on_paper = claims_module.evaluate(as_tables(reference), None,
-                                      {"run": {"protocol": reference.protocol},
-                                       "report": {"s2_calibration_seconds": reference.calibration_seconds}})
+    on_paper = claims_module.evaluate_on_paper(reference)
     comparison.paper_claims = {v.number: v.status for v in on_paper}
     return comparison
 
@@ -335,7 +333,8 @@ def print_rich(console, comparison: Comparison) -> None:
         print_claims(console, comparison)
 
 
-STATUS_STYLE = {claims_module.PASS: "green", claims_module.FAIL: "red", claims_module.NOT_TESTABLE: "yellow"}
+STATUS_STYLE = {claims_module.PASS: "green", claims_module.FAIL: "red", claims_module.NOT_TESTABLE: "yellow",
+                claims_module.NOT_DISTINGUISHABLE: "cyan"}
 
 
 def on_paper(comparison: Comparison, number: int) -> str:

@@ -1,13 +1,15 @@
 """From records to the paper's tables, as plain data (rendering lives in reporting.py).
 
 Within a held-out subject the records (one per trial, step count and repeat) are aggregated by
-`report.aggregate`:
+`report.aggregate` (docs/STATISTICS.md has the evidence for each reading):
 
-- "mode_mean" (the default): pooled within each locomotion mode (below), then the plain mean over
-  the modes the subject has, so that every mode weighs the same. The paper's tables imply it: for
-  every method and output, its per-subject Average equals the mean of its five per-mode values,
-  which window pooling cannot give when 98 % of a subject's windows are treadmill walking
-  (docs/PROTOCOL.md, "How a subject's value is formed").
+- "per_condition" (the default): pooled within each condition unit (`condition_unit`: one per
+  treadmill mode x angle x speed, its repeated trials pooled; one per stair trial), then the plain
+  mean over the subject's units. The paper's design gives 25 units a subject (LW 3, RA 6, RD 6,
+  SA 5, SD 5), and these weights reproduce all ten accuracy Averages of its Table I from its
+  Table II to rounding (tests/test_paper_aggregation.py); the mean over modes does not.
+- "mode_mean": pooled within each locomotion mode (below), then the plain mean over the modes the
+  subject has, so that every mode weighs the same.
 - "pooled": accuracy = correct / total over all of the subject's evaluation windows (the records'
   accuracies weighted by their window counts n), and the incline RMSE pooled over the same windows
   (sqrt of the n-weighted mean squared error). A per-mode cell pools within the mode (as do all
@@ -16,8 +18,15 @@ Within a held-out subject the records (one per trial, step count and repeat) are
   trial weighs as much as a 2-minute treadmill trial; a mean of RMSEs is never above the pooled one).
 
 Across subjects: the mean and, by `report.interval`, a 95% percentile bootstrap over subjects (the
-default: it stays inside the values' range, so accuracy intervals stay in [0, 1]) or a Student-t
-interval. Per-subject cells: the subject's aggregate, with a bootstrap over its tasks and repeats
+default: it stays inside the values' range, so accuracy intervals stay in [0, 1]), a Student-t
+interval, or "paper": the paper's way (`unit_interval`), a t-interval over the pooled subject x
+unit values, with the across-subject t-interval kept next to it (cell key "across_subjects"); only
+the across-subject one speaks for new subjects.
+
+Diverged points (predictions non-finite after fine-tuning) are scored as tune-lr scores them
+(DIVERGED_SCORE: accuracy 0, incline RMSE 90 deg) in every table, and counted: a cell holding any
+carries "diverged" (how many points) and its table a note. Failed cells have no points to score;
+they are listed by the reports. Per-subject cells: the subject's aggregate, with a bootstrap over its tasks and repeats
 (resampling records, re-aggregating each draw) or the t half-width of their spread. The summary's
 Wilcoxon p-values come with the smallest p n subjects allow and a Holm adjustment. Each table marks the best and
 second-best method per column (incline RMSE: lower).
@@ -49,6 +58,13 @@ from fewshotgait.harness.metrics import (
 from fewshotgait.harness.records import Record
 
 
+RMSE_CAP = 90.0  # degrees: the most an incline RMSE may cost (and what a NaN or diverged one costs)
+# What a diverged point scores, in every table, claim and tune-lr's objective (fewshotgait/tuning/job.py).
+DIVERGED_SCORE = {"phase_accuracy": 0.0, "mode_accuracy": 0.0, "incline_rmse": RMSE_CAP}
+TREADMILL_MODES = ("LW", "RA", "RD")
+CONFUSIONS = ("per_condition", "windows")  # report.confusion
+
+
 @dataclass
 class Table:
     key: str  # file stem, e.g. "s2"
@@ -59,6 +75,9 @@ class Table:
     # cells[metric][method][column] = interval dict (mean, half_width, lo, hi, n)
     cells: dict = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
+    # values[metric][method][column] = {subject: that subject's aggregate}: what the claims' paired
+    # tests read (not written to summary.json).
+    values: dict = field(default_factory=dict)
 
     def ranks(self, metric: str, column) -> dict[str, int]:
         """1 for the best method in this column, 2 for the second (ties share a rank)."""
@@ -73,11 +92,48 @@ def ok(records: list[Record]) -> list[Record]:
     return [r for r in records if r.get("status") == "ok"]
 
 
+def scored(records: list[Record]) -> list[Record]:
+    """The records a table averages: the ok ones, and every diverged point scored DIVERGED_SCORE
+    (flagged "diverged": True), with the mean window count of the ok records of its task (of its
+    mode, of all, in that order of what exists) so that it weighs as a point of its trial would."""
+    good = ok(records)
+    counts: dict = defaultdict(list)
+    for r in good:
+        counts[("task", r["subject"], r["task"])].append(r["metrics"]["n"])
+        counts[("mode", r["mode"])].append(r["metrics"]["n"])
+        counts[("all",)].append(r["metrics"]["n"])
+    out = []
+    for r in records:
+        if r.get("status") == "ok":
+            out.append(r)
+        elif r.get("status") == "diverged" and "steps" in r:
+            keys = (("task", r["subject"], r["task"]), ("mode", r["mode"]), ("all",))
+            n = next((float(np.mean(counts[k])) for k in keys if counts.get(k)), 1.0)
+            out.append({**r, "metrics": {**DIVERGED_SCORE, "n": n}, "diverged": True})
+    return out
+
+
+def condition_unit(record) -> str:
+    """The condition unit a record belongs to: a treadmill trial (LW, RA, RD) without its repeat
+    suffix, so that the repeats of one mode x angle x speed pool ("RA_5deg_0.9mps_1" and "_2" are
+    "RA_5deg_0.9mps"); a stair trial (SA, SD) is its own unit. A task id without a trailing
+    "_<number>" is its own unit."""
+    task = str(record.get("task", ""))
+    if record.get("mode") in TREADMILL_MODES:
+        stem, sep, repeat = task.rpartition("_")
+        if sep and stem and repeat.isdigit():
+            return stem
+    return task
+
+
 def methods_in(records: list[dict]) -> list[str]:
     return list(dict.fromkeys(r["method"] for r in records))
 
 
 AGGREGATION_TEXT = {
+    "per_condition": "within a subject, pooled within each condition unit (a treadmill mode x angle x speed,"
+                     " or a stair trial: accuracy = correct / total, RMSE over its windows), then the mean over"
+                     " the units",
     "mode_mean": "within a subject, pooled within each locomotion mode (accuracy = correct / total, RMSE over"
                  " its windows), then the mean over the modes (each mode weighs the same)",
     "pooled": "within a subject, pooled over all its evaluation windows (accuracy = correct / total,"
@@ -95,13 +151,10 @@ def subject_values(records, metric) -> dict[tuple[str, str], list[float]]:
 
 
 def aggregate(records, metric: str, how: str) -> float:
-    """One subject's value of `metric` over `records` (module docstring: "mode_mean", "pooled" or
-    "per_task")."""
-    if how == "mode_mean":
-        by_mode = defaultdict(list)
-        for r in records:
-            by_mode[r["mode"]].append(r)
-        return float(np.mean([aggregate(group, metric, "pooled") for group in by_mode.values()]))
+    """One subject's value of `metric` over `records` (module docstring: "per_condition",
+    "mode_mean", "pooled" or "per_task")."""
+    if how in ("mode_mean", "per_condition"):
+        return float(np.mean(list(unit_values(records, metric, how).values())))
     values = np.array([r["metrics"][metric] for r in records], dtype=np.float64)
     if how == "per_task":
         return float(values.mean())
@@ -113,6 +166,17 @@ def aggregate(records, metric: str, how: str) -> float:
     return float((n * values).sum() / n.sum())
 
 
+def unit_values(records, metric, how: str = "per_condition") -> dict[str, float]:
+    """unit -> the value pooled over its records: units are condition units ("per_condition") or
+    locomotion modes ("mode_mean")."""
+    key = condition_unit if how == "per_condition" else (lambda r: r["mode"])
+    groups = defaultdict(list)
+    for r in records:
+        groups[key(r)].append(r)
+    # In the records' order (not sorted): the mean over units must add in the order it always did.
+    return {unit: aggregate(group, metric, "pooled") for unit, group in groups.items()}
+
+
 def subject_aggregates(records, metric, how: str = "pooled") -> dict[tuple[str, str], float]:
     """(method, subject) -> that subject's aggregate over its records."""
     groups = defaultdict(list)
@@ -122,31 +186,82 @@ def subject_aggregates(records, metric, how: str = "pooled") -> dict[tuple[str, 
 
 
 def across_subjects(records, metric, how: str = "pooled", kind: str = "bootstrap") -> dict[str, dict]:
-    """method -> interval (report.interval) across subjects of the per-subject aggregates."""
+    """method -> interval (report.interval) across subjects of the per-subject aggregates; "paper":
+    the unit interval (`unit_interval`) with the across-subject t-interval under "across_subjects".
+    A cell holding diverged points says how many ("diverged")."""
     by_method = defaultdict(list)
     for (method, _), value in subject_aggregates(records, metric, how).items():
         by_method[method].append(value)
-    return {m: across_interval(v, kind) for m, v in by_method.items()}
+    out = {}
+    for m, values in by_method.items():
+        mine = [r for r in records if r["method"] == m]
+        if kind == "paper":
+            across = t_interval(values)
+            out[m] = {**unit_interval(mine, metric, how, across["mean"]), "across_subjects": across}
+        else:
+            out[m] = across_interval(values, kind)
+        diverged = sum(bool(r.get("diverged")) for r in mine)
+        if diverged:
+            out[m]["diverged"] = diverged
+    return out
+
+
+def unit_interval(records, metric, how: str, centre: float | None = None) -> dict:
+    """The paper's interval: a Student-t 95% interval over the pooled subject x unit values.
+
+    Every (subject, unit) pair gives one value (units: modes under "mode_mean", else condition
+    units), pooled over its records; with N such values of standard
+    deviation s (ddof 1) the half-width is t(0.975, N - 1) * s / sqrt(N). It is centred on `centre`
+    (the table's across-subject mean; the mean of the N values when None), which is the same number
+    when every subject has the same units, as in the paper's design. It treats the N values as
+    independent, which they are not (units of one subject share the subject), so it is narrower
+    than the across-subject interval: it describes these subjects' conditions, not new subjects."""
+    units = "mode_mean" if how == "mode_mean" else "per_condition"  # the paper's units: conditions
+    values = [v for group in subject_groups(records).values() for v in unit_values(group, metric, units).values()]
+    interval = t_interval(values)
+    if interval["mean"] is None or centre is None:
+        return interval
+    half = interval["half_width"]
+    return {**interval, "mean": centre, "lo": centre - half, "hi": centre + half}
+
+
+def subject_groups(records) -> dict[tuple[str, str], list]:
+    groups = defaultdict(list)
+    for r in records:
+        groups[(r["method"], r["subject"])].append(r)
+    return groups
+
+
+def subject_value_map(records, metric, how) -> dict[str, dict[str, float]]:
+    """method -> {subject: aggregate} (what Table.values holds for one column)."""
+    out: dict = defaultdict(dict)
+    for (method, subject), value in subject_aggregates(records, metric, how).items():
+        out[method][subject] = value
+    return dict(out)
 
 
 def within_subject_bootstrap(records, metric, how: str) -> dict:
     """A subject's aggregate with a percentile bootstrap over its records (tasks x repeats);
-    "mode_mean" resamples within each mode (a stratified bootstrap), so every draw keeps the modes."""
+    "mode_mean" resamples within each mode and "per_condition" within each condition unit (a
+    stratified bootstrap), so every draw keeps the modes or units."""
     if how == "mode_mean" and len({r["mode"] for r in records}) > 1:
-        return _stratified_bootstrap(records, metric)
+        return _stratified_bootstrap(records, metric, how)
+    if how == "per_condition" and len({condition_unit(r) for r in records}) > 1:
+        return _stratified_bootstrap(records, metric, how)
     values = [r["metrics"][metric] for r in records]
     pooled = how == "pooled"
     weights = [r["metrics"]["n"] for r in records] if pooled else None
     return bootstrap_interval(values, weights=weights, rms=pooled and metric in LOWER_IS_BETTER)
 
 
-def _stratified_bootstrap(records, metric) -> dict:
+def _stratified_bootstrap(records, metric, how: str = "mode_mean") -> dict:
     keep = [r for r in records if np.isfinite(r["metrics"][metric])]
-    centre = aggregate(keep, metric, "mode_mean")
+    centre = aggregate(keep, metric, how)
+    stratum = (lambda r: r["mode"]) if how == "mode_mean" else condition_unit
     rng = np.random.default_rng(BOOTSTRAP_SEED)
     per_mode = []
-    for mode in sorted({r["mode"] for r in keep}):
-        group = [r for r in keep if r["mode"] == mode]
+    for mode in sorted({stratum(r) for r in keep}):
+        group = [r for r in keep if stratum(r) == mode]
         values = np.array([r["metrics"][metric] for r in group], dtype=np.float64)
         n = np.array([r["metrics"]["n"] for r in group], dtype=np.float64)
         idx = rng.integers(0, len(group), size=(BOOTSTRAP_RESAMPLES, len(group)))
@@ -156,12 +271,33 @@ def _stratified_bootstrap(records, metric) -> dict:
     return {"mean": centre, "half_width": None, "lo": float(lo), "hi": float(hi), "n": len(keep)}
 
 
+INTERVAL_KINDS = ("bootstrap", "t", "paper")  # report.interval
+
+
 def interval_note(kind: str) -> str:
+    if kind == "paper":
+        return ("Interval: the paper's, a 95% Student-t interval over the pooled subject x unit values (it does"
+                " not speak for new subjects); the 95% Student-t interval across subjects is kept beside it.")
     return f"Interval: {INTERVAL_TEXT[kind]} across subjects."
 
 
+def diverged_note(records) -> str:
+    """'' when no point diverged; else how many points (and subjects) per method were scored as diverged."""
+    counts: dict = defaultdict(lambda: [0, set()])
+    for r in records:
+        if r.get("diverged"):
+            counts[r["method"]][0] += 1
+            counts[r["method"]][1].add(r["subject"])
+    if not counts:
+        return ""
+    parts = [f"{m} {n} point{'s' * (n != 1)} ({len(s)} subject{'s' * (len(s) != 1)})"
+             for m, (n, s) in counts.items()]
+    return (f"Diverged points, scored as accuracy {DIVERGED_SCORE['phase_accuracy']:g} and incline RMSE"
+            f" {RMSE_CAP:g} deg (as tune-lr scores them; a cell's 'diverged' counts them): " + ", ".join(parts) + ".")
+
+
 def curve_table(records, key, title, x_field, fixed: dict, how: str = "pooled", kind: str = "bootstrap") -> Table | None:
-    chosen = [r for r in ok(records) if all(r[k] == v for k, v in fixed.items())]
+    chosen = [r for r in scored(records) if all(r[k] == v for k, v in fixed.items())]
     xs = sorted({r[x_field] for r in chosen})
     if len(xs) < 2:
         return None
@@ -169,16 +305,44 @@ def curve_table(records, key, title, x_field, fixed: dict, how: str = "pooled", 
     table = Table(key, title, x_field.replace("_", " "), xs, methods)
     for metric in METRICS:
         table.cells[metric] = {m: {} for m in methods}
+        table.values[metric] = {m: {} for m in methods}
         for x in xs:
-            for method, interval in across_subjects([r for r in chosen if r[x_field] == x], metric, how,
-                                                    kind).items():
+            at_x = [r for r in chosen if r[x_field] == x]
+            for method, interval in across_subjects(at_x, metric, how, kind).items():
                 table.cells[metric][method][x] = interval
+            for method, by_subject in subject_value_map(at_x, metric, how).items():
+                table.values[metric][method][x] = by_subject
     table.notes.append(f"Aggregation: {AGGREGATION_TEXT[how]}; then across subjects. {interval_note(kind)}")
+    add_diverged_note(table, chosen)
     return table
 
 
+def add_diverged_note(table: Table, records) -> None:
+    note = diverged_note(records)
+    if note:
+        table.notes.append(note)
+
+
 def point_records(records, calibration_seconds, steps):
-    return [r for r in ok(records) if r["calibration_seconds"] == calibration_seconds and r["steps"] == steps]
+    """The records of one grid point that a table averages (ok ones, and diverged ones scored)."""
+    return [r for r in scored(records) if r["calibration_seconds"] == calibration_seconds and r["steps"] == steps]
+
+
+def per_subject_cell(group, metric, how, kind, centre) -> dict:
+    """A subject column's cell: the subject's aggregate with an interval over its own records."""
+    if kind == "bootstrap":
+        return within_subject_bootstrap(group, metric, how)
+    if kind == "paper":  # over the subject's unit values
+        return unit_interval(group, metric, how, centre)
+    # The subject's aggregate, with the half-width of the spread over its tasks and repeats.
+    interval = t_interval([r["metrics"][metric] for r in group])
+    shift = centre - interval["mean"]
+    return {**interval, "mean": centre, "lo": interval["lo"] + shift, "hi": interval["hi"] + shift}
+
+
+SUBJECT_SPREAD = {"bootstrap": "a 95% percentile bootstrap over its tasks and repeats",
+                  "t": "the t-interval half-width of the spread over its tasks and repeats",
+                  "paper": "the t-interval over its unit values"}
 
 
 def per_subject_table(records, calibration_seconds, steps, how: str = "pooled", kind: str = "bootstrap") -> Table | None:
@@ -189,27 +353,24 @@ def per_subject_table(records, calibration_seconds, steps, how: str = "pooled", 
     methods = methods_in(chosen)
     table = Table("s3_subjects", f"Per subject ({calibration_seconds:g} s calibration, {steps} steps)",
                   "subject", subjects + ["Average"], methods)
+    groups = subject_groups(chosen)
     for metric in METRICS:
-        values = subject_values(chosen, metric)
         centres = subject_aggregates(chosen, metric, how)
         averages = across_subjects(chosen, metric, how, kind)
         table.cells[metric] = {m: {} for m in methods}
-        for (m, s), spread in values.items():
-            if kind == "bootstrap":
-                table.cells[metric][m][s] = within_subject_bootstrap(
-                    [r for r in chosen if (r["method"], r["subject"]) == (m, s)], metric, how)
-                continue
-            # The subject's aggregate, with the half-width of the spread over its tasks and repeats.
-            interval = t_interval(spread)
-            shift = centres[(m, s)] - interval["mean"]
-            table.cells[metric][m][s] = {**interval, "mean": centres[(m, s)], "lo": interval["lo"] + shift,
-                                         "hi": interval["hi"] + shift}
+        for (m, s), group in groups.items():  # in the records' order, as before
+            table.cells[metric][m][s] = per_subject_cell(group, metric, how, kind, centres[(m, s)])
+            diverged = sum(bool(r.get("diverged")) for r in group)
+            if diverged:
+                table.cells[metric][m][s]["diverged"] = diverged
         for m in methods:
             table.cells[metric][m]["Average"] = averages[m]
-    spread = ("a 95% percentile bootstrap over its tasks and repeats" if kind == "bootstrap" else
-              "the t-interval half-width of the spread over its tasks and repeats")
-    table.notes.append(f"Aggregation: {AGGREGATION_TEXT[how]}. Subject columns: that value, with {spread};"
-                       f" Average: across subjects. {interval_note(kind)}")
+        values = subject_value_map(chosen, metric, how)
+        table.values[metric] = {m: {"Average": values[m], **{s: {s: v} for s, v in values[m].items()}}
+                                for m in methods}
+    table.notes.append(f"Aggregation: {AGGREGATION_TEXT[how]}. Subject columns: that value, with"
+                       f" {SUBJECT_SPREAD[kind]}; Average: across subjects. {interval_note(kind)}")
+    add_diverged_note(table, chosen)
     return table
 
 
@@ -225,14 +386,20 @@ def per_mode_table(records, calibration_seconds, steps, how: str = "pooled", kin
                   "mode", modes + ["Average"], methods)
     for metric in METRICS:
         table.cells[metric] = {m: {} for m in methods}
+        table.values[metric] = {m: {} for m in methods}
         for mode in modes:
-            for method, interval in across_subjects([r for r in chosen if r["mode"] == mode], metric, how,
-                                                    kind).items():
+            in_mode = [r for r in chosen if r["mode"] == mode]
+            for method, interval in across_subjects(in_mode, metric, how, kind).items():
                 table.cells[metric][method][mode] = interval
+            for method, by_subject in subject_value_map(in_mode, metric, how).items():
+                table.values[metric][method][mode] = by_subject
         for method, interval in across_subjects(chosen, metric, how, kind).items():
             table.cells[metric][method]["Average"] = interval
+        for method, by_subject in subject_value_map(chosen, metric, how).items():
+            table.values[metric][method]["Average"] = by_subject
     table.notes.append(f"Aggregation: {AGGREGATION_TEXT[how]}, within the mode for a mode column; then across"
                        f" subjects. {interval_note(kind)}")
+    add_diverged_note(table, chosen)
     return table
 
 
@@ -269,21 +436,55 @@ def summary(records, calibration_seconds, steps, how: str = "pooled", kind: str 
     return out
 
 
-def confusion_matrices(records, calibration_seconds, steps) -> dict[str, list[list[int]]]:
-    """Raw gait-phase counts summed over folds, tasks and repeats, per method."""
-    out: dict[str, np.ndarray] = {}
+def confusion_matrices(records, calibration_seconds, steps, weighting: str = "windows") -> dict[str, list[list]]:
+    """Gait-phase confusion per method at one point (report.confusion).
+
+    "windows": raw counts summed over folds, tasks and repeats (the treadmill's windows dominate).
+    "per_condition": weighted like the averages: each condition unit's counts (pooled over its
+    records) normalised to sum 1, the mean over a subject's units, then the mean over subjects; a
+    matrix of shares whose trace is the per_condition gait-phase accuracy. Diverged points have no
+    predictions: they are left out here (`confusion_left_out` counts them)."""
+    chosen = [r for r in point_records(records, calibration_seconds, steps) if not r.get("diverged")]
+    if weighting == "windows":
+        out: dict[str, np.ndarray] = {}
+        for r in chosen:
+            out[r["method"]] = out.get(r["method"], 0) + np.asarray(r["confusion"], dtype=np.int64)
+        return {m: c.tolist() for m, c in out.items()}
+    if weighting != "per_condition":
+        raise ValueError(f"confusion must be one of {CONFUSIONS}, got {weighting!r}")
+    units: dict = defaultdict(lambda: 0)
+    for r in chosen:
+        units[(r["method"], r["subject"], condition_unit(r))] = (units[(r["method"], r["subject"], condition_unit(r))]
+                                                                 + np.asarray(r["confusion"], dtype=np.float64))
+    per_subject: dict = defaultdict(list)
+    for (method, subject, _), counts in units.items():
+        total = counts.sum()
+        if total > 0:
+            per_subject[(method, subject)].append(counts / total)
+    by_method: dict = defaultdict(list)
+    for (method, _), shares in per_subject.items():
+        by_method[method].append(np.mean(shares, axis=0))
+    return {m: np.mean(v, axis=0).tolist() for m, v in by_method.items()}
+
+
+def confusion_left_out(records, calibration_seconds, steps) -> dict[str, int]:
+    """method -> diverged points at the confusion point (no predictions to count)."""
+    out: dict[str, int] = {}
     for r in point_records(records, calibration_seconds, steps):
-        out[r["method"]] = out.get(r["method"], 0) + np.asarray(r["confusion"], dtype=np.int64)
-    return {m: c.tolist() for m, c in out.items()}
+        if r.get("diverged"):
+            out[r["method"]] = out.get(r["method"], 0) + 1
+    return out
 
 
 def build(records: list[Record], report: dict) -> dict:
     """Every table the records support, keyed by name, plus summary and confusion matrices.
 
-    report.aggregate is absent in manifests written before it existed: those get "pooled", what they
-    were reported with (records are the same either way; only the reduction over them differs)."""
+    Keys absent from manifests written before they existed mean what those reports used
+    (config.LATER_KEYS): report.aggregate "pooled", report.interval "bootstrap", report.confusion
+    "windows" (records are the same either way; only the reduction over them differs)."""
     how = report.get("aggregate", "pooled")
-    kind = report.get("interval", "bootstrap")  # absent in older manifests: the default
+    kind = report.get("interval", "bootstrap")
+    weighting = report.get("confusion", "windows")
     s1 = curve_table(records, "s1", f"S1 data efficiency ({report['s1_steps']} fine-tuning steps)",
                      "calibration_seconds", {"steps": report["s1_steps"]}, how, kind)
     s2 = curve_table(records, "s2", f"S2 computation efficiency ({report['s2_calibration_seconds']:g} s calibration)",
@@ -291,16 +492,23 @@ def build(records: list[Record], report: dict) -> dict:
     subjects = per_subject_table(records, report["s3_calibration_seconds"], report["s3_steps"], how, kind)
     modes = per_mode_table(records, report["s3_calibration_seconds"], report["s3_steps"], how, kind)
     tables = {t.key: t for t in (s1, s2, subjects, modes) if t is not None}
-    return {
+    confusion_point = (report["s2_calibration_seconds"], report["confusion_steps"])
+    built = {
         "tables": tables,
         "aggregate": how,
         "interval": kind,
         "summary": summary(records, report["s3_calibration_seconds"], report["s3_steps"], how, kind),
         "deployment": deployment.summarize(records),
-        "confusion": confusion_matrices(records, report["s2_calibration_seconds"], report["confusion_steps"]),
+        "confusion": confusion_matrices(records, *confusion_point, weighting),
         "confusion_point": {"calibration_seconds": report["s2_calibration_seconds"], "steps": report["confusion_steps"]},
         "failed": [r for r in records if r.get("status") != "ok"],
     }
+    if weighting != "windows":  # keys only where they differ from what older reports held
+        built["confusion_weighting"] = weighting
+    left_out = confusion_left_out(records, *confusion_point)
+    if left_out:
+        built["confusion_left_out"] = left_out
+    return built
 
 
-__all__ = ["Table", "build", "METRICS", "METRIC_TITLES", "AGGREGATIONS"]
+__all__ = ["Table", "build", "METRICS", "METRIC_TITLES", "AGGREGATIONS", "DIVERGED_SCORE", "RMSE_CAP"]

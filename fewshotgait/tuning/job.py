@@ -54,10 +54,11 @@ from fewshotgait.harness.config import for_hashing
 from fewshotgait.harness.metrics import METRICS
 from fewshotgait.harness.run_folder import SCHEMA_VERSION, RunFolder, provenance, stable_hash, utc_now
 from fewshotgait.harness.tuned_lrs import tuned_path
+from fewshotgait.report.tables import DIVERGED_SCORE, RMSE_CAP
 from fewshotgait.util.atomic import atomic_write_text
 from fewshotgait.util.progress import Progress
 
-RMSE_CAP = 90.0  # degrees: the most an incline RMSE may cost (and what a NaN one costs)
+# RMSE_CAP: degrees, the most an incline RMSE may cost; DIVERGED_SCORE: what a diverged point scores.
 DUPLICATE_DECADES = 1e-3
 PARAM = "log10_lr"
 ACQUISITION = "expected improvement"
@@ -237,7 +238,7 @@ def point_values(record: dict) -> dict:
     """A record's metrics; a point whose predictions diverged (no metrics) scores accuracy 0, RMSE 90."""
     if record.get("status", "ok") == "ok" and record.get("metrics"):
         return record["metrics"]
-    return {"phase_accuracy": 0.0, "mode_accuracy": 0.0, "incline_rmse": RMSE_CAP}
+    return dict(DIVERGED_SCORE)
 
 
 def score(harness: Harness, method, name: str, folds: list[InnerFold], lr: float) -> tuple[float, dict]:
@@ -269,7 +270,7 @@ def fold_metrics(records: list[dict], how: str) -> dict:
 
     counts = [r["metrics"]["n"] for r in records if r.get("metrics")]
     fill = float(np.mean(counts)) if counts else 1.0
-    filled = [{"mode": r.get("mode"), "metrics": {**point_values(r), "n": (r.get("metrics") or {}).get("n", fill)}}
+    filled = [{"mode": r.get("mode"), "task": r.get("task"), "metrics": {**point_values(r), "n": (r.get("metrics") or {}).get("n", fill)}}
               for r in records]
     return {m: aggregate(filled, m, how) for m in METRICS}
 
