@@ -112,14 +112,19 @@ def test_compare_with_the_paper_gives_reference_run_difference_and_ci(tmp_path, 
     assert "simulated person" in notes
     # The claims come with it (and the paper's own verdict on each).
     claims = {c["number"]: c for c in document["claims"]}
-    assert [claims[n]["on_paper_tables"] for n in range(1, 9)] == ["pass", "not testable", "pass", "pass", "pass",
-                                                                  "not testable", "pass", "not testable"]
-    # maml vs de (fomaml takes no part): maml better everywhere; the same mode offsets give both the
-    # same stair gap, so claim 5 fails; no ri, sft or S1 table: 3, 6, 7 cannot be tested.
-    assert {n: c["status"] for n, c in claims.items()} == {1: "pass", 2: "pass", 3: "not testable", 4: "pass",
-                                                          5: "fail", 6: "not testable", 7: "not testable", 8: "pass"}
-    assert claims[5]["numbers"] == ["phase stair gap: maml +0.025, de +0.025", "incline stair gap: maml +0.00 deg,"
-                                    " de +0.00 deg"]
+    assert [claims[n]["on_paper_tables"] for n in range(1, 13)] == [
+        "pass", "pass", "pass", "pass", "not distinguishable", "pass", "pass", "not testable", "pass", "fail",
+        "not testable", "pass"]  # tests/test_claims.py checks each against the paper's numbers
+    # maml vs de (fomaml takes no part): maml better by the same amount for every subject (a paired t
+    # with no spread: shown); the same mode offsets give both the same stair gap, so claim 5 cannot
+    # tell them apart (and the incline gap, 0 for both, is not shown above 0); no ri, sft, tl, S1
+    # table or 0-step point: 3, 6, 7, 9-12 cannot be tested.
+    assert {n: c["status"] for n, c in claims.items()} == {
+        1: "pass", 2: "pass", 3: "not testable", 4: "pass", 5: "not distinguishable", 6: "not testable",
+        7: "not testable", 8: "pass", 9: "not testable", 10: "not testable", 11: "not testable",
+        12: "not testable"}
+    assert claims[5]["numbers"][0] == ("phase stair gap of de +0.025 above 0: pass (mean difference +0.025 over"
+                                       " 9 subjects, p = 0)")
 
 
 def test_compare_formats_carry_the_same_rows(tmp_path, cli):

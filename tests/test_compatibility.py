@@ -52,8 +52,13 @@ def test_compare_of_an_old_run_folder_is_unchanged(cli, old_run):
     result = cli("compare", old_run, "--paper", "--format", "json")
     assert result.exit_code == 0, result.output
     # The output names the run folder: the one written before sat in /tmp/oldrun/tiny.
-    assert json.loads(result.output.replace(str(old_run), "/tmp/oldrun/tiny")) == \
-        json.loads((EXPECTED / "compare_paper.json").read_text(encoding="utf-8"))
+    document = json.loads(result.output.replace(str(old_run), "/tmp/oldrun/tiny"))
+    expected = json.loads((EXPECTED / "compare_paper.json").read_text(encoding="utf-8"))
+    # The claims were re-encoded from the paper's sentences on purpose (issue 22: twelve claims, paired
+    # tests, a third verdict): tests/test_claims.py checks them. Everything else is as it was.
+    assert [c["number"] for c in document.pop("claims")] == list(range(1, 13))
+    expected.pop("claims")
+    assert document == expected
 
 
 def cell_records(path: Path) -> dict[str, list[dict]]:
