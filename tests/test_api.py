@@ -40,16 +40,18 @@ def test_load_run_is_the_records_file_as_columns(readme_run):
     assert set(table.column("method").to_pylist()) == {"de", "tl"}
 
 
-def test_summary_means_are_the_mode_mean_subject_means_computed_by_hand(readme_run):
+def test_summary_means_are_the_per_condition_subject_means_computed_by_hand(readme_run):
     path = readme_run["where"] / "results" / "notebook"
     tables = fewshotgait.summary(path)
     assert {"s1", "s2", "s3_subjects", "s3_modes", "summary", "deployment", "confusion"} <= set(tables)
-    # S2 column "4" is 3.5 s of calibration and 4 steps: pool each subject's windows within each mode,
-    # average its modes (report.aggregate "mode_mean", the default), then average subjects.
+    # S2 column "4" is 3.5 s of calibration and 4 steps: pool each subject's windows within each
+    # condition unit (a treadmill trial id without its repeat number, or a stair trial), average its
+    # units (report.aggregate "per_condition", the default), then average subjects.
     correct, total = defaultdict(float), defaultdict(float)
     for r in raw_records(path):
         if r["calibration_seconds"] == 3.5 and r["steps"] == 4:
-            key = (r["method"], r["subject"], r["mode"])
+            unit = r["task"].rsplit("_", 1)[0] if r["mode"] in ("LW", "RA", "RD") else r["task"]
+            key = (r["method"], r["subject"], unit)
             correct[key] += r["metrics"]["phase_accuracy"] * r["metrics"]["n"]
             total[key] += r["metrics"]["n"]
     per_subject = defaultdict(list)
