@@ -59,7 +59,7 @@ def test_a_diverged_point_counts_as_tune_lr_scores_it_and_is_counted():
     assert average["mean"] == pytest.approx((0.625 + 0.375) / 2) and average["diverged"] == 1
     assert any("Diverged points" in note and "de 1 point (1 subject)" in note for note in table.notes)
     assert DIVERGED_SCORE == {"phase_accuracy": 0.0, "mode_accuracy": 0.0, "incline_rmse": 90.0}
-    from fewshotgait.tuning.job import point_values
+    from fewshotgait.tuning.objective import point_values
 
     assert point_values(diverged) == DIVERGED_SCORE  # the same rule as tune-lr's objective
 
