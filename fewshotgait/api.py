@@ -1,4 +1,4 @@
-"""The Python API (README "Python API"): datasets, runs and their results as plain data.
+"""The Python API (`docs/PYTHON_API.md`): datasets, runs and their results as plain data.
 
     import fewshotgait
     data = fewshotgait.simulate(subjects=4, seed=0)           # or fewshotgait.load_recordings(DIR)
@@ -15,6 +15,7 @@ import json
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import pyarrow as pa
 
@@ -22,10 +23,13 @@ from fewshotgait.data.schema import PHASES, Dataset
 from fewshotgait.errors import ConfigError
 from fewshotgait.harness.records import FIELDS, NESTED
 
+if TYPE_CHECKING:  # the API stays light: the report is imported when a run's tables are asked for
+    from fewshotgait.report.tables import ReportBundle
+
 
 # ---------------------------------------------------------------------------------------- data
 def simulate(subjects: int = 9, treadmill_seconds: float = 120.0, seed: int = 0, **settings) -> Dataset:
-    """The simulator's dataset (README "The simulator"); `settings` are SimulatorConfig fields,
+    """The simulator's dataset (`docs/SIMULATOR.md`); `settings` are SimulatorConfig fields,
     e.g. stair_trials=2 (an unknown one is refused with the list of known ones)."""
     import dataclasses
 
@@ -41,7 +45,7 @@ def simulate(subjects: int = 9, treadmill_seconds: float = 120.0, seed: int = 0,
 
 
 def load_recordings(directory: str | Path, window: int = 100) -> Dataset:
-    """A recordings directory (README "Bring your own recordings"), checked; `window` is the
+    """A recordings directory (`docs/RECORDINGS.md`), checked; `window` is the
     shortest acceptable trial, in frames."""
     from fewshotgait.data.recordings import load_recordings as load
 
@@ -82,7 +86,7 @@ class Run:
 
     path: Path
     failures: list[dict] = field(default_factory=list)
-    _built: dict | None = field(default=None, repr=False)
+    _bundle: ReportBundle | None = field(default=None, repr=False)  # built on first use
 
     @property
     def folder(self):
@@ -104,13 +108,13 @@ class Run:
     def summary(self) -> dict[str, pa.Table]:
         return summary(self)
 
-    def built(self) -> dict:
-        """The tables and figures' data as fewshotgait.report.tables.build gives them."""
-        from fewshotgait.report.bundle import report
+    def bundle(self) -> ReportBundle:
+        """The tables and figures' data, as fewshotgait.report.bundle.rebuild gives them."""
+        from fewshotgait.report.bundle import rebuild
 
-        if self._built is None:
-            self._built = report(self.folder)
-        return self._built
+        if self._bundle is None:
+            self._bundle = rebuild(self.folder)
+        return self._bundle
 
     def __repr__(self) -> str:
         return f"Run({str(self.path)!r}, failures={len(self.failures)})"
@@ -150,7 +154,7 @@ def run_suite(suite: str = "quick", data: Dataset | str | Path | None = None, ou
                                   dataset=data if in_memory else None)
     result = Run(folder.path.resolve(), failures)  # a notebook may chdir later
     if write:
-        write_outputs(folder, result.built())
+        write_outputs(folder, result.bundle())
     return result
 
 
@@ -218,20 +222,20 @@ def summary(run) -> dict[str, pa.Table]:
     half_width, n, rank), "summary" (the S3 point: interval, Wilcoxon p raw and Holm-adjusted,
     best), "deployment" (per method) and "confusion" (method, true, predicted, count)."""
     from fewshotgait.harness.run_folder import RunFolder
-    from fewshotgait.report.bundle import report
+    from fewshotgait.report.bundle import rebuild
 
-    built = report(RunFolder(_path_of(run)))
-    out = {key: pa.Table.from_pylist(table_rows(table)) for key, table in built["tables"].items()}
-    if built["summary"]:
+    bundle = rebuild(RunFolder(_path_of(run)))
+    out = {key: pa.Table.from_pylist(table_rows(table)) for key, table in bundle.tables.items()}
+    if bundle.summary:
         rows = []
-        for metric, block in built["summary"]["metrics"].items():
+        for metric, block in bundle.summary["metrics"].items():
             for method, cell in block["methods"].items():
                 rows.append({"metric": metric, "method": method, "mean": cell["mean"], "lo": cell["lo"],
                              "hi": cell["hi"], "n": cell["n"], "best": block["best"] == method,
                              "wilcoxon_p": cell.get("wilcoxon_p_vs_best"), "wilcoxon_p_holm": cell.get("wilcoxon_p_holm")})
         out["summary"] = pa.Table.from_pylist(rows)
-    out["deployment"] = pa.Table.from_pylist([{"method": m, **row} for m, row in built["deployment"].items()])
+    out["deployment"] = pa.Table.from_pylist([{"method": m, **row} for m, row in bundle.deployment.items()])
     out["confusion"] = pa.Table.from_pylist([
         {"method": method, "true": PHASES[i], "predicted": PHASES[j], "count": int(count)}
-        for method, matrix in built["confusion"].items() for i, row in enumerate(matrix) for j, count in enumerate(row)])
+        for method, matrix in bundle.confusion.items() for i, row in enumerate(matrix) for j, count in enumerate(row)])
     return out

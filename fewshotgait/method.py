@@ -125,7 +125,7 @@ class Predictor:
     @torch.no_grad()
     def __call__(self, x: Tensor, chunk: int = 8192) -> Outputs:
         if self.foldable:
-            return fused.predict_many([(self.params, self.buffers, self.bn_stats)], x, chunk)[0]
+            return fused.fused_predict_many([(self.params, self.buffers, self.bn_stats)], x, chunk)[0]
         return self.reference(x, chunk)
 
     @torch.no_grad()
@@ -140,7 +140,7 @@ class Predictor:
 def predict_many(predictors, x: Tensor, chunk: int = 8192) -> list[Outputs]:
     """Each predictor's outputs on the same windows x, e.g. every step count of one adaptation.
 
-    Built-in Predictors of the DCNN share one pass (fused.predict_many: x is normalised once and
+    Built-in Predictors of the DCNN share one pass (fused.fused_predict_many: x is normalised once and
     their first layers are one GEMM); a repeated predictor is computed once; anything else (a
     plugin's own predictor class) is called as it is.
     """
@@ -148,7 +148,7 @@ def predict_many(predictors, x: Tensor, chunk: int = 8192) -> list[Outputs]:
     fast = [p for p in unique.values() if type(p) is Predictor and p.foldable]
     results = {}
     if fast:
-        outputs = fused.predict_many([(p.params, p.buffers, p.bn_stats) for p in fast], x, chunk)
+        outputs = fused.fused_predict_many([(p.params, p.buffers, p.bn_stats) for p in fast], x, chunk)
         results = {id(p): o for p, o in zip(fast, outputs)}
     for key, p in unique.items():
         if key not in results:

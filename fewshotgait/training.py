@@ -203,10 +203,10 @@ def finetune_many(pretrained: Pretrained, calibrations: list[Calibration], steps
     if not calibrations:
         return []
     if fused.supports(pretrained.params):
-        runs = fused.finetune_many(pretrained.params, pretrained.buffers, [c.x for c in calibrations],
-                                   [c.y for c in calibrations], lr, steps, bn=ft.bn_stats, trainable=trainable,
-                                   weights=ft.weights, step=ft.step,
-                                   batches=minibatch_plan(calibrations, steps, ft) if ft.step == "minibatch" else None)
+        runs = fused.fused_finetune_many(pretrained.params, pretrained.buffers, [c.x for c in calibrations],
+                                         [c.y for c in calibrations], lr, steps, bn_stats=ft.bn_stats,
+                                         trainable=trainable, weights=ft.weights, step=ft.step,
+                                         batches=minibatch_plan(calibrations, steps, ft) if ft.step == "minibatch" else None)
         return [[Predictor(p, pretrained.buffers, stats) for p, stats in run] for run in runs]
     return [finetune_reference(pretrained, c, steps, lr, ft, trainable=trainable, batches=batches)
             for c, batches in zip(calibrations, minibatch_plan(calibrations, steps, ft) if ft.step == "minibatch"

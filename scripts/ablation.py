@@ -26,8 +26,8 @@ from fewshotgait.harness.config import resolve_run
 from fewshotgait.harness.metrics import METRICS
 from fewshotgait.harness.registry import discover
 from fewshotgait.harness.tuned_lrs import pinned_methods
-from fewshotgait.report.bundle import report
-from fewshotgait.report.tables import build
+from fewshotgait.report.bundle import rebuild
+from fewshotgait.report.tables import ReportBundle, build
 from fewshotgait.workflows.run import run_suite
 
 VARIANTS = {
@@ -40,8 +40,8 @@ VARIANTS = {
 }
 
 
-def averages(built: dict) -> dict:
-    table = built["tables"]["s3_modes"]
+def averages(bundle: ReportBundle) -> dict:
+    table = bundle.tables["s3_modes"]
     out = {}
     for method in table.methods:
         row = {}
@@ -75,8 +75,7 @@ def main() -> int:
         seconds[name] = round(time.perf_counter() - started, 1)
         if failures:
             print(f"{name}: {len(failures)} failed cells", file=sys.stderr)
-        built = report(folder)
-        results[name] = averages(built)
+        results[name] = averages(rebuild(folder))
         if name == "base":
             manifest = folder.read_manifest()
             results["per-task"] = averages(build(folder.read_records(),

@@ -48,8 +48,8 @@ def dataset():
 
 def test_pooled_equals_correct_over_total_and_pooled_rmse(dataset):
     records, raws = dataset
-    built = build(records, {**REPORT, "aggregate": "pooled"})
-    table = built["tables"]["s3_subjects"]
+    bundle = build(records, {**REPORT, "aggregate": "pooled"})
+    table = bundle.tables["s3_subjects"]
     for (method, subject), raw in raws.items():
         cells = {m: table.cells[m][method][subject]["mean"] for m in table.cells}
         assert cells["phase_accuracy"] == pytest.approx(raw["phase"].mean(), abs=1e-12)
@@ -60,19 +60,19 @@ def test_pooled_equals_correct_over_total_and_pooled_rmse(dataset):
         truth = np.mean([raws[(method, f"S0{s}")]["phase"].mean() for s in range(5)])
         assert table.cells["phase_accuracy"][method]["Average"]["mean"] == pytest.approx(truth, abs=1e-12)
     # Per mode: pooled within the mode, then across subjects.
-    modes = built["tables"]["s3_modes"]
+    modes = bundle.tables["s3_modes"]
     for mode in ("LW", "SA"):
         truth = np.mean([np.sqrt(np.mean(raws[("de", f"S0{s}")]["err"][raws[("de", f"S0{s}")]["trial_mode"] == mode] ** 2))
                          for s in range(5)])
         assert modes.cells["incline_rmse"]["de"][mode]["mean"] == pytest.approx(truth, abs=1e-9)
-    assert built["aggregate"] == "pooled" and built["summary"]["aggregate"] == "pooled"
+    assert bundle.aggregate == "pooled" and bundle.summary["aggregate"] == "pooled"
     assert any("pooled" in note for note in table.notes)
 
 
 def test_per_task_is_the_plain_mean_and_differs_from_pooled(dataset):
     records, _ = dataset
-    pooled = build(records, {**REPORT, "aggregate": "pooled"})["tables"]["s3_subjects"]
-    per_task = build(records, {**REPORT, "aggregate": "per_task"})["tables"]["s3_subjects"]
+    pooled = build(records, {**REPORT, "aggregate": "pooled"}).tables["s3_subjects"]
+    per_task = build(records, {**REPORT, "aggregate": "per_task"}).tables["s3_subjects"]
     chosen = [r for r in records if r["method"] == "de" and r["subject"] == "S00"]
     assert per_task.cells["phase_accuracy"]["de"]["S00"]["mean"] == pytest.approx(
         np.mean([r["metrics"]["phase_accuracy"] for r in chosen]), abs=1e-12)
@@ -85,7 +85,7 @@ def test_per_task_is_the_plain_mean_and_differs_from_pooled(dataset):
     # Weighted by windows, a mean of per-trial RMSEs never exceeds the pooled RMSE (Jensen).
     assert (n * rmse).sum() / n.sum() <= pooled.cells["incline_rmse"]["de"]["S00"]["mean"] + 1e-12
     # Manifests written before report.aggregate existed get the paper's definition.
-    assert build(records, REPORT)["aggregate"] == "pooled"
+    assert build(records, REPORT).aggregate == "pooled"
 
 
 def test_unknown_aggregation_is_refused():
@@ -102,8 +102,8 @@ def test_unknown_aggregation_is_refused():
 def test_mode_mean_weighs_every_mode_the_same(dataset):
     """The default: pooled within each mode from the raw windows, then the plain mean over modes."""
     records, raws = dataset
-    built = build(records, {**REPORT, "aggregate": "mode_mean"})
-    table = built["tables"]["s3_subjects"]
+    bundle = build(records, {**REPORT, "aggregate": "mode_mean"})
+    table = bundle.tables["s3_subjects"]
     for (method, subject), raw in raws.items():
         modes = np.unique(raw["trial_mode"])
         phase = np.mean([raw["phase"][raw["trial_mode"] == m].mean() for m in modes])
@@ -113,11 +113,11 @@ def test_mode_mean_weighs_every_mode_the_same(dataset):
         assert cell["lo"] <= cell["mean"] <= cell["hi"]
         assert table.cells["incline_rmse"][method][subject]["mean"] == pytest.approx(rmse, abs=1e-9)
     # the short, bad stair trials now weigh half: far below the window-pooled value
-    pooled = build(records, {**REPORT, "aggregate": "pooled"})["tables"]["s3_subjects"]
+    pooled = build(records, {**REPORT, "aggregate": "pooled"}).tables["s3_subjects"]
     assert pooled.cells["phase_accuracy"]["de"]["S00"]["mean"] - table.cells["phase_accuracy"]["de"]["S00"]["mean"] > 0.2
     # within one mode, mode_mean is pooled: the per-mode columns agree
-    other = build(records, {**REPORT, "aggregate": "pooled"})["tables"]["s3_modes"]
+    other = build(records, {**REPORT, "aggregate": "pooled"}).tables["s3_modes"]
     for mode in ("LW", "SA"):
         assert other.cells["incline_rmse"]["tl"][mode]["mean"] == pytest.approx(
-            built["tables"]["s3_modes"].cells["incline_rmse"]["tl"][mode]["mean"], abs=1e-12)
-    assert built["aggregate"] == "mode_mean" and any("mean over the modes" in n for n in table.notes)
+            bundle.tables["s3_modes"].cells["incline_rmse"]["tl"][mode]["mean"], abs=1e-12)
+    assert bundle.aggregate == "mode_mean" and any("mean over the modes" in n for n in table.notes)

@@ -6,6 +6,7 @@ import json
 import torch
 
 from fewshotgait.harness import deployment
+from fewshotgait.report import deployment as deployment_summary
 from fewshotgait.method import Calibration, Method, Predictor
 from fewshotgait.model import Labels, ModelConfig, init_buffers, init_params
 
@@ -72,11 +73,11 @@ def test_summary_is_the_median_over_cells_counting_each_cell_once():
 
     records = cell("tl", 1, 0.001, 1.0) + cell("tl", 2, 0.003, 5.0) + cell("tl", 3, 0.002, 2.0) \
         + cell("de", 1, None, 0.5) + [{"method": "de", "cell": "S2/de/0", "status": "failed"}]
-    summary = deployment.summarize(records)
+    summary = deployment_summary.summarize(records)
     assert summary["tl"] == {"cells": 3, "finetune_step_s": 0.002, "latency_ms": 2.0, "parameters": 10,
                              "model_bytes": 40}
     assert summary["de"]["cells"] == 1 and summary["de"]["finetune_step_s"] is None
-    headers, rows = deployment.rows(summary)
+    headers, rows = deployment_summary.rows(summary)
     assert rows[0][:3] == ["tl", "2.00 ms", "2.000"] and len(headers) == len(rows[0])
 
 

@@ -17,9 +17,9 @@ from fewshotgait.data.recordings import write_recordings
 from fewshotgait.errors import ConfigError
 from fewshotgait.harness.cells import Harness
 from fewshotgait.harness.config import resolve
-from fewshotgait.harness.metrics import t_interval
 from fewshotgait.harness.registry import discover
 from fewshotgait.harness.run_folder import RunFolder
+from fewshotgait.report.statistics import t_interval
 
 TINY = Path(__file__).parent / "suites" / "tiny.toml"
 

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from fewshotgait.harness.run_folder import RunFolder
-from fewshotgait.report.bundle import report
+from fewshotgait.report.bundle import rebuild
 
 BROWSERS = ("chromium", "chromium-browser", "google-chrome")
 
@@ -78,19 +78,19 @@ class Inventory(HTMLParser):
 
 def test_page_holds_every_table_and_figure_of_the_run(page):
     run_dir, out = page
-    built = report(RunFolder(run_dir))
+    bundle = rebuild(RunFolder(run_dir))
     inventory = Inventory()
     inventory.feed(out.read_text(encoding="utf-8"))
-    expected_tables = set(built["tables"]) | {"summary", "deployment"} | {f"confusion-{m}" for m in built["confusion"]}
+    expected_tables = set(bundle.tables) | {"summary", "deployment"} | {f"confusion-{m}" for m in bundle.confusion}
     assert expected_tables <= set(inventory.tables)
     assert set(inventory.tables) - expected_tables == set()
     # Every figure write_outputs draws for this run: the two curves and the confusion heatmaps.
     drawn = {p.stem.removeprefix("fig_") for p in run_dir.glob("fig_*.png")}
     assert drawn == {"s1", "s2", "confusion"} and set(inventory.figures) == drawn
     # Each result table has one row per metric and method (plus the header).
-    for key, table in built["tables"].items():
+    for key, table in bundle.tables.items():
         assert inventory.rows[key] == 1 + len(table.cells) * len(table.methods)
-    assert inventory.rows["deployment"] == 1 + len(built["deployment"])
+    assert inventory.rows["deployment"] == 1 + len(bundle.deployment)
     # Self-contained: figures are embedded PNGs that decode, and nothing loads from elsewhere.
     assert inventory.external == [] and inventory.scripts == 0
     assert len(inventory.images) == len(drawn)

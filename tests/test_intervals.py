@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from fewshotgait.harness.metrics import bootstrap_interval, holm, t_interval, wilcoxon_min_p
+from fewshotgait.report.statistics import bootstrap_interval, holm, t_interval, wilcoxon_min_p
 from fewshotgait.report.tables import build
 
 REPORT = {"s1_steps": 4, "s2_calibration_seconds": 3.5, "s3_calibration_seconds": 3.5, "s3_steps": 4,
@@ -89,21 +89,21 @@ def records_for(values_by_method: dict[str, list[float]]) -> list[dict]:
 
 def test_tables_keep_accuracy_in_0_1_and_name_the_interval():
     records = records_for({"maml": [1.0, 0.02, 0.01, 0.98], "tl": [0.9, 0.8, 0.85, 0.95]})
-    built = build(records, REPORT)
-    for table in built["tables"].values():
+    bundle = build(records, REPORT)
+    for table in bundle.tables.values():
         assert any("bootstrap" in note for note in table.notes)
         for metric in ("phase_accuracy", "mode_accuracy"):
             for cells in table.cells[metric].values():
                 for cell in cells.values():
                     assert 0.0 <= cell["lo"] <= cell["hi"] <= 1.0
-    t_built = build(records, {**REPORT, "interval": "t"})
-    assert t_built["tables"]["s3_subjects"].cells["mode_accuracy"]["maml"]["Average"]["lo"] < 0  # the old way
-    assert any("Student-t" in note for note in t_built["tables"]["s3_modes"].notes)
+    t_bundle = build(records, {**REPORT, "interval": "t"})
+    assert t_bundle.tables["s3_subjects"].cells["mode_accuracy"]["maml"]["Average"]["lo"] < 0  # the old way
+    assert any("Student-t" in note for note in t_bundle.tables["s3_modes"].notes)
 
 
 def test_summary_warns_that_4_subjects_cannot_reach_0_05_and_adjusts_by_holm():
     records = records_for({"a": [0.9, 0.92, 0.95, 0.97], "b": [0.5, 0.6, 0.7, 0.8], "c": [0.85, 0.9, 0.93, 0.96]})
-    summary = build(records, REPORT)["summary"]
+    summary = build(records, REPORT).summary
     assert summary["wilcoxon"] == {"subjects": 4, "min_p": 0.125, "can_reach_0_05": False}
     assert any("cannot reach 0.05" in note for note in summary["notes"])
     block = summary["metrics"]["phase_accuracy"]
@@ -112,5 +112,5 @@ def test_summary_warns_that_4_subjects_cannot_reach_0_05_and_adjusts_by_holm():
     assert raw["b"] == pytest.approx(0.125)  # all four differences one way: the floor
     assert {m: v["wilcoxon_p_holm"] for m, v in block["methods"].items()} == holm(raw)
     six = records_for({"a": [0.9, 0.92, 0.95, 0.97, 0.91, 0.93], "b": [0.5, 0.6, 0.7, 0.8, 0.55, 0.65]})
-    summary6 = build(six, REPORT)["summary"]
+    summary6 = build(six, REPORT).summary
     assert summary6["wilcoxon"]["can_reach_0_05"] and not any("cannot" in n for n in summary6["notes"])

@@ -22,12 +22,12 @@ precision; tests/test_fused.py and tests/test_engine.py check it):
 - `forward_loss_and_grads`: the loss and its gradient per task for a batch of tasks (or
   calibration sets, padded and weighted), with a hand-written backward that stays differentiable
   (so autograd can differentiate it once more for second-order MAML).
-- `meta_loss_and_grad`: MAML / FOMAML meta-gradient of a meta-batch, all tasks at once, no vmap.
+- `fused_meta_loss_and_grad`: MAML / FOMAML meta-gradient of a meta-batch, all tasks at once, no vmap.
   The adapted features weight W1' = W1 - a*G_i is never formed: G_i = corr(dM_i, E_i) + dc_i q_i
   enters the query's M'_i through a (C*k x C*k) banded operator K(E_i, E''_i), so the per-task
   work stays in the C*k = 400 dimensional input space and the big GEMMs are shared by all tasks.
-- `finetune_many`: full-batch SGD fine-tuning of many calibration sets at once.
-- `predict_many`: outputs of several parameter sets (e.g. every fine-tuning step) on the same
+- `fused_finetune_many`: full-batch SGD fine-tuning of many calibration sets at once.
+- `fused_predict_many`: outputs of several parameter sets (e.g. every fine-tuning step) on the same
   windows, one GEMM for all their first layers.
 """
 from __future__ import annotations
@@ -452,12 +452,12 @@ def shared_forward_and_grads(p: Params, buffers: Buffers, xt: Tensor, y: Labels,
 # ---------------------------------------------------------------------------------------------
 
 
-def meta_loss_and_grad(params: Params, buffers: Buffers, tasks, lr: float, first_order: bool,
-                       weights: LossWeights = LossWeights()) -> tuple[Tensor, Params]:
+def fused_meta_loss_and_grad(params: Params, buffers: Buffers, tasks, lr: float, first_order: bool,
+                             weights: LossWeights = LossWeights()) -> tuple[Tensor, Params]:
     """sum_i L_qry(theta'_i), theta'_i = theta - lr * grad L_spt,i(theta), and its gradient.
 
     One inner SGD step; BatchNorm with each set's own batch statistics (support in the inner
-    step, query in the outer loss), as engine.meta_loss_and_grad with MetaConfig(inner_steps=1).
+    step, query in the outer loss), as engine.metagrad.meta_loss_and_grad with MetaConfig(inner_steps=1).
     """
     d = Dims(params)
     B = tasks.x_support.shape[0]
@@ -570,15 +570,15 @@ def loss_and_grad(params: Params, buffers: Buffers, x: Tensor, y: Labels, weight
 
 
 @torch.no_grad()
-def finetune_many(params: Params, buffers: Buffers, xs: Sequence[Tensor], ys: Sequence[Labels], lr: float,
-                  steps: int, *, bn: str = "running", trainable: Collection[str] | None = None,
-                  weights: LossWeights = LossWeights(), step: str = "mean",
-                  batches: Sequence[Sequence[Sequence]] | None = None) -> list[list[tuple[Params, object]]]:
+def fused_finetune_many(params: Params, buffers: Buffers, xs: Sequence[Tensor], ys: Sequence[Labels], lr: float,
+                        steps: int, *, bn_stats: str = "running", trainable: Collection[str] | None = None,
+                        weights: LossWeights = LossWeights(), step: str = "mean",
+                        batches: Sequence[Sequence[Sequence]] | None = None) -> list[list[tuple[Params, object]]]:
     """SGD on each calibration set (x_b, y_b); for every set the (params, bn_stats) after 0..steps steps.
 
-    bn="running": BatchNorm uses buffers' running statistics throughout; "calibration": every update
-    uses the calibration set's batch statistics at the current params (differentiated), and the
-    returned statistics are those (exactly what engine.finetune_trajectory with bn_stats="batch"
+    bn_stats (as method.FineTuning.bn_stats) "running": BatchNorm uses buffers' running statistics
+    throughout; "calibration": every update uses the calibration set's batch statistics at the
+    current params (differentiated), and the returned statistics are those (exactly what engine.finetune_trajectory with bn_stats="batch"
     followed by model.bn_batch_stats gives). step (method.FineTuning): "mean" one full-batch update
     on the mean loss; "sum" on the summed loss (lr * n_b for a set of n_b windows); "minibatch" one
     epoch of updates on the mean loss of the index arrays batches[b][epoch] (BatchNorm "calibration"
@@ -587,19 +587,19 @@ def finetune_many(params: Params, buffers: Buffers, xs: Sequence[Tensor], ys: Se
     trainable = set(params) if trainable is None else set(trainable)
     X, Y, w = pad_batch(xs, ys)
     B = X.shape[0]
-    xt, w, moments = prepare(X, buffers, d, w, bn == "calibration")
-    stats = "batch" if bn == "calibration" else (buffers["bn_mean"], buffers["bn_var"])
+    xt, w, moments = prepare(X, buffers, d, w, bn_stats == "calibration")
+    stats = "batch" if bn_stats == "calibration" else (buffers["bn_mean"], buffers["bn_var"])
     current = {k: v.detach().unsqueeze(0).expand(B, *v.shape) for k, v in params.items()}
     frozen = dict(current)
     out: list[list] = [[] for _ in range(B)]
 
     def record(p):
-        if bn == "calibration":
+        if bn_stats == "calibration":
             mean, var = batch_stats(p["conv.weight"], p["conv.bias"], *moments)
         for b in range(B):
             # Names outside `trainable` are the input tensors themselves (as finetune_trajectory).
             pb = {k: (p[k][b] if k in trainable and p[k] is not frozen[k] else params[k]) for k in params}
-            out[b].append((pb, (mean[b], var[b]) if bn == "calibration" else "running"))
+            out[b].append((pb, (mean[b], var[b]) if bn_stats == "calibration" else "running"))
 
     def per_set(v: Tensor, like: Tensor) -> Tensor:  # (B,) -> broadcastable against a (B, ...) tensor
         return v.to(like.dtype).view(B, *([1] * (like.dim() - 1)))
@@ -683,7 +683,8 @@ def heads_predict(h: Tensor, p: Params) -> Outputs:
 
 
 @torch.no_grad()
-def predict_many(predictors: Sequence[tuple[Params, Buffers, object]], x: Tensor, chunk: int = 8192) -> list[Outputs]:
+def fused_predict_many(predictors: Sequence[tuple[Params, Buffers, object]], x: Tensor,
+                       chunk: int = 8192) -> list[Outputs]:
     """Outputs of several (params, buffers, bn_stats) on the same windows x (N, C, k).
 
     Windows are normalised once per input scaling; the first layers of all parameter sets are one

@@ -223,7 +223,7 @@ def meta_loss_and_grad(
     inner step, the query windows' in the outer loss (per task, also under vmap).
     """
     if cfg.fused and fused_applies(params, cfg, trainable):
-        return fused.meta_loss_and_grad(params, buffers, tasks, cfg.inner_lr, cfg.first_order, weights)
+        return fused.fused_meta_loss_and_grad(params, buffers, tasks, cfg.inner_lr, cfg.first_order, weights)
     return maml_grad(
         dcnn_loss_fn(buffers, weights, "batch"),
         params,

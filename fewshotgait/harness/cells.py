@@ -121,23 +121,6 @@ def evaluation_frames(run: dict, fs_hz: float) -> int:
     return max(1, round(run["min_evaluation_seconds"] * fs_hz))
 
 
-def serving(dataset: Dataset, window: int, lengths, min_evaluation_seconds: float) -> list[dict]:
-    """Per calibration length: the subjects and trials that can serve it (the rule of Harness.points).
-
-    `fewshotgait data validate` prints it, so that short trials are visible before a run.
-    """
-    min_eval = evaluation_frames({"min_evaluation_seconds": min_evaluation_seconds}, dataset.fs_hz)
-    tasks = [Task(i, t.subject, t.trial, t.main_mode, 0, t.frames) for i, t in enumerate(dataset.trials)]
-    out = []
-    for seconds in sorted(lengths):
-        frames = round(seconds * dataset.fs_hz)
-        fit = [t for t in tasks if first_label(t, window, frames, min_eval, 0.0, "start") is not None]
-        subjects = sorted({t.subject for t in fit})
-        out.append({"calibration_seconds": seconds, "subjects": len(subjects), "trials": len(fit),
-                    "subjects_left_out": [s for s in dataset.subjects if s not in subjects]})
-    return out
-
-
 class Harness:
     def __init__(self, config: dict, registry: dict, dataset: Dataset, folder: RunFolder,
                  progress: Progress | None = None):
@@ -401,6 +384,17 @@ class Harness:
 
     def calibration(self, ends: np.ndarray) -> Calibration:
         return Calibration(self.data.inputs(ends), Labels(*self.data.labels(ends)))
+
+    def calibration_at(self, fold: Fold, repeat: int, seconds: float, pooled: bool | None = None) -> Calibration:
+        """The calibration set a subject is adapted on at `seconds`: the first trial's (protocol
+        "task"), or every trial's pooled (protocol "subject", or `pooled`); the shortest grid length
+        if `seconds` is not on the grid. The deployment measurement and `export` adapt on it."""
+        points, _ = self.points(fold, repeat)
+        lengths = sorted({p.calibration_seconds for p in points})
+        chosen = [p for p in points if p.calibration_seconds == (seconds if seconds in lengths else lengths[0])]
+        if not (self.config["run"]["protocol"] == "subject" if pooled is None else pooled):
+            chosen = chosen[:1]
+        return self.calibration(np.concatenate([p.calibration for p in chosen]))
 
     # ---------------------------------------------------------------------------------- manifest
     def manifest(self, plan: Plan) -> dict:

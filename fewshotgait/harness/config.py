@@ -59,7 +59,7 @@ def core_defaults() -> dict:
                    # RMSE pooled over them) or "per_task" (mean of per-trial values). fewshotgait/report/tables.py.
                    "aggregate": "mode_mean",
                    # Across subjects: "bootstrap" (95% percentile, inside the values' range, so accuracy
-                   # stays in [0, 1]) or "t" (Student-t, symmetric). fewshotgait/harness/metrics.py.
+                   # stays in [0, 1]) or "t" (Student-t, symmetric). fewshotgait/report/statistics.py.
                    "interval": "bootstrap"},
         "model": model,
         "loss": {"gait": 0.6, "incline": 0.2, "mode": 0.2},
@@ -144,6 +144,17 @@ def lr_origin(config: dict, name: str, method) -> str | None:
 
 def list_suites(directory: Path = SUITES_DIR) -> dict[str, Path]:
     return {p.stem: p for p in sorted(directory.glob("*.toml"))}
+
+
+def suite_descriptions(directory: Path = SUITES_DIR) -> dict[str, tuple[str, str | None]]:
+    """Per declared suite: (its suite.description, None), or ("", the TOML error) for a broken file."""
+    out = {}
+    for name, path in list_suites(directory).items():
+        try:
+            out[name] = (tomllib.loads(path.read_text()).get("suite", {}).get("description", ""), None)
+        except tomllib.TOMLDecodeError as exc:
+            out[name] = ("", str(exc))
+    return out
 
 
 def read_suite(name_or_path: str, directory: Path = SUITES_DIR) -> tuple[dict, Path]:
@@ -273,7 +284,7 @@ def validate(config: dict, registry: dict) -> None:
     if config["report"]["aggregate"] not in AGGREGATIONS:
         raise ConfigError(f"report.aggregate: expected one of {', '.join(AGGREGATIONS)},"
                           f" got {config['report']['aggregate']!r}")
-    if config["report"]["interval"] not in ("bootstrap", "t"):  # metrics.INTERVALS
+    if config["report"]["interval"] not in ("bootstrap", "t"):  # report.statistics.INTERVALS
         raise ConfigError(f"report.interval: expected bootstrap or t, got {config['report']['interval']!r}")
     if run["repeats"] < 1:
         raise ConfigError(f"run.repeats: must be at least 1, got {run['repeats']}")

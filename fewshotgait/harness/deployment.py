@@ -13,13 +13,13 @@ predictor it ends with, so a run does not get slower per grid point:
   predictor holds (parameters, buffers, fixed BatchNorm statistics) at their stored dtype.
 
 Timings depend on the machine and its load (the records' timing block says so by living apart
-from the metrics); the counts do not.
+from the metrics); the counts do not. The per-method summary of these blocks, and its tables, are
+fewshotgait.report.deployment.
 """
 from __future__ import annotations
 
 import statistics
 import time
-from collections import defaultdict
 
 import torch
 
@@ -27,8 +27,6 @@ FINETUNE_REPEATS = 3
 LATENCY_WARMUP = 5
 LATENCY_CALLS = 50
 FIELDS = ("finetune_step_s", "latency_ms", "parameters", "model_bytes")
-TITLES = {"finetune_step_s": "fine-tuning step", "latency_ms": "latency, 1 window (ms)",
-          "parameters": "parameters", "model_bytes": "model size (bytes)"}
 
 
 def _tensors(obj) -> list[torch.Tensor]:
@@ -92,20 +90,6 @@ def measure(method, pretrained, calibration, predictor, lr: float, seed: int, fi
             "calibration_windows": int(len(calibration.x))}
 
 
-def calibration_at(harness, fold, repeat: int, seconds: float, pooled: bool | None = None):
-    """The calibration set a subject is adapted on at `seconds`: the first trial's (protocol
-    "task"), or every trial's pooled (protocol "subject", or `pooled`); the shortest grid length
-    if `seconds` is not on the grid."""
-    import numpy as np
-
-    points, _ = harness.points(fold, repeat)
-    lengths = sorted({p.calibration_seconds for p in points})
-    chosen = [p for p in points if p.calibration_seconds == (seconds if seconds in lengths else lengths[0])]
-    if not (harness.config["run"]["protocol"] == "subject" if pooled is None else pooled):
-        chosen = chosen[:1]
-    return harness.calibration(np.concatenate([p.calibration for p in chosen]))
-
-
 def attach(harness, records: list[dict], method, name: str, pretrained, fold, repeat: int) -> list[dict]:
     """Measure one cell into every record's timing block (`timing.deployment`): its predictor
     after the grid's largest step count on the calibration set of the S3 point. Failed cells
@@ -119,7 +103,7 @@ def attach(harness, records: list[dict], method, name: str, pretrained, fold, re
     steps = max(harness.config["grid"]["steps"])
     lr = harness.lr_of(name, method)
     seed = int(stable_hash([harness.seed, fold.held_out, name, repeat, "deployment"]), 16) >> 1
-    calibration = calibration_at(harness, fold, repeat, harness.config["report"]["s3_calibration_seconds"])
+    calibration = harness.calibration_at(fold, repeat, harness.config["report"]["s3_calibration_seconds"])
     finetuning = harness.finetuning(name, seed)
     with scope(harness.precision):
         predictor = adapt_sets(method, pretrained, [calibration], steps, lr, seed, finetuning)[0][steps]
@@ -127,54 +111,3 @@ def attach(harness, records: list[dict], method, name: str, pretrained, fold, re
     for record in records:
         record.setdefault("timing", {})["deployment"] = block
     return records
-
-
-def summarize(records: list[dict]) -> dict[str, dict]:
-    """Per method: the median over its cells of each deployment measure, and the cell count.
-
-    Records without a deployment block (runs made before it existed, failed cells) are skipped;
-    a method with none is absent.
-    """
-    cells: dict[str, dict[str, dict]] = defaultdict(dict)
-    for r in records:
-        block = (r.get("timing") or {}).get("deployment")
-        if block:
-            cells[r["method"]][r.get("cell", (r.get("fold"), r.get("repeat")))] = block
-    out = {}
-    for method, by_cell in cells.items():
-        row = {"cells": len(by_cell)}
-        for field in FIELDS:
-            values = [b[field] for b in by_cell.values() if b.get(field) is not None]
-            row[field] = statistics.median(values) if values else None
-        out[method] = row
-    return out
-
-
-def format_value(field: str, value) -> str:
-    if value is None:
-        return "-"
-    if field == "finetune_step_s":
-        return f"{value * 1000:.2f} ms"
-    if field == "latency_ms":
-        return f"{value:.3f}"
-    return f"{int(value):,}"
-
-
-def rows(summary: dict) -> tuple[list[str], list[list[str]]]:
-    """Headers and rows of the per-method deployment table (for markdown, rich and HTML)."""
-    headers = ["method", *(TITLES[f] for f in FIELDS), "cells"]
-    return headers, [[m, *(format_value(f, row[f]) for f in FIELDS), str(row["cells"])]
-                     for m, row in summary.items()]
-
-
-CAPTION = ("Deployment cost per method, the median over cells: one SGD fine-tuning step on a calibration set"
-           " (adapt with 1 step minus 0 steps), one window's estimate at batch 1 on the CPU through the method's"
-           " predictor (median of 50 calls), trainable parameters and the bytes of every tensor the adapted model"
-           " holds. Timings depend on the machine and its load.")
-
-
-def markdown(summary: dict) -> str:
-    from tabulate import tabulate
-
-    headers, body = rows(summary)
-    return "### Deployment cost\n\n" + tabulate(body, headers, tablefmt="github") + f"\n\n{CAPTION}\n"

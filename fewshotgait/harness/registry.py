@@ -32,6 +32,11 @@ class MethodEntry:
     def description(self) -> str:
         return self.method.description if self.method is not None else ""
 
+    def to_json(self) -> dict:
+        """`fewshotgait methods --json`: one entry."""
+        return {"name": self.name, "package": self.package, "version": self.version,
+                "description": self.description, "target": self.target, "error": self.error}
+
 
 def _load(ep: EntryPoint, package: str, version: str) -> MethodEntry:
     entry = MethodEntry(ep.name, package, version, ep.value)

@@ -1,6 +1,6 @@
 """`fewshotgait compare`: a run against the paper's tables (`--paper`), or two runs against each other.
 
-Both read the runs' S3 tables (fewshotgait.report.bundle.report, at each run's report.s3_calibration_seconds
+Both read the runs' S3 tables (fewshotgait.report.bundle.rebuild, at each run's report.s3_calibration_seconds
 and s3_steps) and give one row per output x method x column, in three sections: the S3 averages,
 per locomotion mode (the paper's Table II) and per subject (Table I).
 
@@ -13,34 +13,34 @@ per locomotion mode (the paper's Table II) and per subject (Table I).
   within-subject aggregates (report.aggregate), at each run's own S3 point.
 
 Anything missing (a method, a mode, a whole table) prints as "-" with a note; nothing is guessed.
+The renderers (rich, markdown, csv, json) are fewshotgait.report.compare_render.
 """
 from __future__ import annotations
 
-import csv
 import functools
-import io
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from fewshotgait.errors import FewShotGaitError
-from fewshotgait.harness.metrics import METRIC_TITLES, METRICS, t_interval, wilcoxon_p
+from fewshotgait.harness.metrics import METRICS
 from fewshotgait.harness.run_folder import RunFolder
 from fewshotgait.report import claims as claims_module
-from fewshotgait.report.bundle import report
+from fewshotgait.report.bundle import rebuild
 from fewshotgait.report.paper import PaperResults, as_tables
-from fewshotgait.report.tables import point_records, subject_aggregates
+from fewshotgait.report.statistics import t_interval, wilcoxon_p
+from fewshotgait.report.tables import ReportBundle, point_records, subject_aggregates
 
 AVERAGE, MODES_SECTION, SUBJECTS_SECTION = "S3 average", "per mode", "per subject"
 SECTIONS = (AVERAGE, MODES_SECTION, SUBJECTS_SECTION)
-FORMATS = ("rich", "markdown", "csv", "json")
 
 
 @dataclass
-class Run:
+class ComparedRun:
+    """A run folder as compare reads it: its manifest and report bundle (not api.Run, the API's handle)."""
+
     path: Path
     manifest: dict
-    built: dict  # fewshotgait.report.bundle.report(folder)
+    bundle: ReportBundle  # fewshotgait.report.bundle.rebuild(folder)
 
     @property
     def config(self) -> dict:
@@ -53,22 +53,22 @@ class Run:
 
     @property
     def aggregate(self) -> str:
-        return self.built.get("aggregate", self.config["report"].get("aggregate", "pooled"))
+        return self.bundle.aggregate
 
     def cell(self, section: str, metric: str, method: str, column: str) -> dict | None:
         key = "s3_modes" if section == MODES_SECTION else "s3_subjects"
-        table = self.built["tables"].get(key)
+        table = self.bundle.tables.get(key)
         if table is None:
             return None
         cell = table.cells.get(metric, {}).get(method, {}).get(column)
         return cell if cell and cell.get("mean") is not None else None
 
     def columns(self, key: str) -> list[str]:
-        table = self.built["tables"].get(key)
+        table = self.bundle.tables.get(key)
         return [] if table is None else [c for c in table.columns if c != "Average"]
 
     def methods(self) -> list[str]:
-        table = self.built["tables"].get("s3_subjects")
+        table = self.bundle.tables.get("s3_subjects")
         return [] if table is None else list(table.methods)
 
     @functools.cached_property
@@ -84,7 +84,7 @@ class Run:
         return subject_aggregates(records, metric, self.aggregate)
 
 
-def load_run(path: str | Path) -> Run:
+def load_compared_run(path: str | Path) -> ComparedRun:
     """A run folder's manifest and tables; anything else is one clear error."""
     folder = RunFolder(path)
     manifest = folder.read_manifest()
@@ -95,7 +95,7 @@ def load_run(path: str | Path) -> Run:
                                " (compare reads `fewshotgait run` output)")
     if manifest is not None and not isinstance((manifest.get("config") or {}).get("report"), dict):
         raise FewShotGaitError(f"{folder.path}: manifest.json is not a fewshotgait run manifest (no config.report)")
-    return Run(folder.path, manifest, report(folder))  # report refuses a folder without a manifest or records
+    return ComparedRun(folder.path, manifest, rebuild(folder))  # rebuild refuses a folder without a manifest or records
 
 
 @dataclass
@@ -145,7 +145,7 @@ def point_text(seconds: float, steps: int) -> str:
 
 
 # ------------------------------------------------------------------------------ against the paper
-def against_paper(run: Run, reference: PaperResults) -> Comparison:
+def against_paper(run: ComparedRun, reference: PaperResults) -> Comparison:
     seconds, steps = run.point
     comparison = Comparison("paper", ("paper", str(run.path)),
                             (point_text(reference.calibration_seconds, reference.steps), point_text(seconds, steps)))
@@ -153,7 +153,7 @@ def against_paper(run: Run, reference: PaperResults) -> Comparison:
     if (seconds, steps) != (reference.calibration_seconds, reference.steps):
         notes.append(f"The run's S3 point is {point_text(seconds, steps)}; the paper's tables are at"
                      f" {point_text(reference.calibration_seconds, reference.steps)}.")
-    if "s3_subjects" not in run.built["tables"]:
+    if "s3_subjects" not in run.bundle.tables:
         notes.append(f"The run has no complete records at its S3 point ({point_text(seconds, steps)}): every run"
                      " value is '-'.")
     protocol = run.config["run"]["protocol"]
@@ -167,11 +167,11 @@ def against_paper(run: Run, reference: PaperResults) -> Comparison:
     if extra:
         notes.append(f"Not in the paper (no rows): {', '.join(extra)}.")
     missing = [m for m in reference.methods if m not in run.methods()]
-    if missing and "s3_subjects" in run.built["tables"]:
+    if missing and "s3_subjects" in run.bundle.tables:
         notes.append(f"Not in the run (shown as -): {', '.join(missing)}.")
     modes = reference.tables["modes"].columns
     absent = [m for m in modes if m not in run.columns("s3_modes")]
-    if absent and "s3_modes" in run.built["tables"]:
+    if absent and "s3_modes" in run.bundle.tables:
         notes.append(f"Modes without run records (shown as -): {', '.join(absent)}.")
     subjects = [c for c in reference.tables["subjects"].columns if c != "Average"]
     per_subject = sorted(run.columns("s3_subjects")) == sorted(subjects)
@@ -180,8 +180,8 @@ def against_paper(run: Run, reference: PaperResults) -> Comparison:
         notes.append(f"Per-subject rows left out: the run's subjects ({have}) are not the paper's {', '.join(subjects)}.")
     elif run.config["data"]["source"] == "simulator":
         notes.append("The run's data is the simulator: its subject S01 is a simulated person, not the paper's Sub01.")
-    if run.built["failed"]:
-        notes.append(f"{len(run.built['failed'])} failed or diverged records are left out of the run's values.")
+    if run.bundle.failed:
+        notes.append(f"{len(run.bundle.failed)} failed or diverged records are left out of the run's values.")
 
     sections = [(AVERAGE, "subjects", ["Average"]), (MODES_SECTION, "modes", list(modes))]
     if per_subject:
@@ -195,7 +195,7 @@ def against_paper(run: Run, reference: PaperResults) -> Comparison:
                     run_cell = run.cell(section, metric, method, column)
                     inside = None if run_cell is None else run_cell["lo"] <= paper_cell["mean"] <= run_cell["hi"]
                     comparison.rows.append(Row(section, metric, method, column, paper_cell, run_cell, inside))
-    comparison.claims = claims_module.evaluate(run.built["tables"], run.built["confusion"], run.config)
+    comparison.claims = claims_module.evaluate(run.bundle.tables, run.bundle.confusion, run.config)
     # The same checks on the paper's own tables: a criterion that fails there misreads the paper.
     # The paper gives S1, S2 and the confusion matrices as figures only: those claims are "figure".
     on_paper = claims_module.evaluate(as_tables(reference), None,
@@ -214,7 +214,7 @@ def paired(a_values: dict, b_values: dict, method: str) -> dict:
             "mean_difference": t_interval([y - x for x, y in zip(a, b)]), "wilcoxon_p": wilcoxon_p(b, a)}
 
 
-def between_runs(a: Run, b: Run) -> Comparison:
+def between_runs(a: ComparedRun, b: ComparedRun) -> Comparison:
     comparison = Comparison("runs", (str(a.path), str(b.path)), (point_text(*a.point), point_text(*b.point)))
     notes = comparison.notes
     if a.point != b.point:
@@ -224,7 +224,7 @@ def between_runs(a: Run, b: Run) -> Comparison:
         if x != y:
             notes.append(f"The {what}s differ: A '{x}', B '{y}'.")
     for label, run in (("A", a), ("B", b)):
-        if "s3_subjects" not in run.built["tables"]:
+        if "s3_subjects" not in run.bundle.tables:
             notes.append(f"Run {label} has no complete records at its S3 point: its values are '-'.")
     methods = list(dict.fromkeys(a.methods() + b.methods()))
     for label, run, other in (("A", a, b), ("B", b, a)):
@@ -241,8 +241,8 @@ def between_runs(a: Run, b: Run) -> Comparison:
     notes.append("Paired test: over the subjects both runs hold, the mean of B - A with its t 95% interval, and"
                  " the Wilcoxon signed-rank p (per-subject rows have one value per run: no test).")
     for run, label in ((a, "A"), (b, "B")):
-        if run.built["failed"]:
-            notes.append(f"Run {label}: {len(run.built['failed'])} failed or diverged records are left out.")
+        if run.bundle.failed:
+            notes.append(f"Run {label}: {len(run.bundle.failed)} failed or diverged records are left out.")
 
     for metric in METRICS:
         values = {None: (a.subject_values(metric), b.subject_values(metric))}
@@ -263,175 +263,4 @@ def between_runs(a: Run, b: Run) -> Comparison:
     return comparison
 
 
-# ------------------------------------------------------------------------------------- rendering
-def value(cell: dict | None, metric: str) -> str:
-    from fewshotgait.report.console import fmt_interval
-
-    return fmt_interval(cell, metric)
-
-
-def signed(number: float | None, metric: str) -> str:
-    if number is None:
-        return "-"
-    return f"{number:+.2f}" if metric == "incline_rmse" else f"{number:+.3f}"
-
-
-def headers(comparison: Comparison, section: str) -> list[str]:
-    first = [] if section == AVERAGE else ["mode" if section == MODES_SECTION else "subject"]
-    if comparison.kind == "paper":
-        return ["output", "method", *first, "paper", "run", "run - paper", "paper in run CI"]
-    return ["output", "method", *first, "A", "B", "B - A", "paired B - A (t 95% CI)", "Wilcoxon p", "subjects"]
-
-
-def cells(comparison: Comparison, row: Row) -> list[str]:
-    first = [] if row.section == AVERAGE else [row.column]
-    out = [METRIC_TITLES[row.metric], row.method, *first, value(row.a, row.metric), value(row.b, row.metric),
-           signed(row.difference, row.metric)]
-    if comparison.kind == "paper":
-        return out + ["-" if row.reference_in_ci is None else "yes" if row.reference_in_ci else "no"]
-    p = row.paired or {}
-    difference, wilcoxon = p.get("mean_difference"), p.get("wilcoxon_p")
-    return out + [value(difference, row.metric) if difference else "-",
-                  "-" if wilcoxon is None else f"{wilcoxon:.3f}", str(p.get("n", "-"))]
-
-
-def section_title(comparison: Comparison, section: str) -> str:
-    a, b = comparison.labels
-    what = "paper" if comparison.kind == "paper" else f"A = {a}"
-    return (f"{section}: {what} ({comparison.points[0]}) vs "
-            + (f"run {b}" if comparison.kind == "paper" else f"B = {b}") + f" ({comparison.points[1]})")
-
-
-def grouped(comparison: Comparison):
-    for section in SECTIONS:
-        rows = [r for r in comparison.rows if r.section == section]
-        if rows:
-            yield section, rows
-
-
-def print_rich(console, comparison: Comparison) -> None:
-    from rich import box
-    from rich.table import Table
-
-    for section, rows in grouped(comparison):
-        table = Table(title=section_title(comparison, section), box=box.SIMPLE_HEAVY,
-                      caption="mean ± 95% CI half-width" + ("; the paper's values as printed (2 decimals)"
-                                                            if comparison.kind == "paper" else ""))
-        for i, header in enumerate(headers(comparison, section)):
-            table.add_column(header, justify="left" if i < (2 if section == AVERAGE else 3) else "right")
-        previous = None
-        for row in rows:
-            text = cells(comparison, row)
-            if row.metric == previous:
-                text[0] = ""
-            elif previous is not None:
-                table.add_section()
-            previous = row.metric
-            table.add_row(*text)
-        console.print(table)
-    for note in comparison.notes:
-        console.print(f"note: {note}", markup=False, highlight=False)
-    if comparison.claims:
-        print_claims(console, comparison)
-
-
-STATUS_STYLE = {claims_module.PASS: "green", claims_module.FAIL: "red", claims_module.NOT_TESTABLE: "yellow"}
-
-
-def on_paper(comparison: Comparison, number: int) -> str:
-    status = comparison.paper_claims.get(number)
-    return "figure only" if status == claims_module.NOT_TESTABLE else status or "-"
-
-
-def print_claims(console, comparison: Comparison) -> None:
-    from rich.table import Table
-
-    table = Table(title="The paper's claims on this run", show_lines=True,
-                  caption="paper's tables: the same check on the paper's Tables I and II")
-    table.add_column("#", justify="right")
-    table.add_column("claim, and the criterion checked")
-    table.add_column("verdict")
-    table.add_column("numbers")
-    table.add_column("paper's tables")
-    for v in comparison.claims:
-        table.add_row(str(v.number), f"[bold]{escape(v.claim)}[/bold]\n{escape(v.criterion)}",
-                      f"[{STATUS_STYLE[v.status]}]{v.status}[/{STATUS_STYLE[v.status]}]",
-                      escape("\n".join(v.numbers) if v.numbers else v.reason), on_paper(comparison, v.number))
-    console.print(table)
-
-
-def escape(text: str) -> str:
-    from rich.markup import escape as rich_escape
-
-    return rich_escape(text)
-
-
-def to_markdown(comparison: Comparison) -> str:
-    from tabulate import tabulate
-
-    parts = []
-    for section, rows in grouped(comparison):
-        body = []
-        previous = None
-        for row in rows:
-            text = cells(comparison, row)
-            if row.metric == previous:
-                text[0] = ""
-            previous = row.metric
-            body.append(text)
-        parts.append(f"### {section_title(comparison, section)}\n\n"
-                     + tabulate(body, headers(comparison, section), tablefmt="github", disable_numparse=True))
-    if comparison.notes:
-        parts.append("\n".join(f"- {note}" for note in comparison.notes))
-    if comparison.claims:
-        lines = ["### The paper's claims on this run", "",
-                 "| # | claim | criterion | verdict | numbers | on the paper's tables |", "|---|---|---|---|---|---|"]
-        for v in comparison.claims:
-            numbers = "; ".join(v.numbers) if v.numbers else v.reason
-            lines.append(f"| {v.number} | {v.claim} | {v.criterion} | **{v.status}** | {numbers} |"
-                         f" {on_paper(comparison, v.number)} |")
-        parts.append("\n".join(lines))
-    return "\n\n".join(parts) + "\n"
-
-
-def to_csv(comparison: Comparison) -> str:
-    """The rows, one per output x method x column (the claims are in the other formats)."""
-    out = io.StringIO()
-    writer = csv.writer(out)
-    a, b = ("paper", "run") if comparison.kind == "paper" else ("a", "b")
-    header = ["section", "metric", "method", "column", f"{a}_mean", f"{a}_half_width", f"{b}_mean",
-              f"{b}_half_width", f"{b}_lo", f"{b}_hi", f"{b}_n", "difference"]
-    header += (["paper_in_run_ci"] if comparison.kind == "paper"
-               else ["paired_n", "paired_mean_difference", "paired_half_width", "wilcoxon_p"])
-    writer.writerow(header)
-
-    def get(cell, key):
-        return "" if cell is None or cell.get(key) is None else cell[key]
-
-    for row in comparison.rows:
-        line = [row.section, row.metric, row.method, row.column, get(row.a, "mean"), get(row.a, "half_width"),
-                get(row.b, "mean"), get(row.b, "half_width"), get(row.b, "lo"), get(row.b, "hi"), get(row.b, "n"),
-                "" if row.difference is None else row.difference]
-        if comparison.kind == "paper":
-            line.append("" if row.reference_in_ci is None else row.reference_in_ci)
-        else:
-            p = row.paired or {}
-            line += [p.get("n", ""), get(p.get("mean_difference"), "mean"), get(p.get("mean_difference"), "half_width"),
-                     "" if p.get("wilcoxon_p") is None else p["wilcoxon_p"]]
-        writer.writerow(line)
-    return out.getvalue()
-
-
-def to_json(comparison: Comparison) -> str:
-    return json.dumps(comparison.to_json(), indent=2) + "\n"
-
-
-def render(comparison: Comparison, fmt: str, console=None) -> str | None:
-    """Text in `fmt`; "rich" prints to `console` and returns None."""
-    if fmt == "rich":
-        print_rich(console, comparison)
-        return None
-    return {"markdown": to_markdown, "csv": to_csv, "json": to_json}[fmt](comparison)
-
-
-__all__ = ["Run", "Row", "Comparison", "load_run", "against_paper", "between_runs", "render", "FORMATS"]
+__all__ = ["ComparedRun", "Row", "Comparison", "load_compared_run", "against_paper", "between_runs"]

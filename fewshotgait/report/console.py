@@ -1,10 +1,15 @@
-"""Tables for people (rich) and for papers (tabulate, LaTeX)."""
+"""Everything `fewshotgait` prints to the terminal as rich tables: a run's report, a dataset's
+summary, the methods and the suites. The plain-text files (markdown, csv, LaTeX) are report.text."""
 from __future__ import annotations
 
 from rich.console import Console
 from rich.table import Table
 
 from fewshotgait.data.schema import MODES, PHASES
+from fewshotgait.harness.metrics import METRIC_TITLES
+from fewshotgait.report import deployment
+from fewshotgait.report.tables import ReportBundle
+from fewshotgait.report.text import fmt_column, fmt_interval, table_rows
 
 
 def print_data_summary(console: Console, summary: dict) -> None:
@@ -31,8 +36,9 @@ def print_data_summary(console: Console, summary: dict) -> None:
     console.print(shares)
 
 
-def print_serving(console: Console, summary: dict) -> None:
-    """`data validate`: how many subjects and trials can serve each calibration length."""
+def print_calibration_coverage(console: Console, summary: dict) -> None:
+    """`data validate`: how many subjects and trials can serve each calibration length
+    (harness.coverage.check_recordings)."""
     table = Table(title=f"Who can serve each calibration length (window {summary['window']} frames, plus"
                         f" {summary['min_evaluation_seconds']:g} s of evaluation)")
     for column in ("calibration", "subjects", "trials", "left out"):
@@ -40,6 +46,16 @@ def print_serving(console: Console, summary: dict) -> None:
     for row in summary["calibration"]:
         table.add_row(f"{row['calibration_seconds']:g} s", f"{row['subjects']} / {summary['subjects']}",
                       f"{row['trials']} / {summary['trials']}", ", ".join(row["subjects_left_out"]) or "-")
+    console.print(table)
+
+
+def print_suites(console: Console, descriptions: dict[str, tuple[str, str | None]]) -> None:
+    """`fewshotgait suites`: each declared suite's description (harness.config.suite_descriptions)."""
+    table = Table(title="Suites")
+    table.add_column("name")
+    table.add_column("description")
+    for name, (description, error) in descriptions.items():
+        table.add_row(name, description if error is None else f"[red]broken[/red]: {error}")
     console.print(table)
 
 
@@ -58,37 +74,10 @@ def print_methods(console: Console, entries: dict) -> None:
 
 
 # ------------------------------------------------------------------------------- result tables
-def fmt_interval(cell: dict | None, metric: str) -> str:
-    if not cell or cell.get("mean") is None:
-        return "-"
-    digits = 2 if metric == "incline_rmse" else 3
-    if cell.get("half_width") is None:  # an asymmetric interval (bootstrap): its bounds
-        return f"{cell['mean']:.{digits}f} [{cell['lo']:.{digits}f}, {cell['hi']:.{digits}f}]"
-    return f"{cell['mean']:.{digits}f} ± {cell['half_width']:.{digits}f}"
-
-
-def fmt_column(value) -> str:
-    return f"{value:g}" if isinstance(value, (int, float)) else str(value)
-
-
-def table_rows(table, decorate):
-    """Rows (metric title, method, cells...) with `decorate(text, rank)` applied to best/second."""
-    from fewshotgait.harness.metrics import METRIC_TITLES
-
-    rows = []
-    for metric, by_method in table.cells.items():
-        ranks = {c: table.ranks(metric, c) for c in table.columns}
-        for i, method in enumerate(table.methods):
-            cells = [decorate(fmt_interval(by_method[method].get(c), metric), ranks[c].get(method))
-                     for c in table.columns]
-            rows.append([METRIC_TITLES[metric] if i == 0 else "", method, *cells])
-    return rows
-
-
-def print_result_tables(console: Console, built: dict, protocol: str) -> None:
+def print_result_tables(console: Console, bundle: ReportBundle, protocol: str) -> None:
     from rich import box
 
-    for table in built["tables"].values():
+    for table in bundle.tables.values():
         rich_table = Table(title=f"{table.title} — protocol '{protocol}' — mean and 95% CI", box=box.SIMPLE_HEAVY,
                            caption="bold: best, underlined: second" + (
                                "; " + " ".join(table.notes) if table.notes else ""))
@@ -101,18 +90,16 @@ def print_result_tables(console: Console, built: dict, protocol: str) -> None:
         for index, row in enumerate(table_rows(table, lambda t, r: deco[r].format(t) if r in deco else t)):
             rich_table.add_row(*row, end_section=(index + 1) % len(table.methods) == 0 and index + 1 < metric_count * len(table.methods))
         console.print(rich_table)
-    print_confusion(console, built)
-    print_summary(console, built)
-    print_deployment(console, built)
-    print_failures(console, built)
+    print_confusion(console, bundle)
+    print_summary(console, bundle)
+    print_deployment(console, bundle)
+    print_failures(console, bundle)
 
 
-def print_deployment(console: Console, built: dict) -> None:
-    from fewshotgait.harness import deployment
-
-    if not built.get("deployment"):
+def print_deployment(console: Console, bundle: ReportBundle) -> None:
+    if not bundle.deployment:
         return
-    headers, rows = deployment.rows(built["deployment"])
+    headers, rows = deployment.rows(bundle.deployment)
     t = Table(title="Deployment cost per method (median over cells)", caption=deployment.CAPTION)
     for i, header in enumerate(headers):
         t.add_column(header, justify="left" if i == 0 else "right")
@@ -121,10 +108,10 @@ def print_deployment(console: Console, built: dict) -> None:
     console.print(t)
 
 
-def print_failures(console: Console, built: dict) -> None:
+def print_failures(console: Console, bundle: ReportBundle) -> None:
     """Failed cells and diverged points, listed as such (they are never averaged into a cell)."""
-    failed = [r for r in built["failed"] if r["status"] == "failed"]
-    diverged = [r for r in built["failed"] if r["status"] == "diverged"]
+    failed = [r for r in bundle.failed if r["status"] == "failed"]
+    diverged = [r for r in bundle.failed if r["status"] == "diverged"]
     if failed:
         t = Table(title=f"[red]Failed cells ({len(failed)})[/red]")
         for column in ("fold", "method", "repeat", "error"):
@@ -145,9 +132,9 @@ def print_failures(console: Console, built: dict) -> None:
         console.print(t)
 
 
-def print_confusion(console: Console, built: dict) -> None:
-    point = built["confusion_point"]
-    for method, matrix in built["confusion"].items():
+def print_confusion(console: Console, bundle: ReportBundle) -> None:
+    point = bundle.confusion_point
+    for method, matrix in bundle.confusion.items():
         t = Table(title=f"Gait-phase confusion, {method} ({point['calibration_seconds']:g} s, {point['steps']} steps):"
                         " row-normalised %, counts summed over folds")
         t.add_column("true \\ predicted")
@@ -159,10 +146,8 @@ def print_confusion(console: Console, built: dict) -> None:
         console.print(t)
 
 
-def print_summary(console: Console, built: dict) -> None:
-    from fewshotgait.harness.metrics import METRIC_TITLES
-
-    summary = built["summary"]
+def print_summary(console: Console, bundle: ReportBundle) -> None:
+    summary = bundle.summary
     if not summary:
         return
     t = Table(title=f"Summary at {summary['calibration_seconds']:g} s, {summary['steps']} steps: across subjects,"
@@ -184,45 +169,3 @@ def print_summary(console: Console, built: dict) -> None:
                 row.append("" if p is None else f"{p:.3f}")
         t.add_row(*row)
     console.print(t)
-
-
-def export_table(table, fmt: str) -> str:
-    """A table as markdown, csv or LaTeX text (best bold, second underlined)."""
-    headers = ["metric", "method", *map(fmt_column, table.columns)]
-    if fmt == "markdown":
-        from tabulate import tabulate
-
-        rows = table_rows(table, lambda t, r: {1: f"**{t}**", 2: f"<u>{t}</u>"}.get(r, t))
-        caption = "\n\nMean and 95% interval; bold: best, underlined: second. " + " ".join(table.notes)
-        return f"### {table.title}\n\n" + tabulate(rows, headers, tablefmt="github") + caption.rstrip() + "\n"
-    if fmt == "csv":
-        import csv
-        import io
-
-        from fewshotgait.harness.metrics import METRIC_TITLES
-
-        out = io.StringIO()
-        writer = csv.writer(out)
-        writer.writerow(["metric", "method", "column", "mean", "half_width", "lo", "hi", "n", "rank"])
-        for metric, by_method in table.cells.items():
-            for method in table.methods:
-                for c in table.columns:
-                    cell = by_method[method].get(c)
-                    if cell:
-                        writer.writerow([metric, method, fmt_column(c), cell["mean"], cell["half_width"], cell["lo"],
-                                         cell["hi"], cell["n"], table.ranks(metric, c).get(method, "")])
-        return out.getvalue()
-    if fmt == "latex":
-        def latex(text, rank):
-            text = text.replace("±", r"$\pm$")
-            return {1: rf"\textbf{{{text}}}", 2: rf"\underline{{{text}}}"}.get(rank, text)
-
-        lines = [rf"% {table.title}", *(f"% {note}" for note in table.notes), r"\begin{tabular}{ll" + "r" * len(table.columns) + "}", r"\toprule",
-                 " & ".join(h.replace("_", r"\_") for h in headers) + r" \\", r"\midrule"]
-        for i, row in enumerate(table_rows(table, latex)):
-            if i and i % len(table.methods) == 0:
-                lines.append(r"\midrule")
-            lines.append(" & ".join(row) + r" \\")
-        lines += [r"\bottomrule", r"\end{tabular}"]
-        return "\n".join(lines) + "\n"
-    raise ValueError(fmt)

@@ -14,8 +14,11 @@ import tempfile
 from pathlib import Path
 
 from fewshotgait.data.schema import PHASES
-from fewshotgait.harness.metrics import INTERVAL_TEXT, METRIC_TITLES
-from fewshotgait.report.console import fmt_column, fmt_interval
+from fewshotgait.harness.metrics import METRIC_TITLES
+from fewshotgait.report import deployment
+from fewshotgait.report.statistics import INTERVAL_TEXT
+from fewshotgait.report.tables import ReportBundle
+from fewshotgait.report.text import fmt_column, fmt_interval
 from fewshotgait.util.atomic import atomic_write_text
 
 STYLE = """
@@ -39,13 +42,13 @@ def esc(value) -> str:
     return html.escape(str(value), quote=True)
 
 
-def manifest_items(manifest: dict, built: dict) -> list[tuple[str, str]]:
+def manifest_items(manifest: dict, bundle: ReportBundle) -> list[tuple[str, str]]:
     config = manifest.get("config", {})
     run, data, git, machine = config.get("run", {}), manifest.get("data", {}), manifest.get("git", {}), \
         manifest.get("machine", {})
     methods = manifest.get("methods", {})
-    failed = [r for r in built["failed"] if r.get("status") == "failed"]
-    diverged = [r for r in built["failed"] if r.get("status") == "diverged"]
+    failed = [r for r in bundle.failed if r.get("status") == "failed"]
+    diverged = [r for r in bundle.failed if r.get("status") == "diverged"]
     return [
         ("suite", f"{config.get('suite', {}).get('name', '')}: {config.get('suite', {}).get('description', '')}"),
         ("protocol", run.get("protocol", "")),
@@ -57,8 +60,8 @@ def manifest_items(manifest: dict, built: dict) -> list[tuple[str, str]]:
         ("repeats, seed", f"{run.get('repeats')}, {run.get('seed')}"),
         ("grid", f"calibration seconds {config.get('grid', {}).get('calibration_seconds')},"
                  f" steps {config.get('grid', {}).get('steps')}"),
-        ("statistics", f"within a subject: {built.get('aggregate', 'pooled')}; across subjects:"
-                       f" {INTERVAL_TEXT[built.get('interval', 'bootstrap')]}"),
+        ("statistics", f"within a subject: {bundle.aggregate}; across subjects:"
+                       f" {INTERVAL_TEXT[bundle.interval]}"),
         ("precision", run.get("precision", "fp32")),
         ("excluded trials", str(len(manifest.get("excluded", [])))),
         ("failed cells, diverged points", f"{len(failed)}, {len(diverged)}"),
@@ -112,12 +115,10 @@ def summary_table(summary: dict) -> str:
 
 
 def deployment_table(summary: dict) -> str:
-    from fewshotgait.harness.deployment import CAPTION, rows
-
-    headers, body = rows(summary)
+    headers, body = deployment.rows(summary)
     head = "".join(f"<th>{esc(h)}</th>" for h in headers)
     lines = "".join("<tr>" + "".join(f"<td>{esc(v)}</td>" for v in row) + "</tr>" for row in body)
-    return (f'<table data-table="deployment"><caption>{esc(CAPTION)}</caption><thead><tr>{head}</tr></thead>'
+    return (f'<table data-table="deployment"><caption>{esc(deployment.CAPTION)}</caption><thead><tr>{head}</tr></thead>'
             f"<tbody>{lines}</tbody></table>")
 
 
@@ -132,20 +133,20 @@ def confusion_table(method: str, matrix: list[list[int]]) -> str:
             f'</thead><tbody>{"".join(rows)}</tbody></table>')
 
 
-def figures(built: dict) -> list[tuple[str, str, bytes]]:
+def figures(bundle: ReportBundle) -> list[tuple[str, str, bytes]]:
     """(key, caption, PNG bytes) of every figure a run's report draws (as write_outputs does)."""
     from fewshotgait.report.plots import plot_confusions, plot_curves
 
     out = []
     with tempfile.TemporaryDirectory(prefix="fewshotgait-html-") as tmp:
         for key, label in (("s1", "calibration seconds"), ("s2", "fine-tuning steps")):
-            if key in built["tables"]:
-                path = plot_curves(built["tables"][key], Path(tmp) / f"{key}.png", label)
-                out.append((key, f"{built['tables'][key].title}: mean and 95% interval across subjects",
+            if key in bundle.tables:
+                path = plot_curves(bundle.tables[key], Path(tmp) / f"{key}.png", label)
+                out.append((key, f"{bundle.tables[key].title}: mean and 95% interval across subjects",
                             path.read_bytes()))
-        if built["confusion"]:
-            point = built["confusion_point"]
-            path = plot_confusions(built["confusion"], point, Path(tmp) / "confusion.png")
+        if bundle.confusion:
+            point = bundle.confusion_point
+            path = plot_confusions(bundle.confusion, point, Path(tmp) / "confusion.png")
             out.append(("confusion", f"Gait-phase confusion at {point['calibration_seconds']:g} s,"
                                      f" {point['steps']} steps, row-normalised", path.read_bytes()))
     return out
@@ -157,33 +158,33 @@ def figure(key: str, caption: str, png: bytes) -> str:
             f"<figcaption>{esc(caption)}</figcaption></figure>")
 
 
-def render(manifest: dict, built: dict) -> str:
+def render(manifest: dict, bundle: ReportBundle) -> str:
     """The whole page as one string."""
     title = f"fewshotgait report: {manifest.get('config', {}).get('suite', {}).get('name', 'run')}"
     parts = [f"<h1>{esc(title)}</h1>", "<h2>Run</h2>", '<dl class="manifest">']
-    parts += [f"<dt>{esc(k)}</dt><dd>{esc(v)}</dd>" for k, v in manifest_items(manifest, built)]
+    parts += [f"<dt>{esc(k)}</dt><dd>{esc(v)}</dd>" for k, v in manifest_items(manifest, bundle)]
     parts.append("</dl>")
-    pictures = {key: (caption, png) for key, caption, png in figures(built)}
-    for key, table in built["tables"].items():
+    pictures = {key: (caption, png) for key, caption, png in figures(bundle)}
+    for key, table in bundle.tables.items():
         parts.append(f"<h2>{esc(table.title)}</h2>")
         parts.append(result_table(table))
         if key in pictures:
             parts.append(figure(key, *pictures[key]))
-    if built["summary"]:
-        s = built["summary"]
+    if bundle.summary:
+        s = bundle.summary
         parts.append(f"<h2>Summary at {s['calibration_seconds']:g} s, {s['steps']} steps: Wilcoxon signed-rank"
                      " against the best</h2>")
         parts.append(summary_table(s))
-    if built.get("deployment"):
+    if bundle.deployment:
         parts.append("<h2>Deployment cost per method</h2>")
-        parts.append(deployment_table(built["deployment"]))
-    if built["confusion"]:
-        point = built["confusion_point"]
+        parts.append(deployment_table(bundle.deployment))
+    if bundle.confusion:
+        point = bundle.confusion_point
         parts.append(f"<h2>Gait-phase confusion ({point['calibration_seconds']:g} s, {point['steps']} steps)</h2>")
         if "confusion" in pictures:
             parts.append(figure("confusion", *pictures["confusion"]))
-        parts += [confusion_table(m, matrix) for m, matrix in built["confusion"].items()]
-    failed = [r for r in built["failed"] if r.get("status") == "failed"]
+        parts += [confusion_table(m, matrix) for m, matrix in bundle.confusion.items()]
+    failed = [r for r in bundle.failed if r.get("status") == "failed"]
     if failed:
         parts.append(f"<h2>Failed cells ({len(failed)})</h2><ul>")
         parts += [f"<li>{esc(r['fold'])} / {esc(r['method'])} / {esc(r['repeat'])}: {esc(r.get('error'))}</li>"
@@ -194,9 +195,9 @@ def render(manifest: dict, built: dict) -> str:
             f"<style>{STYLE}</style></head><body>\n{body}\n</body></html>\n")
 
 
-def write(folder, built: dict, out: str | Path | None = None) -> Path:
+def write(folder, bundle: ReportBundle, out: str | Path | None = None) -> Path:
     """Write the page (default RUN/report.html) atomically; returns its path."""
     manifest = folder.read_manifest()
     path = Path(out) if out is not None else folder.path / "report.html"
-    atomic_write_text(path, render(manifest, built))
+    atomic_write_text(path, render(manifest, bundle))
     return path

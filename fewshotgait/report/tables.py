@@ -1,4 +1,4 @@
-"""From records to the paper's tables, as plain data (rendering lives in reporting.py).
+"""From records to the paper's tables, as plain data (rendered by report.console, .text and .html).
 
 Within a held-out subject the records (one per trial, step count and repeat) are aggregated by
 `report.aggregate`:
@@ -29,15 +29,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from fewshotgait.harness import deployment
 from fewshotgait.harness.config import AGGREGATIONS
-from fewshotgait.harness.metrics import (
+from fewshotgait.harness.metrics import LOWER_IS_BETTER, METRIC_TITLES, METRICS
+from fewshotgait.harness.records import Record
+from fewshotgait.report import deployment
+from fewshotgait.report.statistics import (
     BOOTSTRAP_RESAMPLES,
     BOOTSTRAP_SEED,
     INTERVAL_TEXT,
-    LOWER_IS_BETTER,
-    METRIC_TITLES,
-    METRICS,
     across_interval,
     bootstrap_interval,
     holm,
@@ -46,7 +45,6 @@ from fewshotgait.harness.metrics import (
     wilcoxon_min_p,
     wilcoxon_p,
 )
-from fewshotgait.harness.records import Record
 
 
 @dataclass
@@ -277,30 +275,44 @@ def confusion_matrices(records, calibration_seconds, steps) -> dict[str, list[li
     return {m: c.tolist() for m, c in out.items()}
 
 
-def build(records: list[Record], report: dict) -> dict:
-    """Every table the records support, keyed by name, plus summary and confusion matrices.
+@dataclass
+class ReportBundle:
+    """Everything a run's report shows, as plain data: what `build` gives and every renderer reads."""
+
+    tables: dict[str, Table]  # "s1", "s2", "s3_subjects", "s3_modes": those the records support
+    aggregate: str  # report.aggregate: the within-subject rule
+    interval: str  # report.interval: the across-subject interval
+    summary: dict | None  # the S3 point's intervals and Wilcoxon tests (tables.summary); None without records there
+    deployment: dict[str, dict]  # per method: the deployment cost (report.deployment.summarize)
+    confusion: dict[str, list[list[int]]]  # per method: gait-phase counts at confusion_point
+    confusion_point: dict  # {"calibration_seconds", "steps"}
+    failed: list[Record]  # failed cells and diverged points: listed, never averaged in
+
+
+def build(records: list[Record], settings: dict) -> ReportBundle:
+    """Every table the records support, keyed by name, plus summary and confusion matrices, at the
+    points a run's report settings (its config's `report` section) name.
 
     report.aggregate is absent in manifests written before it existed: those get "pooled", what they
     were reported with (records are the same either way; only the reduction over them differs)."""
-    how = report.get("aggregate", "pooled")
-    kind = report.get("interval", "bootstrap")  # absent in older manifests: the default
-    s1 = curve_table(records, "s1", f"S1 data efficiency ({report['s1_steps']} fine-tuning steps)",
-                     "calibration_seconds", {"steps": report["s1_steps"]}, how, kind)
-    s2 = curve_table(records, "s2", f"S2 computation efficiency ({report['s2_calibration_seconds']:g} s calibration)",
-                     "steps", {"calibration_seconds": report["s2_calibration_seconds"]}, how, kind)
-    subjects = per_subject_table(records, report["s3_calibration_seconds"], report["s3_steps"], how, kind)
-    modes = per_mode_table(records, report["s3_calibration_seconds"], report["s3_steps"], how, kind)
-    tables = {t.key: t for t in (s1, s2, subjects, modes) if t is not None}
-    return {
-        "tables": tables,
-        "aggregate": how,
-        "interval": kind,
-        "summary": summary(records, report["s3_calibration_seconds"], report["s3_steps"], how, kind),
-        "deployment": deployment.summarize(records),
-        "confusion": confusion_matrices(records, report["s2_calibration_seconds"], report["confusion_steps"]),
-        "confusion_point": {"calibration_seconds": report["s2_calibration_seconds"], "steps": report["confusion_steps"]},
-        "failed": [r for r in records if r.get("status") != "ok"],
-    }
+    how = settings.get("aggregate", "pooled")
+    kind = settings.get("interval", "bootstrap")  # absent in older manifests: the default
+    s1 = curve_table(records, "s1", f"S1 data efficiency ({settings['s1_steps']} fine-tuning steps)",
+                     "calibration_seconds", {"steps": settings["s1_steps"]}, how, kind)
+    s2 = curve_table(records, "s2", f"S2 computation efficiency ({settings['s2_calibration_seconds']:g} s calibration)",
+                     "steps", {"calibration_seconds": settings["s2_calibration_seconds"]}, how, kind)
+    subjects = per_subject_table(records, settings["s3_calibration_seconds"], settings["s3_steps"], how, kind)
+    modes = per_mode_table(records, settings["s3_calibration_seconds"], settings["s3_steps"], how, kind)
+    return ReportBundle(
+        tables={t.key: t for t in (s1, s2, subjects, modes) if t is not None},
+        aggregate=how,
+        interval=kind,
+        summary=summary(records, settings["s3_calibration_seconds"], settings["s3_steps"], how, kind),
+        deployment=deployment.summarize(records),
+        confusion=confusion_matrices(records, settings["s2_calibration_seconds"], settings["confusion_steps"]),
+        confusion_point={"calibration_seconds": settings["s2_calibration_seconds"], "steps": settings["confusion_steps"]},
+        failed=[r for r in records if r.get("status") != "ok"],
+    )
 
 
-__all__ = ["Table", "build", "METRICS", "METRIC_TITLES", "AGGREGATIONS"]
+__all__ = ["Table", "ReportBundle", "build", "METRICS", "METRIC_TITLES", "AGGREGATIONS"]

@@ -98,7 +98,6 @@ def adapted(run_dir: str | Path, method_name: str, subject: str, steps: int | No
     from fewshotgait.data.schema import Dataset
     from fewshotgait.engine.precision import scope
     from fewshotgait.harness.cells import Harness, MethodFailure, data_fingerprint, derive_seed
-    from fewshotgait.harness.deployment import calibration_at
     from fewshotgait.harness.registry import discover
     from fewshotgait.harness.run_folder import RunFolder
     from fewshotgait.method import adapt_sets
@@ -137,7 +136,7 @@ def adapted(run_dir: str | Path, method_name: str, subject: str, steps: int | No
     report = config["report"]
     seconds = report["s3_calibration_seconds"]
     steps = report["s3_steps"] if steps is None else steps
-    calibration = calibration_at(harness, fold, 0, seconds, pooled=True)
+    calibration = harness.calibration_at(fold, 0, seconds, pooled=True)
     lengths = sorted(set(config["grid"]["calibration_seconds"]))
     group = lengths.index(seconds) if seconds in lengths else 0
     seed = derive_seed(derive_seed(harness.seed, subject, method_name, 0), group)  # the harness's, protocol subject

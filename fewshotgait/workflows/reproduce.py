@@ -23,8 +23,9 @@ from pathlib import Path
 
 from fewshotgait.harness.run_folder import RunFolder
 from fewshotgait.harness.tuned_lrs import pinned_methods
-from fewshotgait.report.bundle import report, write_outputs
-from fewshotgait.report.compare import Comparison, Run, against_paper, to_json, to_markdown
+from fewshotgait.report.bundle import rebuild, write_outputs
+from fewshotgait.report.compare import ComparedRun, Comparison, against_paper
+from fewshotgait.report.compare_render import to_json, to_markdown
 from fewshotgait.report.paper import load as load_paper
 from fewshotgait.tuning.job import TuneResult, tune
 from fewshotgait.util.atomic import atomic_write_text
@@ -98,9 +99,9 @@ def reproduce(config: dict, registry: dict, out: str | os.PathLike, overrides=()
     progress.log(f"reproduce: running suite {config['suite']['name']} in {out / RUN}")
     folder, failures = run_suite(config, registry, out / RUN, force=force, progress=progress, pinned_lr=pinned,
                                  tuned_dir=out / TUNED, executor=executor)
-    built = report(folder)
-    write_outputs(folder, built)
-    comparison = against_paper(Run(folder.path, folder.read_manifest(), built), load_paper())
+    bundle = rebuild(folder)
+    write_outputs(folder, bundle)
+    comparison = against_paper(ComparedRun(folder.path, folder.read_manifest(), bundle), load_paper())
     files = {"markdown": out / "compare.md", "json": out / "compare.json"}
     atomic_write_text(files["markdown"], to_markdown(comparison))
     atomic_write_text(files["json"], to_json(comparison))

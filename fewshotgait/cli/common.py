@@ -1,0 +1,123 @@
+"""What every command group shares: the console, the one-line error, the click group class that
+turns bad input into exit 2, and the option blocks several commands repeat."""
+from __future__ import annotations
+
+import sys
+import traceback
+
+import click
+from rich.console import Console
+
+from fewshotgait.errors import FewShotGaitError
+
+# Tables are wide: when output goes to a file or pipe, do not wrap them at rich's default 80.
+stdout = Console(width=None if sys.stdout.isatty() else 160)
+
+
+def fail(message: str) -> None:
+    # Plain print: rich would wrap long lines and read markup in paths.
+    print(f"fewshotgait: error: {message}", file=sys.stderr)
+
+
+class Group(click.Group):
+    """A click group whose errors are one line and exit 2."""
+
+    def main(self, args=None, prog_name=None, **extra):
+        debug = "--debug" in (sys.argv[1:] if args is None else args)
+        try:
+            return super().main(args=args, prog_name=prog_name, standalone_mode=False, **extra)
+        except click.exceptions.Exit as exc:
+            sys.exit(exc.exit_code)
+        except click.Abort:
+            fail("interrupted")
+            sys.exit(130)
+        except click.ClickException as exc:
+            fail(exc.format_message().replace("\n", " "))
+            sys.exit(2)
+        except FewShotGaitError as exc:
+            if debug:
+                traceback.print_exc()
+            fail(str(exc))
+            sys.exit(2)
+        except OSError as exc:  # a read-only results folder, a full disk: the environment, not a bug
+            if debug:
+                traceback.print_exc()
+            where = f"{exc.filename}: " if exc.filename else ""
+            fail(f"{where}{exc.strerror or exc}")
+            sys.exit(2)
+
+
+def options(*decorators):
+    """Several click options as one decorator, listed in `--help` in the order given."""
+    def apply(command):
+        for decorator in reversed(decorators):
+            command = decorator(command)
+        return command
+    return apply
+
+
+def suite_option(default: str):
+    return click.option("--suite", default=default, show_default=True,
+                        help="A suite name (see `fewshotgait suites`) or a .toml path.")
+
+
+def set_option(help: str):
+    return click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE", help=help)
+
+
+def data_dir_option(help: str):
+    return click.option("--data", "data_dir", type=click.Path(file_okay=False), default=None, help=help)
+
+
+seed_option = click.option("--seed", type=int, default=None, help="The suite seed (run.seed).")
+
+
+def out_dir_option(help: str):
+    return click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None, help=help)
+
+
+def force_option(help: str):
+    return click.option("--force", is_flag=True, help=help)
+
+
+def tuned_dir_option(help: str):
+    return click.option("--tuned-dir", default=None, type=click.Path(file_okay=False), help=help)
+
+
+def executor_options(executor_help: str, address_help: str):
+    """--executor, --workers and --address: where a run's cells run."""
+    return options(
+        click.option("--executor", type=click.Choice(["local", "processes", "ray"]), default="local",
+                     show_default=True, help=executor_help),
+        click.option("--workers", type=click.IntRange(min=1), default=None,
+                     help="Workers for --executor processes/ray (default: the CPU count)."),
+        click.option("--address", default=None, help=address_help))
+
+
+def budget_option(help: str):
+    return click.option("--budget", type=click.IntRange(min=1), default=None, help=help)
+
+
+def precision_option(command):
+    # Choices spelled out (not imported) so `--help` does not load torch; config validates too.
+    return click.option("--precision", type=click.Choice(["fp32", "bf16"]), default=None,
+                        help="Shorthand for --set run.precision=...: bf16 runs matrix products under CPU"
+                             " autocast (faster with AMX/AVX512-BF16; README Performance).")(command)
+
+
+def with_precision(overrides, precision) -> list[str]:
+    return list(overrides) + ([f"run.precision={precision}"] if precision else [])
+
+
+def with_budget(overrides, precision, budget) -> list[str]:
+    """The --set overrides with --precision and --budget (tune.budget) appended."""
+    return with_precision(overrides, precision) + ([f"tune.budget={budget}"] if budget is not None else [])
+
+
+def report_failures(failures: list[dict], last_line: str) -> None:
+    """Failed cells on stderr, one line each, then `last_line`; exit 1 (the others are complete)."""
+    if failures:
+        for failure in failures:
+            print(f"fewshotgait: failed: cell {failure['cell']}: {failure['error']}", file=sys.stderr)
+        print(f"fewshotgait: {len(failures)} cell(s) {last_line}", file=sys.stderr)
+        sys.exit(1)

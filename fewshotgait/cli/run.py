@@ -1,0 +1,180 @@
+"""`fewshotgait run`, `report`, `compare`, `reproduce` and `export`: a suite's run and what is made of it."""
+from __future__ import annotations
+
+import json
+import sys
+
+import click
+
+from fewshotgait.cli.common import (
+    budget_option,
+    data_dir_option,
+    executor_options,
+    force_option,
+    options,
+    out_dir_option,
+    precision_option,
+    report_failures,
+    seed_option,
+    set_option,
+    stdout,
+    suite_option,
+    tuned_dir_option,
+    with_budget,
+    with_precision,
+)
+
+
+@click.command()
+@options(
+    suite_option("quick"),
+    set_option("Override a suite key, e.g. --set maml.meta_epochs=50 --set \"grid.steps=[0,1,2]\""
+               " (quote brackets). Repeatable."),
+    data_dir_option("Run on a recordings directory instead of the suite's data."),
+    seed_option,
+    out_dir_option("Run folder (default results/<suite>-<UTC time>); re-running on it resumes."),
+    force_option("Reuse --out even if it holds a run with another configuration."),
+    tuned_dir_option("Where tune-lr registers tuned learning rates (default $FEWSHOTGAIT_TUNED_DIR or results/tuned)."),
+    executor_options("Where cells run: in this process, a local process pool, or Ray.",
+                     "Ray cluster address for --executor ray ('auto' joins a running one)."),
+    precision_option)
+def run(suite, overrides, data_dir, seed, out_dir, force, tuned_dir, executor, workers, address, precision) -> None:
+    """Run a suite: pre-train, adapt and score every fold x method x repeat; print the tables."""
+    from fewshotgait.api import run_suite
+    from fewshotgait.report.console import print_result_tables
+
+    result = run_suite(suite, data=data_dir, out=out_dir, overrides=with_precision(overrides, precision), seed=seed,
+                       force=force, executor=executor, workers=workers, address=address, tuned_dir=tuned_dir)
+    print_result_tables(stdout, result.bundle(), result.config["run"]["protocol"])
+    stdout.print(f"results in {result.path}")
+    report_failures(result.failures, f"failed; the others are complete in {result.path}")
+
+
+@click.command("report")
+@click.argument("run_dir", type=click.Path(file_okay=False))
+@click.option("--format", "fmt", type=click.Choice(["rich", "markdown", "latex", "csv", "json", "html"]), default="rich",
+              show_default=True, help="html: one self-contained file (tables and figures embedded), RUN/report.html.")
+@click.option("--out", "out_file", type=click.Path(dir_okay=False), default=None,
+              help="With --format html: where to write the page (default RUN/report.html).")
+@click.option("--no-files", is_flag=True, help="Only print; do not rewrite the run folder's tables and figures.")
+def report_command(run_dir: str, fmt: str, out_file: str | None, no_files: bool) -> None:
+    """Rebuild every table and figure of a run from its records.jsonl."""
+    from fewshotgait.harness.run_folder import RunFolder
+    from fewshotgait.report.bundle import as_json, rebuild, write_outputs
+    from fewshotgait.report.console import print_result_tables
+    from fewshotgait.report.text import deployment_markdown, export_table
+
+    if out_file and fmt != "html":
+        raise click.UsageError("--out is for --format html")
+    folder = RunFolder(run_dir)
+    bundle = rebuild(folder)
+    if not no_files:
+        write_outputs(folder, bundle)
+    if fmt == "rich":
+        print_result_tables(stdout, bundle, folder.read_manifest()["config"]["run"]["protocol"])
+    elif fmt == "json":
+        click.echo(json.dumps(as_json(bundle), indent=2))
+    elif fmt == "html":
+        from fewshotgait.report.html import write
+
+        click.echo(f"wrote {write(folder, bundle, out_file)}")
+    else:
+        for table in bundle.tables.values():
+            click.echo(export_table(table, fmt))
+        if fmt == "markdown" and bundle.deployment:
+            click.echo(deployment_markdown(bundle.deployment))
+
+
+@click.command("export")
+@click.argument("run_dir", type=click.Path(file_okay=False))
+@click.option("--method", required=True, help="A method of the run.")
+@click.option("--subject", required=True, help="A held-out subject of the run (one of its folds).")
+@click.option("--steps", type=int, default=None, help="Fine-tuning steps (default: report.s3_steps).")
+@click.option("--out", "out_file", type=click.Path(dir_okay=False), required=True, help="TorchScript file to write.")
+@click.option("--data", "data_dir", type=click.Path(file_okay=False), default=None,
+              help="The run's recordings directory, when the run was made on data in memory.")
+def export_command(run_dir, method, subject, steps, out_file, data_dir) -> None:
+    """Adapt one held-out subject's model as the run did and write it as TorchScript (ONNX too when possible)."""
+    from fewshotgait.workflows.export import export
+
+    written = export(run_dir, method, subject, out_file, steps=steps, data=data_dir)
+    info = written["info"]
+    stdout.print(f"wrote {written['torchscript']}: {info['method']} adapted to {info['subject']},"
+                 f" {info['steps']} steps on {info['calibration_windows']} calibration windows"
+                 f" ({info['calibration_seconds']:g} s of each trial)")
+    if written["onnx"]:
+        stdout.print(f"wrote {written['onnx']}")
+    else:
+        print(f"fewshotgait: {written['onnx_note']}", file=sys.stderr)
+
+
+@click.command("compare")
+@click.argument("runs", nargs=-1, required=True, type=click.Path(file_okay=False))
+@click.option("--paper", is_flag=True, help="Compare one run with the paper's Tables I and II, and check the"
+              " paper's claims.")
+@click.option("--format", "fmt", type=click.Choice(["rich", "markdown", "csv", "json"]), default="rich",
+              show_default=True, help="csv holds the comparison rows; the claims are in the other formats.")
+def compare_command(runs: tuple[str, ...], paper: bool, fmt: str) -> None:
+    """Compare RUN with the paper (--paper), or RUN_A with RUN_B (paired tests across subjects)."""
+    from fewshotgait.errors import ConfigError
+    from fewshotgait.report.compare import against_paper, between_runs, load_compared_run
+    from fewshotgait.report.compare_render import render
+
+    if paper and len(runs) != 1:
+        raise ConfigError(f"compare --paper takes one run folder, got {len(runs)}")
+    if not paper and len(runs) != 2:
+        raise ConfigError(f"compare takes two run folders (RUN_A RUN_B), or one with --paper; got {len(runs)}")
+    if paper:
+        from fewshotgait.report.paper import load
+
+        comparison = against_paper(load_compared_run(runs[0]), load())
+    else:
+        comparison = between_runs(load_compared_run(runs[0]), load_compared_run(runs[1]))
+    text = render(comparison, fmt, stdout)
+    if text is not None:
+        click.echo(text, nl=False)
+
+
+@click.command("reproduce")
+@options(
+    suite_option("paper"),
+    set_option("Override a suite key, for both the tuning and the run. Repeatable."),
+    budget_option("tune-lr probes per method (tune.budget, default 12)."),
+    data_dir_option("Use a recordings directory instead of the suite's data."),
+    seed_option,
+    out_dir_option("Folder (default results/reproduce-<suite>-<UTC time>) with tune/, tuned/, run/ and compare.md;"
+                   " re-running on it resumes."),
+    force_option("Reuse --out even if its stages hold another configuration."),
+    executor_options("Where the run stage's cells run (tuning runs in this process).",
+                     "Ray cluster address for --executor ray."),
+    click.option("--format", "fmt", type=click.Choice(["rich", "markdown", "json"]), default="rich",
+                 show_default=True, help="How the comparison with the paper is printed."),
+    precision_option)
+def reproduce_command(suite, overrides, budget, data_dir, seed, out_dir, force, executor, workers, address, fmt,
+                      precision) -> None:
+    """Tune every method's lr on inner folds, run the suite with them, and compare with the paper."""
+    from pathlib import Path
+
+    from fewshotgait.harness.config import resolve_run
+    from fewshotgait.harness.executors import make_executor
+    from fewshotgait.harness.registry import discover
+    from fewshotgait.harness.run_folder import default_out
+    from fewshotgait.report.compare_render import render
+    from fewshotgait.workflows.reproduce import reproduce
+
+    registry = discover()
+    config = resolve_run(suite, with_budget(overrides, precision, budget), data_dir, seed, registry)
+    out = Path(out_dir) if out_dir else default_out(f"reproduce-{config['suite']['name']}")
+    result = reproduce(config, registry, out, overrides=overrides, force=force,
+                       executor=make_executor(executor, workers, address))
+    for parameter, tuned in result.tuned:
+        stdout.print(f"tuned {tuned.method}: {parameter} {tuned.best.lr:.4g} (objective {tuned.best.objective:.4f},"
+                     f" {len(tuned.probes)} probes) in {tuned.files['json']}", markup=False, highlight=False)
+    for name, why in result.not_tuned.items():
+        stdout.print(f"not tuned {name}: {why}", markup=False, highlight=False)
+    text = render(result.comparison, fmt, stdout)
+    if text is not None:
+        click.echo(text, nl=False)
+    stdout.print(f"run in {result.folder.path}; comparison in {result.files['markdown']} and {result.files['json']}",
+                 markup=False, highlight=False)
+    report_failures(result.failures, "failed; re-run the same command to retry them")

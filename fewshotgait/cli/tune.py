@@ -1,0 +1,51 @@
+"""`fewshotgait tune-lr`: a method's fine-tuning learning rate, selected on inner validation subjects."""
+from __future__ import annotations
+
+import click
+
+from fewshotgait.cli.common import (
+    budget_option,
+    data_dir_option,
+    force_option,
+    options,
+    out_dir_option,
+    precision_option,
+    seed_option,
+    set_option,
+    stdout,
+    suite_option,
+    tuned_dir_option,
+    with_budget,
+)
+
+
+@click.command("tune-lr")
+@options(
+    click.option("--method", required=True, help="A fine-tuning method (see `fewshotgait methods`), or 'all': every"
+                 " fine-tuning method of run.methods."),
+    suite_option("quick"),
+    budget_option("Probes in all (tune.budget, default 12): tune.initial_points random, then guided."),
+    set_option("Override a suite key, e.g. --set tune.validation_subjects=2. Repeatable."),
+    data_dir_option("Tune on a recordings directory instead of the suite's data."),
+    seed_option,
+    out_dir_option("Tuning folder (default results/tune-<suite>-<method>-<UTC time>); re-running on it resumes."),
+    force_option("Discard a probe log in --out made with another configuration."),
+    tuned_dir_option("Where to register the result for `run` (default $FEWSHOTGAIT_TUNED_DIR or results/tuned)."),
+    precision_option)
+def tune_lr(method, suite, budget, overrides, data_dir, seed, out_dir, force, tuned_dir, precision) -> None:
+    """Select a method's fine-tuning learning rate by Bayesian optimisation on inner validation subjects."""
+    from pathlib import Path
+
+    from fewshotgait.harness.config import resolve_run
+    from fewshotgait.harness.registry import discover
+    from fewshotgait.harness.run_folder import default_out
+    from fewshotgait.tuning.job import probe_table, tune
+
+    registry = discover()
+    config = resolve_run(suite, with_budget(overrides, precision, budget), data_dir, seed, registry)
+    out = Path(out_dir) if out_dir else default_out(f"tune-{config['suite']['name']}-{method}")
+    for result in tune(config, registry, method, out, tuned=tuned_dir, force=force):
+        stdout.print(probe_table(result))
+        stdout.print(f"{result.method}: best lr {result.best.lr:.4g}; wrote {result.files['json']},"
+                     f" {result.files['figure']}; registered {result.files['registered']}")
+    stdout.print(f"tuning in {out}")
