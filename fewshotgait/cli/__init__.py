@@ -20,6 +20,7 @@ def main(debug: bool) -> None:
     """Benchmark few-shot adaptation methods for gait-phase and terrain estimation from soft sensors."""
 
 
-for command in (data, run.run, run.report_command, run.export_command, run.compare_command, run.reproduce_command,
-                tune.tune_lr, info.list_suites_command, info.list_methods, info.bench_command):
-    main.add_command(command)
+COMMANDS = (data, run.run, run.report_command, run.export_command, run.compare_command, run.reproduce_command,
+            tune.tune_lr, info.list_suites_command, info.list_methods, info.bench_command)
+for _command in COMMANDS:
+    main.add_command(_command)
