@@ -211,10 +211,10 @@ def finetune_many(pretrained: Pretrained, calibrations: list[Calibration], steps
         return []
     if fused.supports(pretrained.params):
         FINETUNE_PATHS["fused"] += 1
-        runs = fused.finetune_many(pretrained.params, pretrained.buffers, [c.x for c in calibrations],
-                                   [c.y for c in calibrations], lr, steps, bn=ft.bn_stats, trainable=trainable,
-                                   weights=ft.weights, step=ft.step,
-                                   batches=minibatch_plan(calibrations, steps, ft) if ft.step == "minibatch" else None)
+        runs = fused.fused_finetune_many(pretrained.params, pretrained.buffers, [c.x for c in calibrations],
+                                         [c.y for c in calibrations], lr, steps, bn_stats=ft.bn_stats,
+                                         trainable=trainable, weights=ft.weights, step=ft.step,
+                                         batches=minibatch_plan(calibrations, steps, ft) if ft.step == "minibatch" else None)
         return [[Predictor(p, pretrained.buffers, stats) for p, stats in run] for run in runs]
     FINETUNE_PATHS["reference"] += 1
     return [finetune_reference(pretrained, c, steps, lr, ft, trainable=trainable, batches=batches)

@@ -230,7 +230,7 @@ def meta_loss_and_grad(
     """
     if cfg.fused and fused_applies(params, cfg, trainable):
         META_GRAD_PATHS["fused"] += 1
-        return fused.meta_loss_and_grad(params, buffers, tasks, cfg.inner_lr, cfg.first_order, weights)
+        return fused.fused_meta_loss_and_grad(params, buffers, tasks, cfg.inner_lr, cfg.first_order, weights)
     META_GRAD_PATHS["per_task"] += 1
     return maml_grad(
         dcnn_loss_fn(buffers, weights, "batch"),

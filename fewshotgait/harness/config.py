@@ -68,6 +68,7 @@ def core_defaults() -> dict:
                    # Across subjects: "bootstrap" (95% percentile, inside the values' range, so accuracy
                    # stays in [0, 1]), "t" (Student-t, symmetric), or "paper" (the paper's: a t-interval over
                    # the pooled subject x unit values, with the across-subject t-interval beside it).
+                   # fewshotgait/report/statistics.py, fewshotgait/report/tables.py.
                    "interval": "bootstrap",
                    # Gait-phase confusion: "per_condition" (normalised within each condition unit, then the
                    # mean over units and subjects, as the averages weigh) or "windows" (counts summed).
@@ -156,6 +157,17 @@ def lr_origin(config: dict, name: str, method) -> str | None:
 
 def list_suites(directory: Path = SUITES_DIR) -> dict[str, Path]:
     return {p.stem: p for p in sorted(directory.glob("*.toml"))}
+
+
+def suite_descriptions(directory: Path = SUITES_DIR) -> dict[str, tuple[str, str | None]]:
+    """Per declared suite: (its suite.description, None), or ("", the TOML error) for a broken file."""
+    out = {}
+    for name, path in list_suites(directory).items():
+        try:
+            out[name] = (tomllib.loads(path.read_text()).get("suite", {}).get("description", ""), None)
+        except tomllib.TOMLDecodeError as exc:
+            out[name] = ("", str(exc))
+    return out
 
 
 def read_suite(name_or_path: str, directory: Path = SUITES_DIR) -> tuple[dict, Path]:
