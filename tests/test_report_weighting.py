@@ -43,7 +43,7 @@ def subject_records(subject, method="de"):
 def test_per_condition_is_the_mean_over_units_of_the_pooled_unit_values():
     records = subject_records("S01") + subject_records("S02")
     built = build(records, {**REPORT, "aggregate": "per_condition"})
-    cell = built["tables"]["s3_subjects"].cells["phase_accuracy"]["de"]["S01"]
+    cell = built.tables["s3_subjects"].cells["phase_accuracy"]["de"]["S01"]
     assert cell["mean"] == pytest.approx((0.75 + 0.5) / 2)
 
 
@@ -51,7 +51,7 @@ def test_a_diverged_point_counts_as_tune_lr_scores_it_and_is_counted():
     diverged = record("S02", "SA_33deg_1", "SA", None, None, status="diverged")
     records = subject_records("S01") + subject_records("S02")[:2] + [diverged]
     built = build(records, {**REPORT, "aggregate": "per_condition"})
-    table = built["tables"]["s3_subjects"]
+    table = built.tables["s3_subjects"]
     # S02's stair unit scores accuracy 0 (it weighs as one unit): (0.75 + 0) / 2
     assert table.cells["phase_accuracy"]["de"]["S02"]["mean"] == pytest.approx(0.375)
     assert table.cells["incline_rmse"]["de"]["S02"]["mean"] == pytest.approx((2.0 + DIVERGED_SCORE["incline_rmse"]) / 2)
@@ -73,14 +73,14 @@ def test_the_papers_interval_is_a_t_interval_over_subject_x_unit_values():
             records.append(record(f"S0{s}", f"LW_0deg_{u}mps_1", "LW", value, 100))
             units.append(value)
     built = build(records, {**REPORT, "aggregate": "per_condition", "interval": "paper"})
-    cell = built["tables"]["s3_subjects"].cells["phase_accuracy"]["de"]["Average"]
+    cell = built.tables["s3_subjects"].cells["phase_accuracy"]["de"]["Average"]
     half = stats.t.ppf(0.975, len(units) - 1) * np.std(units, ddof=1) / math.sqrt(len(units))
     assert cell["n"] == 12 and cell["half_width"] == pytest.approx(half)
     assert cell["mean"] == pytest.approx(np.mean(units))  # equal units per subject: the same centre
     subjects = [np.mean(units[3 * s:3 * s + 3]) for s in range(4)]
     across = stats.t.ppf(0.975, 3) * np.std(subjects, ddof=1) / 2
     assert cell["across_subjects"]["half_width"] == pytest.approx(across)
-    assert any("not speak for new subjects" in n for n in built["tables"]["s3_subjects"].notes)
+    assert any("not speak for new subjects" in n for n in built.tables["s3_subjects"].notes)
 
 
 def test_confusion_per_condition_normalises_each_unit_then_averages():
@@ -88,11 +88,11 @@ def test_confusion_per_condition_normalises_each_unit_then_averages():
     small = [[5, 5, 0, 0], [0, 0, 0, 0], [0, 0, 0, 0], [0, 0, 0, 0]]  # a 10-window stair unit: 0.5 right
     records = [record("S01", "LW_0deg_0.9mps_1", "LW", 0.9, 1000, confusion=big),
                record("S01", "SA_33deg_1", "SA", 0.5, 10, confusion=small)]
-    weighted = build(records, {**REPORT, "confusion": "per_condition"})["confusion"]["de"]
+    weighted = build(records, {**REPORT, "confusion": "per_condition"}).confusion["de"]
     assert weighted[0][:2] == pytest.approx([(0.9 + 0.5) / 2, (0.1 + 0.5) / 2])
-    summed = build(records, {**REPORT, "confusion": "windows"})["confusion"]["de"]
+    summed = build(records, {**REPORT, "confusion": "windows"}).confusion["de"]
     assert summed[0][:2] == [905, 105]
-    assert build(records, REPORT)["confusion"]["de"] == summed  # a manifest without the key: as before
+    assert build(records, REPORT).confusion["de"] == summed  # a manifest without the key: as before
 
 
 def test_new_defaults_and_what_a_missing_key_means():
