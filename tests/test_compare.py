@@ -139,8 +139,12 @@ def test_compare_formats_carry_the_same_rows(tmp_path, cli):
     assert float(row["run_mean"]) == pytest.approx(want["b"]["mean"]) and float(row["paper_mean"]) == 0.75
     assert row["paper_in_run_ci"] == str(want["reference_in_ci"])
     markdown = cli("compare", run, "--paper", "--format", "markdown").stdout
-    assert "| output" in markdown and "paper in run CI" in markdown and "### The paper's claims on this run" in markdown
-    assert re.search(r"\|\s+\| sft\s+\| 3\.01 ± 0\.35\s+\| -\s+\| -\s+\| -\s+\|", markdown)  # no sft in the run
+    assert "| output" in markdown and "paper in CI" in markdown and "run, paper's CI" in markdown
+    assert "### The paper's claims on this run" in markdown
+    assert row["paper_in_run_unit_ci"] == str(want["reference_in_unit_ci"])
+    assert float(row["run_unit_half_width"]) == pytest.approx(want["b_unit_interval"]["half_width"])
+    # no sft in the run: paper value, then run, the run's paper-style CI, the difference and the verdicts empty
+    assert re.search(r"\|\s+\| sft\s+\| 3\.01 ± 0\.35\s+\| -\s+\| -\s+\| -\s+\| - / -\s+\|", markdown)
     rich = cli("compare", run, "--paper")
     assert rich.exit_code == 0 and "The paper's claims on this run" in rich.stdout
 
@@ -233,3 +237,43 @@ def test_a_run_at_another_s3_point_or_protocol_says_so(tmp_path, cli):
     row = rows_of(document)[("S3 average", "phase_accuracy", "de", "Average")]
     every = [value("de", i, m)["phase_accuracy"] for i in range(9) for m in MODES]
     assert row["b"]["mean"] == pytest.approx(np.mean(every))
+
+
+def test_compare_shows_the_paper_style_interval_beside_the_across_subject_one(tmp_path, cli):
+    """Each row against the paper carries the run's cell twice: with its own across-subject interval,
+    and with a 95% t-interval over the subject x unit values, as the paper draws its own. The second
+    is recomputed here by hand from the records of the pre-move run folder (tests/data), whose
+    manifest aggregates by mode_mean, so its units are the modes."""
+    import math
+    import shutil
+    from collections import defaultdict
+
+    from scipy import stats
+
+    run = tmp_path / "run"
+    shutil.copytree(Path(__file__).resolve().parent / "data" / "run_before_layout", run)
+    result = cli("compare", run, "--paper", "--format", "json")
+    assert result.exit_code == 0, result.output
+    document = json.loads(result.output)
+    assert any("Intervals:" in note and "paper's CI" in note for note in document["notes"])
+    records = [json.loads(line) for line in (run / "records.jsonl").read_text().splitlines()]
+    for row in document["rows"]:
+        if row["section"] != "S3 average" or row["metric"] != "phase_accuracy":
+            continue
+        correct, total = defaultdict(float), defaultdict(float)
+        for r in records:
+            if (r["method"], r["calibration_seconds"], r["steps"], r["status"]) == (row["method"], 3.5, 4, "ok"):
+                key = (r["subject"], r["mode"])
+                correct[key] += r["metrics"]["phase_accuracy"] * r["metrics"]["n"]
+                total[key] += r["metrics"]["n"]
+        values = [correct[k] / total[k] for k in total]
+        n = len(values)
+        mean = sum(values) / n
+        sd = math.sqrt(sum((v - mean) ** 2 for v in values) / (n - 1))
+        half = stats.t.ppf(0.975, n - 1) * sd / math.sqrt(n)
+        unit = row["b_unit_interval"]
+        assert unit["n"] == n == 15  # 3 subjects x 5 modes
+        assert unit["half_width"] == pytest.approx(half, rel=1e-12)
+        assert unit["mean"] == pytest.approx(row["b"]["mean"], rel=1e-12)  # centred on the table's mean
+        assert unit["lo"] == pytest.approx(row["b"]["mean"] - half, rel=1e-12)
+        assert row["reference_in_unit_ci"] == (unit["lo"] <= row["a"]["mean"] <= unit["hi"])

@@ -54,10 +54,19 @@ def test_compare_of_an_old_run_folder_is_unchanged(cli, old_run):
     # The output names the run folder: the one written before sat in /tmp/oldrun/tiny.
     document = json.loads(result.output.replace(str(old_run), "/tmp/oldrun/tiny"))
     expected = json.loads((EXPECTED / "compare_paper.json").read_text(encoding="utf-8"))
-    # The claims were re-encoded from the paper's sentences on purpose (issue 22: twelve claims, paired
-    # tests, a third verdict): tests/test_claims.py checks them. Everything else is as it was.
+    # Issue 22 changed three things on purpose: the claims were re-encoded from the paper's sentences
+    # (twelve, paired tests, a third verdict: tests/test_claims.py checks them), each row gained the
+    # run's interval drawn the paper's way beside its own, and the notes name both intervals and the
+    # paper's aggregation. Every value that was there before is still there, unchanged.
     assert [c["number"] for c in document.pop("claims")] == list(range(1, 13))
     expected.pop("claims")
+    rows, old_rows = document.pop("rows"), expected.pop("rows")
+    assert len(rows) == len(old_rows)
+    for row, old in zip(rows, old_rows):
+        assert {k: row[k] for k in old} == old
+        assert set(row) - set(old) == {"b_unit_interval", "reference_in_unit_ci"}
+    notes, old_notes = document.pop("notes"), expected.pop("notes")
+    assert set(old_notes) <= set(notes)
     assert document == expected
 
 

@@ -28,7 +28,7 @@ from fewshotgait.report import claims as claims_module
 from fewshotgait.report.bundle import rebuild
 from fewshotgait.report.paper import PaperResults
 from fewshotgait.report.statistics import t_interval, wilcoxon_p
-from fewshotgait.report.tables import ReportBundle, point_records, subject_aggregates
+from fewshotgait.report.tables import ReportBundle, point_records, subject_aggregates, unit_interval
 
 AVERAGE, MODES_SECTION, SUBJECTS_SECTION = "S3 average", "per mode", "per subject"
 SECTIONS = (AVERAGE, MODES_SECTION, SUBJECTS_SECTION)
@@ -73,7 +73,7 @@ class ComparedRun:
 
     @functools.cached_property
     def point_records(self) -> list[dict]:
-        """The run's ok records at its S3 point (read on first use: only run-vs-run needs them)."""
+        """The run's records at its S3 point that its tables average (read on first use)."""
         return point_records(RunFolder(self.path).read_records(), *self.point)
 
     def subject_values(self, metric: str, mode: str | None = None) -> dict[tuple[str, str], float]:
@@ -108,6 +108,10 @@ class Row:
     b: dict | None  # the run's cell, or run B's
     reference_in_ci: bool | None = None  # against the paper: the paper's mean within the run's [lo, hi]
     paired: dict | None = None  # run vs run: {"n", "mean_difference" (t-interval), "wilcoxon_p"}
+    # Against the paper: the run's interval drawn as the paper draws its own (tables.unit_interval, a
+    # t-interval over the subject x condition-unit values), so that like is compared with like.
+    b_unit: dict | None = None
+    reference_in_unit_ci: bool | None = None
 
     @property
     def difference(self) -> float | None:
@@ -118,6 +122,8 @@ class Row:
                "a": self.a, "b": self.b, "difference": self.difference}
         if self.paired is None:
             out["reference_in_ci"] = self.reference_in_ci
+            out["b_unit_interval"] = self.b_unit
+            out["reference_in_unit_ci"] = self.reference_in_unit_ci
         else:
             out["paired"] = self.paired
         return out
@@ -160,9 +166,15 @@ def against_paper(run: ComparedRun, reference: PaperResults) -> Comparison:
     if protocol != reference.protocol:
         notes.append(f"The run's protocol is '{protocol}'; the paper adapts to each trial on its own"
                      f" ('{reference.protocol}').")
-    if run.aggregate != "mode_mean":
-        notes.append(f"The run aggregates within a subject by '{run.aggregate}'; the paper's tables weigh the"
-                     " five modes equally (each subject's Average is the mean of its per-mode values).")
+    if run.aggregate != "per_condition":
+        notes.append(f"The run aggregates within a subject by '{run.aggregate}'; the paper's Averages weigh its"
+                     " condition units equally (report.aggregate 'per_condition': LW 3, RA 6, RD 6, SA 5, SD 5"
+                     " units; docs/STATISTICS.md).")
+    notes.append(f"Intervals: 'run' is the run's {INTERVAL_NAMES.get(run.bundle.interval, run.bundle.interval)}"
+                 " across held-out subjects, the one that speaks for new subjects; 'run, paper's CI' is drawn"
+                 " as the paper draws its own, a 95% t-interval over the subject x condition-unit values"
+                 " (it treats the units of one subject as independent, so it describes these subjects'"
+                 " conditions, not new subjects). 'paper in CI' reads each, in that order.")
     extra = [m for m in run.methods() if m not in reference.methods]
     if extra:
         notes.append(f"Not in the paper (no rows): {', '.join(extra)}.")
@@ -180,8 +192,13 @@ def against_paper(run: ComparedRun, reference: PaperResults) -> Comparison:
         notes.append(f"Per-subject rows left out: the run's subjects ({have}) are not the paper's {', '.join(subjects)}.")
     elif run.config["data"]["source"] == "simulator":
         notes.append("The run's data is the simulator: its subject S01 is a simulated person, not the paper's Sub01.")
-    if run.bundle.failed:
-        notes.append(f"{len(run.bundle.failed)} failed or diverged records are left out of the run's values.")
+    failed = [r for r in run.bundle.failed if not r.get("diverged")]
+    diverged = [r for r in run.bundle.failed if r.get("diverged")]
+    if diverged:
+        notes.append(f"{len(diverged)} diverged records are scored as tune-lr scores them (accuracy 0,"
+                     " incline RMSE 90 deg) in the run's values.")
+    if failed:
+        notes.append(f"{len(failed)} records of failed cells have no values and are left out.")
 
     sections = [(AVERAGE, "subjects", ["Average"]), (MODES_SECTION, "modes", list(modes))]
     if per_subject:
@@ -194,13 +211,36 @@ def against_paper(run: ComparedRun, reference: PaperResults) -> Comparison:
                     paper_cell = table.cell(metric, method, column)
                     run_cell = run.cell(section, metric, method, column)
                     inside = None if run_cell is None else run_cell["lo"] <= paper_cell["mean"] <= run_cell["hi"]
-                    comparison.rows.append(Row(section, metric, method, column, paper_cell, run_cell, inside))
+                    unit = None if run_cell is None else run_unit_interval(run, section, metric, method, column,
+                                                                           run_cell["mean"])
+                    inside_unit = None if unit is None or unit.get("lo") is None else \
+                        unit["lo"] <= paper_cell["mean"] <= unit["hi"]
+                    comparison.rows.append(Row(section, metric, method, column, paper_cell, run_cell, inside,
+                                               b_unit=unit, reference_in_unit_ci=inside_unit))
     comparison.claims = claims_module.evaluate(run.bundle.tables, run.bundle.confusion, run.config)
     # The same checks on the paper's own tables: a criterion that fails there misreads the paper.
     # The paper gives S1, S2 and the confusion matrices as figures only: those claims are "figure".
     on_paper = claims_module.evaluate_on_paper(reference)
     comparison.paper_claims = {v.number: v.status for v in on_paper}
     return comparison
+
+
+INTERVAL_NAMES = {"bootstrap": "95% percentile bootstrap", "t": "95% Student-t interval",
+                  "paper": "the paper's unit interval (report.interval 'paper')"}
+
+
+def run_unit_interval(run: ComparedRun, section: str, metric: str, method: str, column: str,
+                      centre: float) -> dict | None:
+    """The paper's kind of interval for one run cell: over the subject x unit values of `method`'s
+    records at the S3 point, within the cell's mode or subject, centred on the cell's mean."""
+    records = [r for r in run.point_records if r["method"] == method]
+    if section == MODES_SECTION:
+        records = [r for r in records if r["mode"] == column]
+    elif column != "Average":
+        records = [r for r in records if r["subject"] == column]
+    if not records:
+        return None
+    return unit_interval(records, metric, run.aggregate, centre)
 
 
 # ----------------------------------------------------------------------------------- run vs run

@@ -25,20 +25,25 @@ def signed(number: float | None, metric: str) -> str:
 def headers(comparison: Comparison, section: str) -> list[str]:
     first = [] if section == AVERAGE else ["mode" if section == MODES_SECTION else "subject"]
     if comparison.kind == "paper":
-        return ["output", "method", *first, "paper", "run", "run - paper", "paper in run CI"]
+        return ["output", "method", *first, "paper", "run", "run, paper's CI", "run - paper", "paper in CI"]
     return ["output", "method", *first, "A", "B", "B - A", "paired B - A (t 95% CI)", "Wilcoxon p", "subjects"]
 
 
 def cells(comparison: Comparison, row: Row) -> list[str]:
     first = [] if row.section == AVERAGE else [row.column]
-    out = [METRIC_TITLES[row.metric], row.method, *first, value(row.a, row.metric), value(row.b, row.metric),
-           signed(row.difference, row.metric)]
+    out = [METRIC_TITLES[row.metric], row.method, *first, value(row.a, row.metric), value(row.b, row.metric)]
     if comparison.kind == "paper":
-        return out + ["-" if row.reference_in_ci is None else "yes" if row.reference_in_ci else "no"]
+        return out + [value(row.b_unit, row.metric), signed(row.difference, row.metric),
+                      f"{yes_no(row.reference_in_ci)} / {yes_no(row.reference_in_unit_ci)}"]
+    out.append(signed(row.difference, row.metric))
     p = row.paired or {}
     difference, wilcoxon = p.get("mean_difference"), p.get("wilcoxon_p")
     return out + [value(difference, row.metric) if difference else "-",
                   "-" if wilcoxon is None else f"{wilcoxon:.3f}", str(p.get("n", "-"))]
+
+
+def yes_no(flag: bool | None) -> str:
+    return "-" if flag is None else "yes" if flag else "no"
 
 
 def section_title(comparison: Comparison, section: str) -> str:
@@ -148,7 +153,8 @@ def to_csv(comparison: Comparison) -> str:
     a, b = ("paper", "run") if comparison.kind == "paper" else ("a", "b")
     header = ["section", "metric", "method", "column", f"{a}_mean", f"{a}_half_width", f"{b}_mean",
               f"{b}_half_width", f"{b}_lo", f"{b}_hi", f"{b}_n", "difference"]
-    header += (["paper_in_run_ci"] if comparison.kind == "paper"
+    header += (["paper_in_run_ci", "run_unit_half_width", "run_unit_lo", "run_unit_hi", "paper_in_run_unit_ci"]
+               if comparison.kind == "paper"
                else ["paired_n", "paired_mean_difference", "paired_half_width", "wilcoxon_p"])
     writer.writerow(header)
 
@@ -160,7 +166,9 @@ def to_csv(comparison: Comparison) -> str:
                 get(row.b, "mean"), get(row.b, "half_width"), get(row.b, "lo"), get(row.b, "hi"), get(row.b, "n"),
                 "" if row.difference is None else row.difference]
         if comparison.kind == "paper":
-            line.append("" if row.reference_in_ci is None else row.reference_in_ci)
+            line += ["" if row.reference_in_ci is None else row.reference_in_ci, get(row.b_unit, "half_width"),
+                     get(row.b_unit, "lo"), get(row.b_unit, "hi"),
+                     "" if row.reference_in_unit_ci is None else row.reference_in_unit_ci]
         else:
             p = row.paired or {}
             line += [p.get("n", ""), get(p.get("mean_difference"), "mean"), get(p.get("mean_difference"), "half_width"),
