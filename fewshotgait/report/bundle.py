@@ -52,7 +52,8 @@ def write_outputs(folder: RunFolder, bundle: ReportBundle) -> list[Path]:
             label = "calibration seconds" if key == "s1" else "fine-tuning steps"
             written.append(plot_curves(table, folder.path / f"fig_{key}.png", label))
     if bundle.confusion:
-        written.append(plot_confusions(bundle.confusion, bundle.confusion_point, folder.path / "fig_confusion.png"))
+        written.append(plot_confusions(bundle.confusion, bundle.confusion_point, folder.path / "fig_confusion.png",
+                                       bundle.confusion_weighting))
     if bundle.deployment:
         # Apart from summary.json, which a re-run reproduces exactly: these are timings.
         path = folder.path / "table_deployment.md"

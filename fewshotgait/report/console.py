@@ -8,7 +8,7 @@ from rich.table import Table
 from fewshotgait.data.schema import MODES, PHASES
 from fewshotgait.harness.metrics import METRIC_TITLES
 from fewshotgait.report import deployment
-from fewshotgait.report.tables import ReportBundle
+from fewshotgait.report.tables import CONFUSION_TEXT, RMSE_CAP, ReportBundle
 from fewshotgait.report.text import fmt_column, fmt_interval, table_rows
 
 
@@ -120,7 +120,8 @@ def print_failures(console: Console, bundle: ReportBundle) -> None:
             t.add_row(r["fold"], r["method"], str(r["repeat"]), r["error"])
         console.print(t)
     if diverged:
-        t = Table(title=f"[yellow]Diverged fine-tuning ({len(diverged)} points): left out of every table[/yellow]")
+        t = Table(title=f"[yellow]Diverged fine-tuning ({len(diverged)} points): scored as accuracy 0 and incline"
+                        f" RMSE {RMSE_CAP:g} deg in every table[/yellow]")
         for column in ("method", "lr", "calibration s", "steps", "points"):
             t.add_column(column)
         groups: dict = {}
@@ -136,7 +137,7 @@ def print_confusion(console: Console, bundle: ReportBundle) -> None:
     point = bundle.confusion_point
     for method, matrix in bundle.confusion.items():
         t = Table(title=f"Gait-phase confusion, {method} ({point['calibration_seconds']:g} s, {point['steps']} steps):"
-                        " row-normalised %, counts summed over folds")
+                        f" row-normalised %, {CONFUSION_TEXT[bundle.confusion_weighting]}")
         t.add_column("true \\ predicted")
         for p in PHASES:
             t.add_column(p, justify="right")

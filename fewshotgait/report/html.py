@@ -146,7 +146,7 @@ def figures(bundle: ReportBundle) -> list[tuple[str, str, bytes]]:
                             path.read_bytes()))
         if bundle.confusion:
             point = bundle.confusion_point
-            path = plot_confusions(bundle.confusion, point, Path(tmp) / "confusion.png")
+            path = plot_confusions(bundle.confusion, point, Path(tmp) / "confusion.png", bundle.confusion_weighting)
             out.append(("confusion", f"Gait-phase confusion at {point['calibration_seconds']:g} s,"
                                      f" {point['steps']} steps, row-normalised", path.read_bytes()))
     return out

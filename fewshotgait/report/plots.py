@@ -13,6 +13,7 @@ import numpy as np  # noqa: E402
 from fewshotgait.data.schema import PHASES, Dataset  # noqa: E402
 from fewshotgait.errors import DataError  # noqa: E402
 from fewshotgait.harness.metrics import METRIC_TITLES  # noqa: E402
+from fewshotgait.report.tables import CONFUSION_TEXT  # noqa: E402
 from fewshotgait.util.atomic import atomic_path  # noqa: E402
 
 FIGURE_FORMATS = ("png", "pdf", "svg")
@@ -55,7 +56,7 @@ def plot_curves(table, path: Path, x_label: str) -> Path:
     return save(fig, path)
 
 
-def plot_confusions(confusion: dict, point: dict, path: Path) -> Path:
+def plot_confusions(confusion: dict, point: dict, path: Path, weighting: str = "windows") -> Path:
     methods = list(confusion)
     fig, axes = plt.subplots(1, len(methods), figsize=(3.2 * len(methods), 3.4), squeeze=False)
     for ax, method in zip(axes[0], methods):
@@ -72,7 +73,7 @@ def plot_confusions(confusion: dict, point: dict, path: Path) -> Path:
         ax.set_xlabel("predicted")
     axes[0][0].set_ylabel("true")
     fig.suptitle(f"Gait-phase confusion ({point['calibration_seconds']:g} s calibration, {point['steps']} steps),"
-                 " row-normalised; counts summed over folds")
+                 f" row-normalised; {CONFUSION_TEXT[weighting]}")
     return save(fig, path)
 
 

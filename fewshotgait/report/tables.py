@@ -57,7 +57,7 @@ from fewshotgait.report.statistics import (
 
 
 RMSE_CAP = 90.0  # degrees: the most an incline RMSE may cost (and what a NaN or diverged one costs)
-# What a diverged point scores, in every table, claim and tune-lr's objective (fewshotgait/tuning/job.py).
+# What a diverged point scores, in every table, claim and tune-lr's objective (fewshotgait/tuning/objective.py).
 DIVERGED_SCORE = {"phase_accuracy": 0.0, "mode_accuracy": 0.0, "incline_rmse": RMSE_CAP}
 TREADMILL_MODES = ("LW", "RA", "RD")
 CONFUSIONS = ("per_condition", "windows")  # report.confusion
@@ -472,6 +472,11 @@ def confusion_left_out(records, calibration_seconds, steps) -> dict[str, int]:
         if r.get("diverged"):
             out[r["method"]] = out.get(r["method"], 0) + 1
     return out
+
+
+# What a confusion matrix's cells are, by report.confusion (the figure's and the console's caption).
+CONFUSION_TEXT = {"windows": "counts summed over folds",
+                  "per_condition": "normalised within each condition unit, then averaged over units and subjects"}
 
 
 @dataclass
