@@ -4,8 +4,9 @@ still reports, resumes and compares unchanged, and its configuration hash and tu
 The folder's manifest says report.aggregate = "mode_mean" and has no report.confusion (it predates
 the key, which then means "windows"). Since issue 22 the defaults are "per_condition" for both, and
 report settings are part of the configuration hash (a new default changes the hash of a NEW run's
-config, as it should). So resuming the old folder needs its own report settings back: OLD_REPORT
-passes them, exactly as a user resuming such a folder would.
+config, as it should). Report settings only turn records into tables, so `run` on the old folder
+with today's defaults keeps its records and resumes; the hash check passes OLD_REPORT to recompute
+the hash the folder was written with.
 
 Nothing on disk names a module (records and manifests are JSON, artifacts tensors and JSON), so a
 move of code must leave all of this byte-for-byte as that commit wrote it.
@@ -90,8 +91,10 @@ def test_an_old_run_folder_resumes_with_its_hash_and_artifacts(cli, old_run):
     (old_run / "records.jsonl").write_text(kept, encoding="utf-8")
     artifacts = sorted(p.name for p in (old_run / "artifacts").iterdir())
 
-    result = cli("run", "--suite", SUITE, *ALL_SIX, *OLD_REPORT, "--out", old_run)
+    result = cli("run", "--suite", SUITE, *ALL_SIX, "--out", old_run)  # today's report defaults
     assert result.exit_code == 0, result.output
+    assert "report.aggregate" in result.output and "its records do not depend on them" in result.output
+    assert json.loads((old_run / "manifest.json").read_text())["config"]["report"]["aggregate"] == "per_condition"
 
     after = cell_records(old_run / "records.jsonl")
     assert set(after) == set(before)
@@ -132,3 +135,10 @@ def test_the_configuration_hash_and_a_tuned_lr_from_before_still_match(tmp_path)
     block, note = resolve_lrs(config, registry, fingerprint, directory=tmp_path)
     assert block["tl"]["source"] == "tuned" and block["tl"]["value"] == tuned["lr"], (block["tl"], note)
     assert config["tl"]["lr"] == tuned["lr"]
+
+
+def test_a_folder_with_another_non_report_setting_is_still_refused(cli, old_run):
+    result = cli("run", "--suite", SUITE, *ALL_SIX, "--set", "run.eval_stride=5", "--out", old_run)
+    assert result.exit_code == 2
+    assert "holds a run with a different configuration" in result.output
+    assert (old_run / "records.jsonl").read_bytes() == (OLD_RUN / "records.jsonl").read_bytes()

@@ -84,6 +84,18 @@ def default_out(name: str) -> Path:
     return RESULTS_DIR / f"{name}-{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}"
 
 
+def records_key(manifest: dict) -> str | None:
+    """The hash of what a run's records depend on: its configuration less the report section (which
+    only turns records into tables), and its data; None for a manifest without them."""
+    from fewshotgait.harness.config import for_hashing
+
+    config, data = manifest.get("config"), manifest.get("data")
+    if not isinstance(config, dict) or not isinstance(data, dict):
+        return None
+    hashed = {section: value for section, value in for_hashing(config).items() if section != "report"}
+    return stable_hash({"config": hashed, "data": data.get("fingerprint")})
+
+
 class RunFolder:
     def __init__(self, path: str | Path):
         self.path = Path(path)
@@ -112,22 +124,32 @@ class RunFolder:
             lock.release()
 
     # ------------------------------------------------------------------ creation and the manifest
-    def prepare(self, manifest: dict, force: bool) -> None:
-        """Create the folder, or check that an existing one was made by the same configuration."""
+    def prepare(self, manifest: dict, force: bool) -> list[str]:
+        """Create the folder, or check that an existing one was made by the same configuration.
+
+        A folder whose configuration differs only in its report settings (how records become tables)
+        keeps its records: they do not depend on those settings. Returns those settings' names
+        ([] if none changed), so the caller can say that the tables follow the new ones."""
         existing = self.read_manifest()
-        if existing is not None and existing.get("config_hash") != manifest["config_hash"] and not force:
+        changed = existing is not None and existing.get("config_hash") != manifest["config_hash"]
+        report_only = changed and records_key(existing) == records_key(manifest) is not None
+        if changed and not report_only and not force:
             raise FewShotGaitError(
                 f"{self.path}: holds a run with a different configuration (manifest config_hash"
                 f" {existing.get('config_hash')} != {manifest['config_hash']}); use another --out or --force")
         try:
             self.path.mkdir(parents=True, exist_ok=True)
             (self.path / "artifacts").mkdir(exist_ok=True)
-            if existing is not None and existing.get("config_hash") != manifest["config_hash"]:
+            if changed and not report_only:
                 # --force on a different configuration: the old records do not belong to it.
                 (self.path / RECORDS).unlink(missing_ok=True)
             self.write_manifest(manifest)
         except OSError as exc:
             raise FewShotGaitError(f"{self.path}: cannot write the results folder ({exc.strerror})") from None
+        if not report_only:
+            return []
+        old, new = existing["config"].get("report", {}), manifest["config"].get("report", {})
+        return sorted(f"report.{key}" for key in set(old) | set(new) if old.get(key) != new.get(key))
 
     def read_manifest(self) -> dict | None:
         path = self.path / MANIFEST

@@ -37,7 +37,10 @@ def run_suite(config: dict, registry: dict, out: Path, force: bool = False,
                      f" of calibration plus {config['run']['min_evaluation_seconds']:g} s of evaluation; the subject is"
                      " left out of that grid point")
     with folder.lock("run"):  # one writer per run folder
-        folder.prepare({**harness.manifest(plan), "lr": lrs}, force=force)
+        changed = folder.prepare({**harness.manifest(plan), "lr": lrs}, force=force)
+        if changed:
+            progress.log(f"note: {folder.path} was run with other {', '.join(changed)}; its records do not depend"
+                         " on them, so they are kept, and its tables follow this run's settings")
         folder.compact()
         with progress:
             failures = harness.run_cells(executor)
