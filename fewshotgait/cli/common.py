@@ -102,7 +102,7 @@ def precision_option(command):
     # Choices spelled out (not imported) so `--help` does not load torch; config validates too.
     return click.option("--precision", type=click.Choice(["fp32", "bf16"]), default=None,
                         help="Shorthand for --set run.precision=...: bf16 runs matrix products under CPU"
-                             " autocast (faster with AMX/AVX512-BF16; README Performance).")(command)
+                             " autocast (faster with AMX/AVX512-BF16; docs/PERFORMANCE.md).")(command)
 
 
 def with_precision(overrides, precision) -> list[str]:

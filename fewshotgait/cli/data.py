@@ -84,7 +84,7 @@ def synth(out_dir: str, subjects: int, treadmill_seconds: float, seed: int, fmt:
 @data.command("import")
 @click.argument("src", type=click.Path())
 @click.option("--map", "map_file", type=click.Path(dir_okay=False), required=True,
-              help="TOML map: source columns, label values and where the phase comes from (README).")
+              help="TOML map: source columns, label values and where the phase comes from (docs/RECORDINGS.md).")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), required=True,
               help="Recordings directory to write (must not exist, or be empty).")
 @click.option("--format", "fmt", type=click.Choice(["csv", "parquet"]), default="csv", show_default=True)
