@@ -102,3 +102,24 @@ def test_new_defaults_and_what_a_missing_key_means():
     assert LATER_KEYS[("report", "aggregate")] == "pooled" and LATER_KEYS[("report", "confusion")] == "windows"
     old = {"report": {"aggregate": "mode_mean", "interval": "bootstrap", "confusion": "windows"}}
     assert for_hashing(old) == {"report": {"aggregate": "mode_mean"}}  # hashes as a folder written before
+
+
+def test_every_interval_kind_is_named_and_an_html_report_under_paper_renders(cli, tmp_path):
+    """report.interval = "paper" once had no caption text, so the HTML page raised a KeyError."""
+    import json
+    import shutil
+    from pathlib import Path
+
+    from fewshotgait.harness.config import INTERVAL_KINDS
+    from fewshotgait.report.tables import INTERVAL_NAMES
+
+    assert set(INTERVAL_NAMES) == set(INTERVAL_KINDS)
+    run = tmp_path / "run"
+    shutil.copytree(Path(__file__).resolve().parent / "data" / "run_before_layout", run)
+    manifest = json.loads((run / "manifest.json").read_text())
+    manifest["config"]["report"]["interval"] = "paper"
+    (run / "manifest.json").write_text(json.dumps(manifest))
+    result = cli("report", run, "--format", "html", "--out", tmp_path / "page.html")
+    assert result.exit_code == 0, result.output
+    assert "the paper&#x27;s unit interval" in (tmp_path / "page.html").read_text() or \
+        "the paper's unit interval" in (tmp_path / "page.html").read_text()

@@ -28,7 +28,7 @@ from fewshotgait.report import claims as claims_module
 from fewshotgait.report.bundle import rebuild
 from fewshotgait.report.paper import PaperResults
 from fewshotgait.report.statistics import t_interval, wilcoxon_p
-from fewshotgait.report.tables import ReportBundle, point_records, subject_aggregates, unit_interval
+from fewshotgait.report.tables import INTERVAL_NAMES, ReportBundle, point_records, subject_aggregates, unit_interval
 
 AVERAGE, MODES_SECTION, SUBJECTS_SECTION = "S3 average", "per mode", "per subject"
 SECTIONS = (AVERAGE, MODES_SECTION, SUBJECTS_SECTION)
@@ -170,7 +170,7 @@ def against_paper(run: ComparedRun, reference: PaperResults) -> Comparison:
         notes.append(f"The run aggregates within a subject by '{run.aggregate}'; the paper's Averages weigh its"
                      " condition units equally (report.aggregate 'per_condition': LW 3, RA 6, RD 6, SA 5, SD 5"
                      " units; docs/STATISTICS.md).")
-    notes.append(f"Intervals: 'run' is the run's {INTERVAL_NAMES.get(run.bundle.interval, run.bundle.interval)}"
+    notes.append(f"Intervals: 'run' is the run's {INTERVAL_NAMES[run.bundle.interval]}"
                  " across held-out subjects, the one that speaks for new subjects; 'run, paper's CI' is drawn"
                  " as the paper draws its own, a 95% t-interval over the subject x condition-unit values"
                  " (it treats the units of one subject as independent, so it describes these subjects'"
@@ -223,10 +223,6 @@ def against_paper(run: ComparedRun, reference: PaperResults) -> Comparison:
     on_paper = claims_module.evaluate_on_paper(reference)
     comparison.paper_claims = {v.number: v.status for v in on_paper}
     return comparison
-
-
-INTERVAL_NAMES = {"bootstrap": "95% percentile bootstrap", "t": "95% Student-t interval",
-                  "paper": "the paper's unit interval (report.interval 'paper')"}
 
 
 def run_unit_interval(run: ComparedRun, section: str, metric: str, method: str, column: str,

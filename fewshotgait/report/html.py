@@ -16,8 +16,7 @@ from pathlib import Path
 from fewshotgait.data.schema import PHASES
 from fewshotgait.harness.metrics import METRIC_TITLES
 from fewshotgait.report import deployment
-from fewshotgait.report.statistics import INTERVAL_TEXT
-from fewshotgait.report.tables import ReportBundle
+from fewshotgait.report.tables import INTERVAL_NAMES, ReportBundle
 from fewshotgait.report.text import fmt_column, fmt_interval
 from fewshotgait.util.atomic import atomic_write_text
 
@@ -61,7 +60,7 @@ def manifest_items(manifest: dict, bundle: ReportBundle) -> list[tuple[str, str]
         ("grid", f"calibration seconds {config.get('grid', {}).get('calibration_seconds')},"
                  f" steps {config.get('grid', {}).get('steps')}"),
         ("statistics", f"within a subject: {bundle.aggregate}; across subjects:"
-                       f" {INTERVAL_TEXT[bundle.interval]}"),
+                       f" {INTERVAL_NAMES[bundle.interval]}"),
         ("precision", run.get("precision", "fp32")),
         ("excluded trials", str(len(manifest.get("excluded", [])))),
         ("failed cells, diverged points", f"{len(failed)}, {len(diverged)}"),

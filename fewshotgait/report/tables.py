@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from fewshotgait.harness.config import AGGREGATIONS
+from fewshotgait.harness.config import AGGREGATIONS, CONFUSION_WEIGHTINGS
 from fewshotgait.harness.metrics import LOWER_IS_BETTER, METRIC_TITLES, METRICS
 from fewshotgait.harness.records import Record
 from fewshotgait.report import deployment
@@ -60,7 +60,6 @@ RMSE_CAP = 90.0  # degrees: the most an incline RMSE may cost (and what a NaN or
 # What a diverged point scores, in every table, claim and tune-lr's objective (fewshotgait/tuning/objective.py).
 DIVERGED_SCORE = {"phase_accuracy": 0.0, "mode_accuracy": 0.0, "incline_rmse": RMSE_CAP}
 TREADMILL_MODES = ("LW", "RA", "RD")
-CONFUSIONS = ("per_condition", "windows")  # report.confusion
 
 
 @dataclass
@@ -177,10 +176,7 @@ def unit_values(records, metric, how: str = "per_condition") -> dict[str, float]
 
 def subject_aggregates(records, metric, how: str = "pooled") -> dict[tuple[str, str], float]:
     """(method, subject) -> that subject's aggregate over its records."""
-    groups = defaultdict(list)
-    for r in records:
-        groups[(r["method"], r["subject"])].append(r)
-    return {key: aggregate(group, metric, how) for key, group in sorted(groups.items())}
+    return {key: aggregate(group, metric, how) for key, group in sorted(subject_groups(records).items())}
 
 
 def across_subjects(records, metric, how: str = "pooled", kind: str = "bootstrap") -> dict[str, dict]:
@@ -269,7 +265,9 @@ def _stratified_bootstrap(records, metric, how: str = "mode_mean") -> dict:
     return {"mean": centre, "half_width": None, "lo": float(lo), "hi": float(hi), "n": len(keep)}
 
 
-INTERVAL_KINDS = ("bootstrap", "t", "paper")  # report.interval
+# Each report.interval (harness.config.INTERVAL_KINDS) in words, for captions and notes.
+INTERVAL_NAMES = {**INTERVAL_TEXT, "paper": "the paper's unit interval (a 95% Student-t interval over the pooled"
+                                            " subject x unit values)"}
 
 
 def interval_note(kind: str) -> str:
@@ -449,7 +447,7 @@ def confusion_matrices(records, calibration_seconds, steps, weighting: str = "wi
             out[r["method"]] = out.get(r["method"], 0) + np.asarray(r["confusion"], dtype=np.int64)
         return {m: c.tolist() for m, c in out.items()}
     if weighting != "per_condition":
-        raise ValueError(f"confusion must be one of {CONFUSIONS}, got {weighting!r}")
+        raise ValueError(f"confusion must be one of {CONFUSION_WEIGHTINGS}, got {weighting!r}")
     units: dict = defaultdict(lambda: 0)
     for r in chosen:
         units[(r["method"], r["subject"], condition_unit(r))] = (units[(r["method"], r["subject"], condition_unit(r))]
