@@ -140,25 +140,35 @@ class Predictor:
         return Outputs(*(torch.cat(p) for p in zip(*parts)))
 
 
-@torch.no_grad()
-def predict_many(predictors, x: Tensor, chunk: int = 8192) -> list[Outputs]:
-    """Each predictor's outputs on the same windows x, e.g. every step count of one adaptation.
+class PredictorSet:
+    """Predictors to be scored on several window sets, e.g. every step count of one adaptation on its
+    calibration set and then on each evaluation trial.
 
-    Built-in Predictors of the DCNN share one pass (fused.fused_predict_many: x is normalised once and
-    their first layers are one GEMM); a repeated predictor is computed once; anything else (a
-    plugin's own predictor class) is called as it is.
+    Built-in Predictors of the DCNN are folded once (fused.FoldedPredictors: their first layers are
+    one GEMM and x is normalised once per call); a repeated predictor is computed once; anything else
+    (a plugin's own predictor class) is called as it is.
     """
-    unique = {id(p): p for p in predictors}
-    fast = [p for p in unique.values() if type(p) is Predictor and p.foldable]
-    results = {}
-    if fast:
-        outputs = fused.fused_predict_many([(p.params, p.buffers, p.bn_stats) for p in fast], x, chunk)
-        results = {id(p): o for p, o in zip(fast, outputs)}
-    for key, p in unique.items():
-        if key not in results:
-            results[key] = p(x)
-    # float32 for the metrics whatever precision computed them (run.precision = "bf16").
-    return [Outputs(*(full(t) for t in results[id(p)])) for p in predictors]
+
+    def __init__(self, predictors):
+        self.predictors = list(predictors)
+        self.unique = {id(p): p for p in self.predictors}
+        self.fast = [p for p in self.unique.values() if type(p) is Predictor and p.foldable]
+        self.folded = fused.FoldedPredictors([(p.params, p.buffers, p.bn_stats) for p in self.fast])
+
+    @torch.no_grad()
+    def __call__(self, x: Tensor, chunk: int = 8192) -> list[Outputs]:
+        results = {id(p): o for p, o in zip(self.fast, self.folded(x, chunk))}
+        for key, p in self.unique.items():
+            if key not in results:
+                results[key] = p(x)
+        # float32 for the metrics whatever precision computed them (run.precision = "bf16").
+        return [Outputs(*(full(t) for t in results[id(p)])) for p in self.predictors]
+
+
+def predict_many(predictors, x: Tensor, chunk: int = 8192) -> list[Outputs]:
+    """Each predictor's outputs on the same windows x, e.g. every step count of one adaptation
+    (PredictorSet, for one window set)."""
+    return PredictorSet(predictors)(x, chunk)
 
 
 class Method:

@@ -8,7 +8,7 @@ from fewshotgait import model
 from fewshotgait.engine import fused
 from fewshotgait.engine import metagrad as engine
 from fewshotgait.engine.metagrad import MetaConfig, TaskBatch
-from fewshotgait.method import Calibration, Predictor, Pretrained, predict_many
+from fewshotgait.method import Calibration, Predictor, PredictorSet, Pretrained, predict_many
 from fewshotgait.model import FEATURE_EXTRACTOR_FROZEN, Labels, ModelConfig
 from fewshotgait.training import finetune_many, finetune_reference
 
@@ -121,6 +121,31 @@ def test_finetune_many_equals_one_reference_run_per_set(cfg, bn, frozen):
             ref = p.reference(x_eval)
             for a, b in zip(out, ref):
                 torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-10)
+
+
+def test_a_predictor_set_folds_once_and_scores_every_window_set_as_a_fresh_fold():
+    """The harness folds a trajectory once and scores its calibration set and each evaluation trial
+    with it: each window set's outputs must be model.forward's, and bit-identical to folding afresh
+    (what predict_many did per call before), so that no record moves."""
+    cfg = ODD
+    params, buffers, g = setup(cfg, torch.float32)
+    pretrained = Pretrained(params, buffers)
+    cal = Calibration(windows((9,), g, torch.float32, cfg), labels((9,), g, torch.float32, cfg))
+    run = finetune_many(pretrained, [cal], 2, 0.05)[0]
+    # A repeated step, and one that the fold cannot take (batch statistics: plain forward).
+    predictors = [*run, run[1], Predictor(params, buffers, "batch")]
+    scored = PredictorSet(predictors)
+    assert len(scored.fast) == len(run)  # the repeat and the batch-statistics predictor are not folded
+    for n, chunk in ((7, 8192), (29, 8)):  # several window sets, one folded in chunks
+        x = windows((n,), g, torch.float32, cfg)
+        got = scored(x, chunk)
+        fresh = predict_many(predictors, x, chunk)
+        assert len(got) == len(predictors)
+        for out, again, p in zip(got, fresh, predictors):
+            assert all(torch.equal(a, b) for a, b in zip(out, again))
+            for a, b in zip(out, p.reference(x)):
+                torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
+        assert all(torch.equal(a, b) for a, b in zip(got[len(run)], got[1]))
 
 
 def test_predictions_equal_model_forward_in_float32():

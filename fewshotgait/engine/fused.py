@@ -37,7 +37,8 @@ precision; tests/test_fused.py and tests/test_engine.py check it):
   method.FineTuning's step rules (a full-batch step on the mean or the summed loss, or an epoch of
   mini-batches), optionally with per-parameter step sizes.
 - `fused_predict_many`: outputs of several parameter sets (e.g. every fine-tuning step) on the same
-  windows, one GEMM for all their first layers.
+  windows, one GEMM for all their first layers; `FoldedPredictors` keeps those folded layers for
+  several window sets.
 """
 from __future__ import annotations
 
@@ -1013,30 +1014,49 @@ def heads_predict(h: Tensor, p: Params) -> Outputs:
     return Outputs(ml, pl, inc.squeeze(-1))
 
 
-@torch.no_grad()
+class FoldedPredictors:
+    """Several (params, buffers, bn_stats) folded once, to predict on several window sets.
+
+    The folded first layers (first_layers) and the stacked heads are built at construction: scoring
+    every step count of one adaptation on its calibration set and then on each evaluation trial
+    builds them once instead of once per window set (they were an eighth of a cell's time).
+    """
+
+    @torch.no_grad()
+    def __init__(self, predictors: Sequence[tuple[Params, Buffers, object]]):
+        self.count = len(predictors)
+        if not predictors:
+            return
+        self.Ms, self.cs = first_layers(predictors, Dims(predictors[0][0]))
+        self.heads = {k: torch.stack([p[k] for p, _, _ in predictors]) for k in HEAD_NAMES}
+        self.groups: dict = {}  # predictors sharing an input scaling share the normalised windows
+        for i, (_, b, _) in enumerate(predictors):
+            self.groups.setdefault((id(b["input_mean"]), id(b["input_std"])), (b, []))[1].append(i)
+
+    @torch.no_grad()
+    def __call__(self, x: Tensor, chunk: int = 8192) -> list[Outputs]:
+        """Each parameter set's outputs on the windows x (N, C, k), chunk windows at a time."""
+        parts: list[list[Outputs]] = [[] for _ in range(self.count)]
+        if not self.count:
+            return []
+        for start in range(0, len(x), chunk):
+            xc = x[start:start + chunk]
+            for b, idx in self.groups.values():
+                xt = normalize(xc, b)
+                h = torch.baddbmm(self.cs[idx].unsqueeze(1), xt.expand(len(idx), *xt.shape),
+                                  self.Ms[idx].transpose(1, 2)).relu_()
+                out = heads_predict(h, {k: v[idx] for k, v in self.heads.items()})
+                for j, i in enumerate(idx):
+                    parts[i].append(Outputs(out.mode_logits[j], out.phase_logits[j], out.incline[j]))
+        return [r[0] if len(r) == 1 else Outputs(*(torch.cat(part) for part in zip(*r))) for r in parts]
+
+
 def fused_predict_many(predictors: Sequence[tuple[Params, Buffers, object]], x: Tensor,
                        chunk: int = 8192) -> list[Outputs]:
     """Outputs of several (params, buffers, bn_stats) on the same windows x (N, C, k).
 
     Windows are normalised once per input scaling; the first layers of all parameter sets are one
-    GEMM; the heads run stacked (one bmm per layer for all sets).
+    GEMM; the heads run stacked (one bmm per layer for all sets). FoldedPredictors keeps the folded
+    operators for more window sets.
     """
-    if not predictors:
-        return []
-    d = Dims(predictors[0][0])
-    S = len(predictors)
-    Ms, cs = first_layers(predictors, d)
-    heads = {k: torch.stack([p[k] for p, _, _ in predictors]) for k in HEAD_NAMES}
-    groups: dict = {}  # predictors sharing an input scaling share the normalised windows
-    for i, (_, b, _) in enumerate(predictors):
-        groups.setdefault((id(b["input_mean"]), id(b["input_std"])), (b, []))[1].append(i)
-    parts: list[list[Outputs]] = [[] for _ in range(S)]
-    for start in range(0, len(x), chunk):
-        xc = x[start:start + chunk]
-        for b, idx in groups.values():
-            xt = normalize(xc, b)
-            h = torch.baddbmm(cs[idx].unsqueeze(1), xt.expand(len(idx), *xt.shape), Ms[idx].transpose(1, 2)).relu_()
-            out = heads_predict(h, {k: v[idx] for k, v in heads.items()})
-            for j, i in enumerate(idx):
-                parts[i].append(Outputs(out.mode_logits[j], out.phase_logits[j], out.incline[j]))
-    return [r[0] if len(r) == 1 else Outputs(*(torch.cat(part) for part in zip(*r))) for r in parts]
+    return FoldedPredictors(predictors)(x, chunk)

@@ -35,8 +35,8 @@ from fewshotgait.method import (
     FineTuning,
     PretrainContext,
     Pretrained,
+    PredictorSet,
     adapt_sets,
-    predict_many,
 )
 from fewshotgait.model import Labels, ModelConfig
 from fewshotgait.util.progress import Progress
@@ -403,11 +403,14 @@ class Harness:
                                           self.finetuning(name, order_seed))
             per_step = (time.perf_counter() - started) / len(calibrations) / max(1, max(steps))
             losses: dict[int, dict[int, float]] = {}  # per calibration set: step -> its calibration loss
+            scored: dict[int, PredictorSet] = {}  # per calibration set: its trajectory at every scored step
             for index, point in enumerate(group):
                 which = index if protocol == "task" else 0
                 if which not in losses:
-                    losses[which] = self.calibration_losses(trajectories[which], calibrations[which], steps)
-                for step, status, metrics, block in self.score_point(trajectories[which], point, steps,
+                    with self.compute_scope():
+                        scored[which] = PredictorSet([trajectories[which][step] for step in sorted({0, *steps})])
+                    losses[which] = self.calibration_losses(scored[which], calibrations[which], steps)
+                for step, status, metrics, block in self.score_point(scored[which], point, steps,
                                                                           losses[which]):
                     confusion = metrics.pop("confusion") if metrics else None
                     records.append(point_record(
@@ -422,24 +425,24 @@ class Harness:
                     ))
         return records
 
-    def calibration_losses(self, trajectory, calibration: Calibration, steps: list[int]) -> dict[int, float]:
+    def calibration_losses(self, scored: PredictorSet, calibration: Calibration, steps: list[int]) -> dict[int, float]:
         """step -> the fine-tuning loss on the calibration set (0 included), for the loss-ratio bound;
-        {} where that bound is off or nothing is fine-tuned."""
+        {} where that bound is off or nothing is fine-tuned. `scored`: the trajectory at steps
+        sorted({0, *steps}), as score_point takes it."""
         if not (self.bounds.needs_loss and max(steps) > 0):
             return {}
-        wanted = sorted({0, *steps})
         with self.compute_scope():
-            outputs = predict_many([trajectory[step] for step in wanted], calibration.x)
-        return {step: calibration_loss(o, calibration.y, self.weights) for step, o in zip(wanted, outputs)}
+            outputs = scored(calibration.x)
+        return {step: calibration_loss(o, calibration.y, self.weights) for step, o in zip(sorted({0, *steps}), outputs)}
 
-    def score_point(self, trajectory, point: Point, steps: list[int], losses: dict[int, float]):
+    def score_point(self, scored: PredictorSet, point: Point, steps: list[int], losses: dict[int, float]):
         """(step, status, metrics or None, divergence block or None) of each step count of one point:
-        every step count scored in one pass, with 0 steps for the divergence baseline (harness.divergence)."""
+        every step count scored in one pass, with 0 steps for the divergence baseline (harness.divergence).
+        `scored`: the adaptation's trajectory at steps sorted({0, *steps}), folded once for all its points."""
         x = self.data.inputs(point.evaluation)
         y = Labels(*self.data.labels(point.evaluation))
-        wanted = sorted({0, *steps})
         with self.compute_scope():
-            by_step = dict(zip(wanted, predict_many([trajectory[step] for step in wanted], x)))
+            by_step = dict(zip(sorted({0, *steps}), scored(x)))
         check_baseline(by_step, steps)
         baseline_rmse = incline_rmse(by_step[0], y) if finite(by_step[0]) else math.nan
         for step in steps:
