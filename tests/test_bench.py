@@ -214,6 +214,20 @@ def test_bench_smoke_writes_its_figures(tmp_path):
     assert table["limit_s"] == pytest.approx(table["suite_flops"] / (r["gemm_gflops"] * 1e9), abs=0.1)
     assert table["estimate_over_limit"] == pytest.approx(r["paper_suite_estimate_s"] / table["limit_s"], rel=0.01)
     assert "LIMIT" in proc.stdout and r["paper_suite"]["reproduce_estimate_s"] > r["paper_suite_estimate_s"]
+    # The targets at the paper's budget, each read off the figures above.
+    want = {"meta_grad_second_order_own_flops_fraction":
+            (r["meta_train"]["second_order"]["engine_own_flops_fraction_of_gemm"], ">=", 0.75),
+            "meta_grad_first_order_own_flops_fraction":
+            (r["meta_train"]["first_order"]["engine_own_flops_fraction_of_gemm"], ">=", 0.75),
+            "training_step_second_order_fraction": (table["parts"]["meta_train_second_order"]["fraction_of_gemm"], ">=", 0.65),
+            "training_step_first_order_fraction": (table["parts"]["meta_train_first_order"]["fraction_of_gemm"], ">=", 0.65),
+            "paper_suite_estimate_over_limit": (table["estimate_over_limit"], "<=", 1.3),
+            "reproduce_over_paper_suite": (r["paper_suite"]["reproduce_estimate_s"] / r["paper_suite_estimate_s"], "<=", 2.0)}
+    for name, (value, sense, bound) in want.items():
+        got = r["targets"][name]
+        assert got["value"] == pytest.approx(value) and got["target"] == f"{sense} {bound}", name
+        assert got["met"] == (value >= bound if sense == ">=" else value <= bound), name
+        assert name in proc.stdout
     # What a user reads names the README, never the project's issue tracker.
     assert "issue" not in proc.stdout.lower() and "issue" not in out.read_text().lower()
 

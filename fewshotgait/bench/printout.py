@@ -132,7 +132,8 @@ def targets_table(r: dict) -> Table:
     for column in ("target", "value", "required", "met"):
         tt.add_column(column)
     for name, v in r["targets"].items():
-        tt.add_row(name, str(v["value"]), v["target"], "[green]yes[/green]" if v["met"] else "[red]no[/red]")
+        value = f"{v['value']:.4g}" if isinstance(v["value"], float) else str(v["value"])  # the JSON keeps it whole
+        tt.add_row(name, value, v["target"], "[green]yes[/green]" if v["met"] else "[red]no[/red]")
     return tt
 
 

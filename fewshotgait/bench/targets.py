@@ -9,6 +9,13 @@ TARGETS = {
     "peak_rss_mb": 2048.0,
     "paper_suite_s": 3 * 3600.0,
     "quick_suite_s": 90.0,
+    # At the paper's budget (docs/PERFORMANCE.md): the meta-gradient kernel on its own FLOPs, the
+    # training step as meta-training runs it (the time table's meta-training rows), the paper suite's
+    # estimate against its FLOPs-at-GEMM-peak limit, and `reproduce` against the suite.
+    "kernel_own_flops_fraction": 0.75,
+    "training_step_fraction": 0.65,
+    "estimate_over_limit": 1.3,
+    "reproduce_over_suite": 2.0,
 }
 
 
@@ -32,6 +39,22 @@ def targets(r: dict) -> dict:
                           "met": r["peak_rss_mb"] <= TARGETS["peak_rss_mb"]}
     out["paper_suite_estimate_s"] = {"value": r["paper_suite_estimate_s"], "target": f"<= {TARGETS['paper_suite_s']:.0f}",
                                      "met": r["paper_suite_estimate_s"] <= TARGETS["paper_suite_s"]}
+    for order in ("second_order", "first_order"):
+        v = r["meta_train"][order]["engine_own_flops_fraction_of_gemm"]
+        out[f"meta_grad_{order}_own_flops_fraction"] = {
+            "value": v, "target": f">= {TARGETS['kernel_own_flops_fraction']}",
+            "met": v >= TARGETS["kernel_own_flops_fraction"]}
+    table = r["paper_suite"]["time_table"]
+    for order in ("second_order", "first_order"):
+        v = table["parts"][f"meta_train_{order}"]["fraction_of_gemm"]
+        out[f"training_step_{order}_fraction"] = {"value": v, "target": f">= {TARGETS['training_step_fraction']}",
+                                                  "met": v >= TARGETS["training_step_fraction"]}
+    v = table["estimate_over_limit"]
+    out["paper_suite_estimate_over_limit"] = {"value": v, "target": f"<= {TARGETS['estimate_over_limit']}",
+                                              "met": v <= TARGETS["estimate_over_limit"]}
+    v = r["paper_suite"]["reproduce_estimate_s"] / r["paper_suite_estimate_s"]
+    out["reproduce_over_paper_suite"] = {"value": v, "target": f"<= {TARGETS['reproduce_over_suite']}",
+                                         "met": v <= TARGETS["reproduce_over_suite"]}
     if r.get("quick_suite_s") is not None:
         out["quick_suite_s"] = {"value": r["quick_suite_s"], "target": f"<= {TARGETS['quick_suite_s']:.0f}",
                                 "met": r["quick_suite_s"] <= TARGETS["quick_suite_s"]}
