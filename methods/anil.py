@@ -1,7 +1,7 @@
 """ANIL (Raghu et al., ICLR 2020): MAML's outer loop on every parameter, the inner loop and the
 fine-tuning on the heads only (anil.inner_params)."""
-from fewshotgait.learners import ANIL_DEFAULTS, head_names, meta_train
-from fewshotgait.method import Method
+from fewshotgait.training import ANIL_DEFAULTS, head_names, meta_train
+from fewshotgait.training import Method
 from fewshotgait.training import finetune_many
 
 

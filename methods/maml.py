@@ -1,5 +1,5 @@
 """MAML (the paper's method): second-order meta-training, then SGD on the calibration set."""
-from fewshotgait.method import Method
+from fewshotgait.training import Method
 from fewshotgait.training import MAML_DEFAULTS, finetune_many, meta_pretrain
 
 

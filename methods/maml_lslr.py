@@ -1,6 +1,6 @@
 """MAML with learned per-step, per-layer step sizes ("LSLR", Antoniou et al., ICLR 2019): N inner
 steps, one learned step size per parameter tensor and step; fine-tuning step k at step k's sizes."""
-from fewshotgait.learners import LSLR_DEFAULTS
+from fewshotgait.training import LSLR_DEFAULTS
 
 from .metasgd import MetaSGD
 

@@ -1,7 +1,7 @@
 """Meta-SGD (Li et al., 2017): a parameter-shaped step size alpha meta-learned with theta (one inner
 step, theta' = theta - alpha o grad); fine-tuning at the learned alpha times `metasgd.lr`."""
-from fewshotgait.learners import METASGD_DEFAULTS, finetune_learned, meta_train
-from fewshotgait.method import Method
+from fewshotgait.training import METASGD_DEFAULTS, finetune_learned, meta_train
+from fewshotgait.training import Method
 
 
 class MetaSGD(Method):

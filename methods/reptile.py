@@ -1,7 +1,7 @@
 """Reptile (Nichol et al., 2018): k SGD steps on each task's support set, no query, and theta moved
 towards the adapted parameters; then SGD fine-tuning."""
-from fewshotgait.learners import REPTILE_DEFAULTS, reptile_pretrain
-from fewshotgait.method import Method
+from fewshotgait.training import REPTILE_DEFAULTS, reptile_pretrain
+from fewshotgait.training import Method
 from fewshotgait.training import finetune_many
 
 

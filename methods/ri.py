@@ -1,5 +1,5 @@
 """RI: no pre-training; the calibration set is all the model ever sees."""
-from fewshotgait.method import Method
+from fewshotgait.training import Method
 from fewshotgait.training import finetune_many, random_init
 
 

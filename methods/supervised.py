@@ -1,5 +1,5 @@
 """DE, TL and SFT: one supervised pre-trained model (shared), three ways to adapt it."""
-from fewshotgait.method import Method
+from fewshotgait.training import Method
 from fewshotgait.model import FEATURE_EXTRACTOR_FROZEN
 from fewshotgait.training import SUPERVISED_DEFAULTS, finetune_many, supervised_pretrain
 

@@ -96,15 +96,16 @@ def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
 # level only inside its own part (the first name after `fewshotgait.`): workflows may not import
 # bench, nor util errors. Where the proposal puts two parts side by side but one imports the other,
 # the importer stands a rung higher: model under engine (engine computes on model's parameters),
-# method under training (training builds method's Predictors).
+# training under config (the configuration types each method's settings by the class it declares).
 LEVELS: list[tuple[str, ...]] = [
     ("util", "errors", "version"),
+    ("settings",),  # typed settings sections: what every configuration table is made of
     ("data", "data.simulator"),
     ("model",),
     ("engine",),
-    ("method",),
-    ("training",),
-    ("learners",),  # ANIL, Meta-SGD, LSLR, Reptile: built from training
+    ("training",),  # the Method interface and the procedures methods are made of
+    ("method", "learners"),  # the interface under its first name; where the old learners module went
+    ("config",),  # the typed configuration: sections, resolver, identities, upgrades
     ("harness",),
     ("report",),
     ("tuning",),

@@ -103,7 +103,7 @@ def test_closed_form_flops_equal_what_the_engine_executes(cfg):
     """fewshotgait.bench.flops against torch's FlopCounterMode on the real engine calls (every
     matrix product the engine runs, counted by torch), for three model shapes and several set sizes."""
     from fewshotgait.engine import fused
-    from fewshotgait.method import Calibration, predict_many
+    from fewshotgait.training import Calibration, predict_many
     from fewshotgait.model import Labels, LossWeights
     from fewshotgait.training import finetune_many
 

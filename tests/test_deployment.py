@@ -9,7 +9,7 @@ import torch
 
 from fewshotgait.harness import deployment
 from fewshotgait.report import deployment as deployment_summary
-from fewshotgait.method import Calibration, Method, Predictor
+from fewshotgait.training import Calibration, Method, Predictor
 from fewshotgait.model import Labels, ModelConfig, init_buffers, init_params
 
 

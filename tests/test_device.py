@@ -27,7 +27,7 @@ from fewshotgait.errors import ConfigError
 from fewshotgait.harness.config import for_hashing, read_suite, resolve
 from fewshotgait.harness.registry import discover
 from fewshotgait.harness.run_folder import RunFolder
-from fewshotgait.method import PretrainContext
+from fewshotgait.training import PretrainContext
 from fewshotgait.model import Labels, ModelConfig
 from fewshotgait.training import random_init
 

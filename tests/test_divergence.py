@@ -17,7 +17,7 @@ from fewshotgait.harness.divergence import Bounds, calibration_loss, divergence
 from fewshotgait.harness.metrics import incline_rmse
 from fewshotgait.harness.registry import MethodEntry, discover
 from fewshotgait.harness.run_folder import RunFolder
-from fewshotgait.method import Predictor
+from fewshotgait.training import Predictor
 from fewshotgait.model import Labels, LossWeights, Outputs
 
 TINY = Path(__file__).parent / "suites" / "tiny.toml"

@@ -35,7 +35,7 @@ DRIVER = f"import sys, torch; torch.set_num_threads({THREADS}); from fewshotgait
 
 DIES = '''
 import os
-from fewshotgait.method import Method
+from fewshotgait.training import Method
 from fewshotgait.training import finetune, random_init
 
 

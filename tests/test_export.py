@@ -91,7 +91,7 @@ def test_export_adapts_on_the_set_and_seeds_the_harness_used(subject_run, monkey
     """Export's adaptation is the run's own: the harness's calls of adapt_sets for the cell, seen by
     a spy, hand the same calibration set, seed and FineTuning (mini-batch seed included)."""
     import fewshotgait.harness.cells as cells
-    import fewshotgait.method as method_module
+    import fewshotgait.training as method_module
 
     _, run = subject_run
     calls = []

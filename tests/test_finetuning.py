@@ -11,7 +11,7 @@ import torch
 from fast_path import FINETUNE_PATHS, only_fused  # tests/ is on sys.path
 
 from fewshotgait import model
-from fewshotgait.method import Calibration, FineTuning, Method, Pretrained, adapt_sets, interface_problem
+from fewshotgait.training import Calibration, FineTuning, Method, Pretrained, adapt_sets, interface_problem
 from fewshotgait.model import Labels, LossWeights, ModelConfig
 from fewshotgait.training import finetune_many, finetune_reference, minibatch_plan
 

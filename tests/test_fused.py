@@ -8,7 +8,7 @@ from fewshotgait import model
 from fewshotgait.engine import fused
 from fewshotgait.engine import metagrad as engine
 from fewshotgait.engine.metagrad import MetaConfig, TaskBatch
-from fewshotgait.method import Calibration, Predictor, PredictorSet, Pretrained, predict_many
+from fewshotgait.training import Calibration, Predictor, PredictorSet, Pretrained, predict_many
 from fewshotgait.model import FEATURE_EXTRACTOR_FROZEN, Labels, ModelConfig
 from fewshotgait.training import finetune_many, finetune_reference
 

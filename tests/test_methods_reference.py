@@ -3,7 +3,7 @@
 For each, one meta-epoch of the method's own training code (fewshotgait.learners, what `pretrain`
 runs) is compared with the same meta-update written here as a plain per-task autograd loop from the
 paper's equations, without fewshotgait.engine: the same initial parameters, the same task draws
-(training.task_batch / learners.support_ends with the same seeded generator), then
+(training.task_batch / training.support_ends with the same seeded generator), then
 
 - Meta-SGD (Li et al. 2017, Alg. 1): theta' = theta - alpha o grad L_spt(theta), (theta, alpha) <-
   (theta, alpha) - beta grad_(theta, alpha) sum_i L_qry_i(theta'_i); checks alpha's gradient;
@@ -19,9 +19,10 @@ import numpy as np
 import pytest
 import torch
 
-from fewshotgait import learners, model
+from fewshotgait import model
+from fewshotgait import training
 from fewshotgait.data.windows import WindowedData
-from fewshotgait.method import PretrainContext
+from fewshotgait.training import PretrainContext
 from fewshotgait.model import HEADS, Labels, LossWeights, ModelConfig
 from fewshotgait.training import task_batch
 
@@ -64,7 +65,7 @@ def fused_path():
 
 def meta_settings(**changes) -> dict:
     # 9 tasks in meta-batches of 5: two batches whose gradients the "algorithm1" outer rule sums.
-    return {**learners.METASGD_DEFAULTS, "meta_epochs": 1, "meta_batch": 5, "n_support": 6, "n_query": 5,
+    return {**training.METASGD_DEFAULTS, "meta_epochs": 1, "meta_batch": 5, "n_support": 6, "n_query": 5,
             "inner_lr": 0.02, "meta_lr": 0.3, "inner_step": "sum", "bn_stat_windows": 200, **changes}
 
 
@@ -118,14 +119,14 @@ def reference_meta_gradient(ctx, s, step_sizes, adapted_names=None):
 
 
 def stored_sizes(pretrained):
-    return learners.step_sizes_of(pretrained)
+    return training.step_sizes_of(pretrained)
 
 
 @pytest.mark.parametrize("as_", ["multiples", "values"])
 def test_metasgd_step_size_gradient_matches_the_papers_rule(context, fused_path, as_):
     s = meta_settings(step_sizes_as=as_)
     ctx = context(s)
-    got = learners.meta_train(ctx, step_sizes="parameter")
+    got = training.meta_train(ctx, step_sizes="parameter")
     alpha0 = s["inner_lr"]
     start = [{k: torch.full_like(v, alpha0) for k, v in initial_params().items()}]  # alpha: parameter-shaped
     g_theta, g_alpha = reference_meta_gradient(ctx, s, start)
@@ -144,7 +145,7 @@ def test_metasgd_step_size_gradient_matches_the_papers_rule(context, fused_path,
 def test_lslr_per_step_step_size_gradients_match_the_papers_rule(context, fused_path):
     s = meta_settings(inner_steps=3, step_sizes_as="values")
     ctx = context(s)
-    got = learners.meta_train(ctx, step_sizes="layer")
+    got = training.meta_train(ctx, step_sizes="layer")
     alpha0, beta = s["inner_lr"], s["meta_lr"]
     start = [{k: torch.tensor(alpha0, dtype=torch.float64) for k in initial_params()} for _ in range(3)]
     g_theta, g_alpha = reference_meta_gradient(ctx, s, start)
@@ -159,11 +160,11 @@ def test_lslr_per_step_step_size_gradients_match_the_papers_rule(context, fused_
         torch.testing.assert_close(got.params[k], v - beta * g_theta[k], rtol=1e-9, atol=1e-12)
 
 
-@pytest.mark.parametrize("inner_params", learners.INNER_PARAMS)
+@pytest.mark.parametrize("inner_params", training.INNER_PARAMS)
 def test_anil_meta_gradient_with_the_trunk_fixed_in_the_inner_loop(context, fused_path, inner_params):
     s = {**meta_settings(inner_steps=2), "inner_params": inner_params}
     ctx = context(s)
-    got = learners.meta_train(ctx, inner_params=inner_params)
+    got = training.meta_train(ctx, inner_params=inner_params)
     heads = ([k for k in initial_params() if k.split(".")[0] in HEADS] if inner_params == "heads"
              else [k for k in initial_params() if not k.startswith(("conv.", "bn."))])
     start = [{k: torch.tensor(s["inner_lr"], dtype=torch.float64) for k in initial_params()}] * 2
@@ -178,14 +179,14 @@ def test_anil_meta_gradient_with_the_trunk_fixed_in_the_inner_loop(context, fuse
 
 
 def reptile_settings(**changes) -> dict:
-    return {**learners.REPTILE_DEFAULTS, "meta_epochs": 2, "meta_batch": 5, "n_support": 6, "inner_steps": 3,
+    return {**training.REPTILE_DEFAULTS, "meta_epochs": 2, "meta_batch": 5, "n_support": 6, "inner_steps": 3,
             "inner_lr": 0.02, "inner_step": "sum", "bn_stat_windows": 200, **changes}
 
 
 def test_reptile_direction_and_update_match_the_papers_rule(context):
     s = reptile_settings()
     ctx = context(s)
-    got = learners.reptile_pretrain(ctx)
+    got = training.reptile_pretrain(ctx)
     # The paper's Algorithm 2 by hand, with the draws in the order reptile_pretrain makes them.
     rng = np.random.default_rng(SEED)
     phi = initial_params()
@@ -195,7 +196,7 @@ def test_reptile_direction_and_update_match_the_papers_rule(context):
         order = rng.permutation(len(ctx.tasks))
         for b in range(chunks):
             tasks = [ctx.tasks[i] for i in order[b * s["meta_batch"]:(b + 1) * s["meta_batch"]]]
-            supports = [learners.support_ends(t, CFG.window, s["n_support"], "contiguous", rng) for t in tasks]
+            supports = [training.support_ends(t, CFG.window, s["n_support"], "contiguous", rng) for t in tasks]
             rng.integers(2**31)  # the mini-batch order's seed (unused by the full-batch rule)
             adapted = []
             for ends in supports:
@@ -209,8 +210,8 @@ def test_reptile_direction_and_update_match_the_papers_rule(context):
             eps = 1.0 - update / total  # linear from the paper's 1 to its 0
             direction = {k: torch.stack([a[k] - phi[k] for a in adapted]).mean(0) for k in phi}
             directions.append(direction)
-            # learners.reptile_update is what reptile_pretrain applies: the direction and the step.
-            torch.testing.assert_close(learners.reptile_update(phi, adapted, eps),
+            # training.reptile_update is what reptile_pretrain applies: the direction and the step.
+            torch.testing.assert_close(training.reptile_update(phi, adapted, eps),
                                        {k: phi[k] + eps * direction[k] for k in phi}, rtol=0, atol=0)
             phi = {k: phi[k] + eps * direction[k] for k in phi}
             update += 1
@@ -221,22 +222,22 @@ def test_reptile_direction_and_update_match_the_papers_rule(context):
     for k in phi:
         torch.testing.assert_close(got.params[k], phi[k], rtol=1e-6, atol=1e-8)
     assert all(d["conv.weight"].abs().max() > 0 for d in directions)
-    assert learners.reptile_epsilon(s, 0, total) == 1.0 and learners.reptile_epsilon(s, total, total) == 0.0
+    assert training.reptile_epsilon(s, 0, total) == 1.0 and training.reptile_epsilon(s, total, total) == 0.0
 
 
 def test_learned_step_sizes_are_what_fine_tuning_uses(context):
     """Fine-tuning step k uses inner step k's learned sizes times the lr scale, the last repeating."""
     s = meta_settings(inner_steps=2, step_sizes_as="values")
     ctx = context(s)
-    pretrained = learners.meta_train(ctx, step_sizes="layer")
-    from fewshotgait.method import Calibration, FineTuning
+    pretrained = training.meta_train(ctx, step_sizes="layer")
+    from fewshotgait.training import Calibration, FineTuning
 
     ends = ctx.tasks[0].window_ends(CFG.window)[:8]
     cal = Calibration(ctx.data.inputs(ends), Labels(*ctx.data.labels(ends)))
-    run = learners.finetune_learned(pretrained, [cal], 3, 0.5, FineTuning(step="sum", bn_stats="calibration"))[0]
-    learned = learners.step_sizes_of(pretrained)
+    run = training.finetune_learned(pretrained, [cal], 3, 0.5, FineTuning(step="sum", bn_stats="calibration"))[0]
+    learned = training.step_sizes_of(pretrained)
     p = {k: v.clone() for k, v in pretrained.params.items()}
-    clean = learners.without_step_sizes(pretrained).buffers
+    clean = training.without_step_sizes(pretrained).buffers
     for step in range(3):
         sizes = learned[min(step, 1)]
         w = {k: v.clone().requires_grad_(True) for k, v in p.items()}

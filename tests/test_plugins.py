@@ -72,7 +72,7 @@ def test_broken_plugin_is_a_warning_without_traceback(site):
         assert name in proc.stdout
 
 
-OLD_SIGNATURE = """from fewshotgait.method import Method
+OLD_SIGNATURE = """from fewshotgait.training import Method
 
 
 class Old(Method):

@@ -19,7 +19,7 @@ from fewshotgait.engine import precision
 from fewshotgait.errors import ConfigError
 from fewshotgait.harness.config import resolve
 from fewshotgait.harness.registry import discover
-from fewshotgait.method import Pretrained, predict_many
+from fewshotgait.training import Pretrained, predict_many
 from fewshotgait.model import ModelConfig
 from fewshotgait.training import finetune_many
 
@@ -67,7 +67,7 @@ def test_bf16_training_keeps_parameters_and_optimiser_in_fp32():
 
 @pytest.mark.parametrize("bn", ["running", "calibration"])
 def test_bf16_finetune_and_predictions_match_fp32_closely(bn):
-    from fewshotgait.method import Calibration
+    from fewshotgait.training import Calibration
 
     g = torch.Generator().manual_seed(5)
     params, buffers = model.init_params(CFG, g), model.init_buffers(CFG)

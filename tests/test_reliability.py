@@ -19,7 +19,7 @@ TINY = ROOT / "tests" / "suites" / "tiny.toml"
 
 MISBEHAVING = '''
 import torch
-from fewshotgait.method import Method
+from fewshotgait.training import Method
 from fewshotgait.model import Outputs
 from fewshotgait.training import random_init
 
@@ -289,7 +289,7 @@ def test_a_malicious_artifact_is_refused_never_executed(tmp_path):
 
 NOT_JSON = '''
 import numpy as np
-from fewshotgait.method import Method
+from fewshotgait.training import Method
 from fewshotgait.training import finetune, random_init
 
 

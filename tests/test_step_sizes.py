@@ -14,7 +14,7 @@ from fewshotgait import model
 from fewshotgait.engine import metagrad as engine
 from fewshotgait.engine.fused import HEAD_NAMES
 from fewshotgait.engine.metagrad import MetaConfig, TaskBatch
-from fewshotgait.method import Calibration, FineTuning, Pretrained
+from fewshotgait.training import Calibration, FineTuning, Pretrained
 from fewshotgait.model import FEATURE_EXTRACTOR_FROZEN, Labels, LossWeights, ModelConfig
 from fewshotgait.training import finetune_many, finetune_reference, minibatch_plan
 

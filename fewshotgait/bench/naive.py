@@ -16,7 +16,7 @@ import torch
 from fewshotgait import model
 from fewshotgait.engine import metagrad as engine
 from fewshotgait.harness.metrics import METRICS, point_metrics
-from fewshotgait.method import Pretrained
+from fewshotgait.training import Pretrained
 from fewshotgait.model import Labels, LossWeights
 from fewshotgait.training import finetune_reference
 

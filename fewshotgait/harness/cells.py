@@ -30,7 +30,7 @@ from fewshotgait.harness.divergence import Bounds, calibration_loss, divergence,
 from fewshotgait.harness.metrics import incline_rmse, point_metrics
 from fewshotgait.harness.records import Record, failed_record, point_record
 from fewshotgait.harness.run_folder import SCHEMA_VERSION, RunFolder, provenance, stable_hash
-from fewshotgait.method import (
+from fewshotgait.training import (
     Calibration,
     FineTuning,
     PretrainContext,

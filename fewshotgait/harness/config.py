@@ -406,7 +406,7 @@ def validate(config: dict, registry: dict) -> None:
         raise ConfigError(f"grid.calibration_seconds: need one or more lengths > 0, got {grid['calibration_seconds']}")
     if config["data"]["window"] < 2:
         raise ConfigError(f"data.window: must be at least 2 frames, got {config['data']['window']}")
-    from fewshotgait.method import BN_STATS, STEP_RULES
+    from fewshotgait.training import BN_STATS, STEP_RULES
 
     for name in run["methods"]:
         section = config.get(name, {})
@@ -453,7 +453,7 @@ def validate(config: dict, registry: dict) -> None:
 
 def validate_meta_settings(name: str, section: dict) -> None:
     """MAML-style settings (training.MAML_DEFAULTS) where the section has them."""
-    from fewshotgait.learners import INNER_PARAMS, STEP_SIZES_AS
+    from fewshotgait.training import INNER_PARAMS, STEP_SIZES_AS
     from fewshotgait.training import INNER_STEPS, OUTERS, QUERY_BNS, SUPPORTS
 
     for key, allowed in (("inner_step", INNER_STEPS), ("outer", OUTERS), ("support", SUPPORTS),

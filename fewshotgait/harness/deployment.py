@@ -58,7 +58,7 @@ def _wait(like) -> None:
 
 def on_cpu(predictor, window: torch.Tensor):
     """(predictor, window) on the CPU: a built-in Predictor is copied there; another class stays."""
-    from fewshotgait.method import Predictor
+    from fewshotgait.training import Predictor
 
     if type(predictor) is not Predictor or window.device.type == "cpu":
         return predictor, window
@@ -68,7 +68,7 @@ def on_cpu(predictor, window: torch.Tensor):
 
 
 def finetune_step_seconds(method, pretrained, calibration, lr: float, seed: int, finetuning) -> float | None:
-    from fewshotgait.method import adapt_sets
+    from fewshotgait.training import adapt_sets
 
     if not method.fine_tunes:
         return None
@@ -117,7 +117,7 @@ def attach(harness, records: list[dict], method, name: str, pretrained, fold, re
     if not records or records[0].get("status") == "failed":
         return records
     from fewshotgait.harness.run_folder import stable_hash
-    from fewshotgait.method import adapt_sets
+    from fewshotgait.training import adapt_sets
 
     steps = max(harness.config["grid"]["steps"])
     lr = harness.lr_of(name, method)

@@ -38,7 +38,7 @@ import torch
 from fewshotgait.engine.device import on_device
 from fewshotgait.errors import ConfigError, describe
 from fewshotgait.harness.cells import Harness, MethodFailure
-from fewshotgait.method import Pretrained
+from fewshotgait.training import Pretrained
 
 EXECUTORS = ("local", "processes", "ray")
 

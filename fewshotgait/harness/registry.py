@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from importlib.metadata import EntryPoint, entry_points
 
 from fewshotgait.errors import ConfigError, describe
-from fewshotgait.method import interface_problem
+from fewshotgait.training import interface_problem
 
 GROUP = "fewshotgait.methods"
 DISABLE_ENV = "FEWSHOTGAIT_DISABLE_PLUGIN_AUTOLOAD"

@@ -225,7 +225,7 @@ class RunFolder:
 
     def load_artifact(self, key: str):
         """The Pretrained saved under `key`, or None; a file that is not a safe artifact is refused."""
-        from fewshotgait.method import Pretrained
+        from fewshotgait.training import Pretrained
 
         path = self.artifact_path(key)
         if not path.is_file():

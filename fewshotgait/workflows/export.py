@@ -27,7 +27,7 @@ import torch
 
 from fewshotgait.data.schema import MODES, PHASES
 from fewshotgait.errors import FewShotGaitError, describe
-from fewshotgait.method import Predictor
+from fewshotgait.training import Predictor
 from fewshotgait.model import forward
 from fewshotgait.util.atomic import atomic_path
 
@@ -99,7 +99,7 @@ def adapted(run_dir: str | Path, method_name: str, subject: str, steps: int | No
     from fewshotgait.harness.cells import Harness, MethodFailure, data_fingerprint
     from fewshotgait.harness.registry import discover
     from fewshotgait.harness.run_folder import RunFolder
-    from fewshotgait.method import adapt_sets
+    from fewshotgait.training import adapt_sets
 
     folder = RunFolder(run_dir)
     manifest = folder.run_manifest()

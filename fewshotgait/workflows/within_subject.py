@@ -30,7 +30,7 @@ from fewshotgait.data.schema import MODES, Dataset
 from fewshotgait.data.windows import Task, WindowedData
 from fewshotgait.errors import ConfigError
 from fewshotgait.harness.metrics import point_metrics
-from fewshotgait.method import PretrainContext
+from fewshotgait.training import PretrainContext
 from fewshotgait.model import Labels, LossWeights, ModelConfig
 from fewshotgait.training import SUPERVISED_DEFAULTS, supervised_pretrain
 

@@ -16,7 +16,7 @@ from fewshotgait import model
 from fewshotgait.data.windows import Task, WindowedData, contiguous_support_query, sample_support_query
 from fewshotgait.engine import fused
 from fewshotgait.engine import metagrad as engine
-from fewshotgait.method import Calibration, FineTuning, Predictor, PretrainContext, Pretrained
+from fewshotgait.training.interface import Calibration, FineTuning, Predictor, PretrainContext, Pretrained
 from fewshotgait.model import Labels, LossWeights
 
 SUPERVISED_DEFAULTS = {

@@ -23,9 +23,9 @@ import torch
 from fewshotgait import model
 from fewshotgait.data.windows import Task
 from fewshotgait.engine import metagrad as engine
-from fewshotgait.method import Calibration, FineTuning, PretrainContext, Pretrained
+from fewshotgait.training.interface import Calibration, FineTuning, PretrainContext, Pretrained
 from fewshotgait.model import FEATURE_EXTRACTOR_FROZEN, HEADS, LossWeights, Params
-from fewshotgait.training import (MAML_DEFAULTS, finetune_many, inner_rule, meta_config, population_stats,
+from fewshotgait.training.finetune import (MAML_DEFAULTS, finetune_many, inner_rule, meta_config, population_stats,
                                   task_batch, windows_and_labels)
 
 StepSizes = list[dict[str, torch.Tensor]]
