@@ -1,19 +1,17 @@
-"""The training procedures of the meta-learners that came after MAML: ANIL, Meta-SGD, MAML with
-learned per-step, per-layer step sizes (LSLR) and Reptile. docs/METHODS.md states each rule, its
-source and every default; the method files in methods/ only compose these.
+"""Meta-training: MAML and first-order MAML, and the meta-learners that came after them that share
+their loop (ANIL, Meta-SGD, MAML with learned per-step, per-layer step sizes). docs/METHODS.md states
+each rule, its source and every default; the method files in methods/ only compose these.
 
-- ANIL, Meta-SGD and LSLR share MAML's meta-training loop (`meta_train`): the same task batches
-  (training.task_batch), the same outer rules ("algorithm1": one plain gradient step per meta-epoch
-  at beta on the query losses summed over every task; "adam": Adam at beta per meta-batch), with
-  the meta-gradient from fewshotgait.engine.metagrad.meta_loss_and_grad. ANIL restricts the inner
-  step to the heads (`trainable=`); Meta-SGD and LSLR hand it learned step sizes (`step_sizes=`)
-  and update them with theta.
-- Reptile (`reptile_pretrain`) needs no meta-gradient: k SGD steps on each task's support set
-  (training.finetune_many), then theta <- theta + epsilon * mean_i(theta'_i - theta).
+- MAML and FOMAML (`meta_pretrain`) run engine.MetaLearner: every meta-epoch visits every training task
+  once; outer "algorithm1" is one plain gradient step per meta-epoch at beta on the query losses summed
+  over every task, "adam" Adam at beta per meta-batch.
+- ANIL, Meta-SGD and LSLR (`meta_train`) use the same task batches and outer rules, with the
+  meta-gradient from fewshotgait.engine.metagrad.meta_loss_and_grad. ANIL restricts the inner step to
+  the heads; Meta-SGD and LSLR hand it learned step sizes and update them with theta.
 
 Learned step sizes live in the artifact's buffers as "step_size/<j>/<parameter name>" (per-rule
 units: what multiplies the gradient of the loss the inner step rule defines, as maml.inner_lr);
-`step_sizes_of` reads them back and `without_step_sizes` strips them for prediction.
+fewshotgait.training.finetune.step_sizes_of reads them back.
 """
 from __future__ import annotations
 
@@ -21,12 +19,59 @@ import numpy as np
 import torch
 
 from fewshotgait import model
-from fewshotgait.data.windows import Task
 from fewshotgait.engine import metagrad as engine
-from fewshotgait.training.interface import Calibration, FineTuning, PretrainContext, Pretrained
 from fewshotgait.model import FEATURE_EXTRACTOR_FROZEN, HEADS, LossWeights, Params
-from fewshotgait.training.finetune import (MAML_DEFAULTS, finetune_many, inner_rule, meta_config, population_stats,
-                                  task_batch, windows_and_labels)
+from fewshotgait.training.batches import population_stats, task_batch
+from fewshotgait.training.interface import PretrainContext, Pretrained
+
+
+MAML_DEFAULTS = {
+    "meta_epochs": 200,  # each iterates over all training tasks
+    # "algorithm1": the paper's Algorithm 1 (line 9) and outer-loop equation, one plain gradient
+    # step per meta-epoch at beta on the query losses summed over EVERY training task (meta_batch is
+    # then only how many tasks are computed at once, a memory knob). "adam": Adam at beta on each
+    # meta-batch of `meta_batch` tasks (several updates per epoch), this package's earlier default.
+    "outer": "algorithm1",
+    "meta_batch": 32,  # tasks per meta-update ("adam"), per gradient chunk ("algorithm1")
+    "n_support": 80,  # the paper's n (Sec. IV)
+    "n_query": 120,
+    # "contiguous": the support set is one segment of n_support consecutive windows at a seeded
+    # random place in the trial, and the query is drawn from the windows that share no frame with it:
+    # what a deployed model is fine-tuned on (data.windows.calibration_split). "random": n_support +
+    # n_query windows drawn at random from the whole trial.
+    "support": "contiguous",
+    # "support": the query is normalised with the support set's BatchNorm statistics at the adapted
+    # parameters, as a deployed model (bn_stats = "calibration") normalises with its calibration
+    # set's. "own": with the query's own batch statistics.
+    "query_bn": "support",
+    "inner_steps": 1,
+    # What the inner step is: "finetune" follows [finetune] step (the paper uses the same losses and
+    # weighting in meta-training and fine-tuning), or "mean", "sum", "minibatch" as FineTuning.step
+    # ("minibatch": an epoch of mini-batches of finetune.batch_size support windows; with
+    # batch_size >= n_support it is the mean rule).
+    "inner_step": "finetune",
+    # The paper tunes alpha and beta and reports neither. These come from inner folds: the step-rule
+    # study's tuning under the `sum` rule (outer fold S01, validation subject S05, 4 probes of 8
+    # meta-epochs; docs/results/2026-12-18-step-rule-study.md). Folders before them hold 0.01 and 1e-3.
+    "inner_lr": 2.8e-6,  # alpha (per summed-loss step: 2.8e-6 x 80 = 2.2e-4 on the mean loss)
+    "meta_lr": 7.9e-4,  # beta
+    "batched": False,  # vmap over the meta-batch; no faster on CPU (docs/ENGINE_NOTES.md)
+    # The folded first-layer engine (fewshotgait.engine.fused): same meta-gradient, several times
+    # faster; false runs the per-task autograd loop (or vmap with batched = true).
+    "fused": True,
+    "bn_stat_windows": 20_000,
+}
+
+# FOMAML's alpha and beta, tuned on the same inner fold as MAML's (the step-rule study, `sum`).
+FOMAML_DEFAULTS = {**MAML_DEFAULTS, "inner_lr": 4.7e-6, "meta_lr": 7.3e-4}
+
+OUTERS = ("algorithm1", "adam")
+
+SUPPORTS = ("contiguous", "random")
+
+QUERY_BNS = ("support", "own")
+
+INNER_STEPS = ("finetune", "mean", "sum", "minibatch")
 
 StepSizes = list[dict[str, torch.Tensor]]
 
@@ -41,6 +86,7 @@ ANIL_DEFAULTS = {
     # BatchNorm), the reproduced paper's feature extractor and TL's trainable set.
     "inner_params": "heads",
 }
+
 INNER_PARAMS = ("heads", "after_feature_extractor")
 
 # Meta-SGD (Li et al., 2017, arXiv:1707.09835): one inner step theta' = theta - alpha o grad, alpha
@@ -59,6 +105,7 @@ METASGD_DEFAULTS = {
     # commensurate, these are not.
     "step_sizes_as": "multiples",
 }
+
 STEP_SIZES_AS = ("multiples", "values")
 
 # MAML with learned per-step, per-layer step sizes ("LSLR", Antoniou, Edwards, Storkey, ICLR 2019).
@@ -71,29 +118,62 @@ LSLR_DEFAULTS = {
     "inner_steps": 5,
 }
 
-# Reptile (Nichol, Achiam, Schulman, 2018, arXiv:1803.02999): k SGD steps on one task's data, no query
-# split, theta <- theta + epsilon * mean_i(theta'_i - theta) over a meta-batch.
-REPTILE_DEFAULTS = {
-    "meta_epochs": MAML_DEFAULTS["meta_epochs"],  # this package's MAML budget (each visits every task)
-    "meta_batch": 5,  # tasks per outer update: the paper's (Omniglot and Mini-ImageNet, Table 3 / App. A)
-    "inner_steps": 5,  # k: the paper's Omniglot setting (5; Mini-ImageNet 8)
-    # The inner SGD step size: this package's inner-fold MAML alpha (per summed-loss step under `sum`).
-    # The paper's inner optimiser is Adam at 1e-3 on mini-batches of 10 images: different in kind.
-    "inner_lr": MAML_DEFAULTS["inner_lr"],
-    # epsilon, the outer step: the paper's 1, annealed linearly to `meta_lr_final` (the paper's 0) over
-    # all outer updates. `tune.parameter = meta_lr` tunes its initial value.
-    "meta_lr": 1.0,
-    "meta_lr_final": 0.0,
-    # Each task's support set: n_support windows drawn as maml.support ("contiguous": one segment of
-    # consecutive windows, what a deployed model is fine-tuned on; "random"). No query set (Reptile has
-    # none). 80: this package's MAML n (the paper's n).
-    "n_support": MAML_DEFAULTS["n_support"],
-    "support": "contiguous",
-    # The inner step: "finetune" follows [finetune] step (mean, sum or minibatch), as MAML's does.
-    "inner_step": "finetune",
-    "bn_stat_windows": MAML_DEFAULTS["bn_stat_windows"],
-}
+def inner_rule(s: dict) -> str:
+    """The inner step rule of a MAML-style settings block: "mean", "sum" or "minibatch" ("finetune",
+    which the harness resolves to [finetune] step, reads as the default "mean" when called without it)."""
+    rule = s.get("inner_step", "mean")
+    return "mean" if rule == "finetune" else rule
 
+def meta_config(s: dict, first_order: bool = False) -> engine.MetaConfig:
+    """The engine's MetaConfig of a MAML-style settings block: alpha in the rule's units (times
+    n_support under "sum"), and a mini-batch inner step only where its batches are smaller than the
+    support set (else it is the mean rule)."""
+    rule = inner_rule(s)
+    inner_batch = s.get("inner_batch_size") if rule == "minibatch" else None
+    return engine.MetaConfig(inner_lr=s["inner_lr"] * (s["n_support"] if rule == "sum" else 1),
+                             inner_steps=s["inner_steps"], first_order=first_order, batched=s.get("batched", False),
+                             fused=s.get("fused", False) and not s.get("batched", False),
+                             query_bn=s.get("query_bn", "own"),
+                             inner_batch=inner_batch if inner_batch and inner_batch < s["n_support"] else None)
+
+def meta_pretrain(ctx: PretrainContext, first_order: bool, weights: LossWeights | None = None) -> Pretrained:
+    """MAML (or first-order MAML) meta-training: every meta-epoch visits every training task once.
+
+    settings (MAML_DEFAULTS): outer "algorithm1" takes one plain gradient step per epoch at beta on the
+    query losses summed over all tasks (computed meta_batch tasks at a time); "adam" one Adam step per
+    meta-batch. The inner step is alpha times the gradient of the mean support loss, of the summed loss
+    (inner_step = "sum": alpha * n_support on the mean), or an epoch of mini-batches of
+    `inner_batch_size` windows ("minibatch"; the harness resolves "finetune" to the rule it follows,
+    fewshotgait.harness.config.pretraining_settings)."""
+    weights = ctx.weights if weights is None else weights
+    s, data, rng = ctx.settings, ctx.data, ctx.rng()
+    cfg = meta_config(s, first_order)
+    outer = s.get("outer", "adam")
+    learner = engine.MetaLearner(model.init_params(ctx.model, ctx.generator(), device=ctx.device), ctx.buffers, cfg,
+                                 meta_lr=s["meta_lr"], weights=weights, outer=outer)
+    history = []
+    chunks = -(-len(ctx.tasks) // s["meta_batch"])
+    for epoch in range(s["meta_epochs"]):
+        order = np.arange(len(ctx.tasks)) if outer == "algorithm1" else rng.permutation(len(ctx.tasks))
+        batches = (task_batch(data, [ctx.tasks[i] for i in order[b * s["meta_batch"]:(b + 1) * s["meta_batch"]]],
+                              s["n_support"], s["n_query"], rng, s.get("support", "random"), cfg.inner_batch)
+                   for b in range(chunks))
+
+        def tick(b, epoch=epoch):  # counted in meta-batches (chunks) so the bar moves
+            ctx.progress(f"meta-batch (epoch {epoch + 1}/{s['meta_epochs']})", epoch * chunks + b + 1,
+                         s["meta_epochs"] * chunks)
+
+        if outer == "algorithm1":
+            history.append(learner.step_sum(batches, tick) / len(ctx.tasks))
+        else:
+            losses = []
+            for b, batch in enumerate(batches):
+                losses.append(learner.step(batch) / batch.x_support.shape[0])
+                tick(b)
+            history.append(float(np.mean(losses)))
+    params = learner.state()
+    buffers = population_stats(params, ctx.buffers, data, ctx.tasks, s["bn_stat_windows"], rng)
+    return Pretrained(params, buffers, {"meta_epochs": s["meta_epochs"], "query_loss": history})
 
 def head_names(params: Params, which: str) -> list[str]:
     """The parameters ANIL adapts (ANIL_DEFAULTS["inner_params"])."""
@@ -102,7 +182,6 @@ def head_names(params: Params, which: str) -> list[str]:
     if which == "heads":
         return [k for k in params if k.split(".")[0] in HEADS]
     return [k for k in params if k not in FEATURE_EXTRACTOR_FROZEN]
-
 
 # ------------------------------------------------------------------------------ the MAML loop
 def initial_factors(params: Params, s: dict, per_layer: bool) -> tuple[StepSizes, float, float]:
@@ -123,7 +202,6 @@ def initial_factors(params: Params, s: dict, per_layer: bool) -> tuple[StepSizes
                     else torch.full_like(v, start)).requires_grad_(True) for k, v in params.items()}
                for _ in range(s["inner_steps"])]
     return factors, unit * (s["n_support"] if rule == "sum" else 1), unit
-
 
 def meta_train(ctx: PretrainContext, *, inner_params: str | None = None,
                step_sizes: str | None = None, weights: LossWeights | None = None) -> Pretrained:
@@ -188,7 +266,6 @@ def meta_train(ctx: PretrainContext, *, inner_params: str | None = None,
                                    for r in ratios]
     return Pretrained(final, buffers, info)
 
-
 def _meta_gradient(params, buffers, batch, cfg, weights, trainable, factors: StepSizes, base: float,
                    fixed: StepSizes | None = None):
     """(summed query loss, gradients of params then of every factor, in `leaves` order). `fixed`:
@@ -205,93 +282,3 @@ def _meta_gradient(params, buffers, batch, cfg, weights, trainable, factors: Ste
     # d/d factor = base * d/d (base * factor): the chain rule through the scale the engine never sees.
     return float(loss), [grads[k] for k in params] + [base * g[k] for g, step in zip(size_grads, factors)
                                                       for k in step]
-
-
-# ------------------------------------------------------------------------------ learned step sizes
-def step_sizes_of(pretrained: Pretrained) -> StepSizes:
-    """The learned step sizes stored in an artifact's buffers, one dict per inner step (per-rule units)."""
-    steps: dict[int, dict[str, torch.Tensor]] = {}
-    for key, value in pretrained.buffers.items():
-        if key.startswith("step_size/"):
-            _, j, name = key.split("/", 2)
-            steps.setdefault(int(j), {})[name] = value
-    return [steps[j] for j in sorted(steps)]
-
-
-def without_step_sizes(pretrained: Pretrained) -> Pretrained:
-    """The artifact as a predictor sees it: the model's buffers only."""
-    return Pretrained(pretrained.params, {k: v for k, v in pretrained.buffers.items() if not k.startswith("step_size/")},
-                      pretrained.info)
-
-
-def finetune_learned(pretrained: Pretrained, calibrations: list[Calibration], steps: int, scale: float,
-                     finetuning: FineTuning):
-    """SGD on each calibration set at the learned step sizes times `scale` (the method's lr), fine-tuning
-    step k at inner step k's sizes, the last repeating beyond N (as finetuning says: step rule, BatchNorm
-    statistics, loss weights)."""
-    learned = step_sizes_of(pretrained)
-    if not learned:
-        raise ValueError("this pre-trained model has no learned step sizes (buffers step_size/<j>/<name>)")
-    # finetune_many applies the step rule's scale (n under "sum") and repeats the last step's sizes.
-    return finetune_many(without_step_sizes(pretrained), calibrations, steps, scale, finetuning, step_sizes=learned)
-
-
-# ------------------------------------------------------------------------------ Reptile
-def support_ends(task: Task, window: int, n: int, how: str, rng: np.random.Generator) -> np.ndarray:
-    """One task's support windows (no query): `n` consecutive windows at a random place ("contiguous"),
-    or n drawn at random from the trial ("random", with replacement only if too few)."""
-    ends = task.window_ends(window)
-    if how == "contiguous":
-        if len(ends) < n:
-            raise ValueError(f"trial {task.subject}/{task.trial}: {len(ends)} windows, too few for a support of {n}")
-        start = int(rng.integers(0, len(ends) - n + 1))
-        return ends[start:start + n]
-    return rng.choice(ends, size=n, replace=len(ends) < n)
-
-
-def reptile_epsilon(s: dict, update: int, total: int) -> float:
-    """The outer step at update `update` of `total`: linear from meta_lr to meta_lr_final (the paper's
-    frac_done schedule)."""
-    done = update / total
-    return (1 - done) * s["meta_lr"] + done * s["meta_lr_final"]
-
-
-def reptile_update(theta: Params, adapted: list[Params], epsilon: float) -> Params:
-    """theta + epsilon * mean_i(theta'_i - theta) (the paper's Algorithm 2, batched)."""
-    return {k: theta[k] + epsilon * torch.stack([a[k] - theta[k] for a in adapted]).mean(0) for k in theta}
-
-
-def reptile_pretrain(ctx: PretrainContext, weights: LossWeights | None = None) -> Pretrained:
-    """Reptile: every meta-epoch visits every training task once, in meta-batches of `meta_batch`; each
-    task's support set gets k = inner_steps SGD steps at inner_lr by the inner step rule (BatchNorm with
-    the support set's statistics, as MAML's inner step), then one interpolation step of the schedule."""
-    weights = ctx.weights if weights is None else weights
-    s, data, rng = ctx.settings, ctx.data, ctx.rng()
-    theta = model.init_params(ctx.model, ctx.generator(), device=ctx.device)
-    chunks = -(-len(ctx.tasks) // s["meta_batch"])
-    total, history = s["meta_epochs"] * chunks, []
-    for epoch in range(s["meta_epochs"]):
-        order = rng.permutation(len(ctx.tasks))
-        moved = []
-        for b in range(chunks):
-            tasks = [ctx.tasks[i] for i in order[b * s["meta_batch"]:(b + 1) * s["meta_batch"]]]
-            calibrations = [Calibration(*windows_and_labels(data, support_ends(t, data.window, s["n_support"], s["support"], rng)))
-                            for t in tasks]
-            ft = FineTuning(step=inner_rule(s), batch_size=s.get("inner_batch_size") or s["n_support"],
-                            bn_stats="calibration", weights=weights, seed=int(rng.integers(2**31)))
-            runs = finetune_many(Pretrained(theta, ctx.buffers), calibrations, s["inner_steps"], s["inner_lr"], ft)
-            adapted = [run[-1].params for run in runs]
-            epsilon = reptile_epsilon(s, epoch * chunks + b, total)
-            moved.append(float(torch.stack([_norm(a, theta) for a in adapted]).mean()))
-            theta = reptile_update(theta, adapted, epsilon)
-            ctx.progress(f"meta-batch (epoch {epoch + 1}/{s['meta_epochs']})", epoch * chunks + b + 1, total)
-        history.append(float(np.mean(moved)))
-    buffers = population_stats(theta, ctx.buffers, data, ctx.tasks, s["bn_stat_windows"], rng)
-    # inner_distance: mean |theta'_i - theta| (all parameters, L2) per epoch, how far the inner loop moves.
-    return Pretrained({k: v.detach().clone() for k, v in theta.items()}, buffers,
-                      {"meta_epochs": s["meta_epochs"], "inner_distance": history})
-
-
-def _norm(a: Params, b: Params) -> torch.Tensor:
-    return torch.sqrt(sum(((a[k] - b[k]) ** 2).sum() for k in a))
-
