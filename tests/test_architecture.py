@@ -101,7 +101,7 @@ LEVELS: list[tuple[str, ...]] = [
     ("util", "errors", "version"),
     ("data", "data.simulator"),
     ("model",),
-    ("engine",),
+    ("engine", "engine.fused"),
     ("method",),
     ("training",),
     ("learners",),  # ANIL, Meta-SGD, LSLR, Reptile: built from training
