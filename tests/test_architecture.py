@@ -102,7 +102,7 @@ LEVELS: list[tuple[str, ...]] = [
     ("settings",),  # typed settings sections: what every configuration table is made of
     ("data", "data.simulator"),
     ("model",),
-    ("engine",),
+    ("engine", "engine.fused"),
     ("training",),  # the Method interface and the procedures methods are made of
     ("method", "learners"),  # the interface under its first name; where the old learners module went
     ("config",),  # the typed configuration: sections, resolver, identities, upgrades
