@@ -7,7 +7,7 @@
     tables = fewshotgait.summary(run)                         # every table, as pyarrow Tables
 
 The command line is a thin layer over these; fewshotgait.workflows.run keeps the lower-level
-run_suite(config, registry, out, ...) that they build on.
+run_config(config, registry, out, ...) that they build on.
 """
 from __future__ import annotations
 
@@ -99,8 +99,9 @@ class Run:
         return self.folder.run_manifest()
 
     @property
-    def config(self) -> dict:
-        return self.manifest["config"]
+    def config(self):
+        """The run's configuration, typed (fewshotgait.config.Config)."""
+        return self.folder.config()
 
     def records(self) -> pa.Table:
         return load_run(self.path)
@@ -132,22 +133,22 @@ def run_suite(suite: str = "quick", data: Dataset | str | Path | None = None, ou
     as `--set`. write: also write the tables, figures and summary.json into the folder (as the
     CLI does).
     """
-    from fewshotgait.harness.config import resolve_run
+    from fewshotgait.config import resolve_run
     from fewshotgait.harness.executors import make_executor
     from fewshotgait.harness.registry import discover
     from fewshotgait.harness.run_folder import default_out
     from fewshotgait.harness.tuned_lrs import pinned_methods
     from fewshotgait.report.bundle import write_outputs
     from fewshotgait.util.progress import Progress
-    from fewshotgait.workflows.run import run_suite as run_config
+    from fewshotgait.workflows.run import run_config
 
     sets = override_strings(overrides)
     registry = discover()
     in_memory = isinstance(data, Dataset)
     config = resolve_run(suite, sets, None if in_memory or data is None else str(data), seed, registry)
     if in_memory:
-        config["data"]["source"] = f"memory:{data.name}"
-    folder_path = Path(out) if out is not None else default_out(config["suite"]["name"])
+        config = config.replace(data=config.data.replace(source=f"memory:{data.name}"))
+    folder_path = Path(out) if out is not None else default_out(config.suite.name)
     folder, failures = run_config(config, registry, folder_path, force=force, progress=Progress(enabled=progress),
                                   pinned_lr=pinned_methods(sets), tuned_dir=tuned_dir,
                                   executor=make_executor(executor, workers, address),

@@ -16,12 +16,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import Literal, NamedTuple, Union
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor
+
+from fewshotgait.settings import Settings, setting
 
 Params = dict[str, Tensor]
 Buffers = dict[str, Tensor]
@@ -33,16 +35,30 @@ FEATURE_EXTRACTOR_FROZEN: tuple[str, ...] = ("conv.weight", "conv.bias", "bn.wei
 
 
 @dataclass(frozen=True)
-class ModelConfig:
+class ModelSettings(Settings):
+    """[model]: the DCNN's layer sizes that a suite may set (channels and window come from the data).
+    The paper gives the architecture but none of these sizes (docs/PROTOCOL.md): no source is stated."""
+
+    conv_filters: int = setting(32, affects="pretraining", at_least=1)
+    kernel_size: int = setting(5, affects="pretraining", at_least=1)
+    feature_dim: int = setting(128, affects="pretraining", at_least=1, doc="the ReLU Linear after conv + BN")
+    head_hidden: int = setting(64, affects="pretraining", at_least=1,
+                               doc="each head: Linear(in, hidden) -> ReLU -> Linear(hidden, out)")
+    n_modes: int = setting(5, affects="pretraining", at_least=1)
+    n_phases: int = setting(4, affects="pretraining", at_least=1)
+    bn_eps: float = setting(1e-5, affects="pretraining", above=0)
+
+
+@dataclass(frozen=True)
+class ModelConfig(ModelSettings):
+    """The DCNN's full shape: the [model] sizes and the data's channels and window."""
+
     channels: int = 4
     window: int = 100  # k frames
-    conv_filters: int = 32
-    kernel_size: int = 5
-    feature_dim: int = 128  # ReLU Linear after conv + BN
-    head_hidden: int = 64  # each head: Linear(in, hidden) -> ReLU -> Linear(hidden, out)
-    n_modes: int = 5
-    n_phases: int = 4
-    bn_eps: float = 1e-5
+
+    @classmethod
+    def of(cls, sizes: ModelSettings, channels: int, window: int) -> ModelConfig:
+        return cls(channels=channels, window=window, **{f.name: getattr(sizes, f.name) for f in fields(ModelSettings)})
 
     @property
     def conv_length(self) -> int:
@@ -51,10 +67,12 @@ class ModelConfig:
 
 
 @dataclass(frozen=True)
-class LossWeights:
-    gait: float = 0.6
-    incline: float = 0.2
-    mode: float = 0.2
+class LossWeights(Settings):
+    """[loss]: the weights of the three terms, in every training and fine-tuning loss."""
+
+    gait: float = setting(0.6, affects="pretraining", at_least=0, source="the paper's w_gait (Sec. IV-C)")
+    incline: float = setting(0.2, affects="pretraining", at_least=0, source="the paper's w_inc (Sec. IV-C)")
+    mode: float = setting(0.2, affects="pretraining", at_least=0, source="the paper's w_loc (Sec. IV-C)")
 
 
 class Labels(NamedTuple):

@@ -1,7 +1,21 @@
 """First-order MAML: the meta-gradient drops the Hessian term; adaptation as MAML."""
-from fewshotgait.training import FOMAML_DEFAULTS
+from dataclasses import dataclass
+
+from fewshotgait.settings import setting
+from fewshotgait.training import MetaSettings
 
 from .maml import MAML
+
+TUNED = ("the step-rule study's tuning under the `sum` rule on MAML's inner fold (outer fold S01, validation"
+         " subject S05), used for every outer fold; docs/results/2026-12-18-step-rule-study.md")
+
+
+@dataclass(frozen=True)
+class FOMAMLSettings(MetaSettings):
+    """MAML's settings with FOMAML's own alpha and beta."""
+
+    inner_lr: float = setting(4.7e-6, affects="pretraining", source=TUNED, doc="alpha, per summed-loss step under `sum`")
+    meta_lr: float = setting(7.3e-4, affects="pretraining", source=TUNED, doc="beta")
 
 
 class FOMAML(MAML):
@@ -10,5 +24,5 @@ class FOMAML(MAML):
     source = "Finn, Abbeel, Levine: Model-agnostic meta-learning for fast adaptation of deep networks, ICML 2017 (first-order variant)"
     pretraining = "fomaml"
     settings_section = "fomaml"
-    settings_defaults = FOMAML_DEFAULTS
+    settings = FOMAMLSettings
     first_order = True

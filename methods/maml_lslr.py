@@ -1,8 +1,21 @@
 """MAML with learned per-step, per-layer step sizes ("LSLR", Antoniou et al., ICLR 2019): N inner
 steps, one learned step size per parameter tensor and step; fine-tuning step k at step k's sizes."""
-from fewshotgait.training import LSLR_DEFAULTS
+from dataclasses import dataclass
 
-from .metasgd import MetaSGD
+from fewshotgait.settings import setting
+
+from .metasgd import MetaSGD, MetaSGDSettings
+
+
+@dataclass(frozen=True)
+class LSLRSettings(MetaSGDSettings):
+    """Meta-SGD's settings with N inner steps, one learned step size per parameter tensor per step, each
+    starting at alpha (this package's inner-fold MAML alpha); beyond N fine-tuning steps the last
+    step's sizes repeat."""
+
+    inner_steps: int = setting(5, affects="pretraining", inherit="inner_steps",
+                               source="the paper's experiments (the authors' MAML++ configurations train and"
+                                      " evaluate with 5 inner steps)")
 
 
 class MAMLLSLR(MetaSGD):
@@ -11,5 +24,5 @@ class MAMLLSLR(MetaSGD):
     source = "Antoniou, Edwards, Storkey: How to train your MAML, ICLR 2019 (arXiv:1810.09502), LSLR only"
     pretraining = "maml_lslr"
     settings_section = "maml_lslr"
-    settings_defaults = LSLR_DEFAULTS
+    settings = LSLRSettings
     step_sizes = "layer"

@@ -9,8 +9,7 @@ class RandomInit(Method):
     source = "Zhu, Chen et al.: Model-agnostic meta-learning for adaptive gait phase and terrain geometry estimation with wearable soft sensors (reproduced here)"
     default_lr = 1.5e-4
     pretraining = "ri"
-    settings_section = "ri"
-    settings_defaults = {}
+    settings_section = "ri"  # no settings of its own (settings = None): its table holds only lr and bn_stats
     # No pre-training statistics exist: BatchNorm uses the calibration set's.
     default_bn_stats = "calibration"
 

@@ -1,7 +1,7 @@
 """DE, TL and SFT: one supervised pre-trained model (shared), three ways to adapt it."""
 from fewshotgait.training import Method
 from fewshotgait.model import FEATURE_EXTRACTOR_FROZEN
-from fewshotgait.training import SUPERVISED_DEFAULTS, finetune_many, supervised_pretrain
+from fewshotgait.training import SupervisedSettings, finetune_many, supervised_pretrain
 
 
 class Supervised(Method):
@@ -10,7 +10,7 @@ class Supervised(Method):
     source = "Zhu, Chen et al.: Model-agnostic meta-learning for adaptive gait phase and terrain geometry estimation with wearable soft sensors (reproduced here)"
     pretraining = "supervised"
     settings_section = "supervised"
-    settings_defaults = SUPERVISED_DEFAULTS
+    settings = SupervisedSettings
     # The training population's BatchNorm statistics: they exist before the new subject is seen.
     default_bn_stats = "running"
 

@@ -8,6 +8,10 @@ from fewshotgait.bench import flops
 from fewshotgait.model import ModelConfig
 
 
+# The meta-learners whose pre-training the estimate counts (the paper's two; the bench measures their rates).
+META_LEARNERS = ("maml", "fomaml")
+
+
 def paper_counts() -> dict:
     """What the paper suite does, counted from its configuration and data (no training), and what
     `reproduce`'s tuning stage would do at its defaults (tune.budget probes of every fine-tuning
@@ -16,7 +20,7 @@ def paper_counts() -> dict:
 
     from fewshotgait.data.datasets import dataset_for
     from fewshotgait.harness.cells import Harness
-    from fewshotgait.harness.config import resolve_run
+    from fewshotgait.config import resolve_run
     from fewshotgait.harness.registry import discover
     from fewshotgait.harness.run_folder import RunFolder
 
@@ -25,16 +29,17 @@ def paper_counts() -> dict:
     dataset = dataset_for(config)
     with tempfile.TemporaryDirectory() as tmp:
         harness = Harness(config, registry, dataset, RunFolder(tmp))
-        steps = sorted(config["grid"]["steps"])
-        folds = [fold_counts(harness, fold, config["run"]["repeats"]) for fold in harness.folds]
+        steps = sorted(config.grid.steps)
+        folds = [fold_counts(harness, fold, config.run.repeats) for fold in harness.folds]
         tuning = tuning_counts(config, registry, dataset, tmp)
         model_config = dataclasses.asdict(harness.model_config)
-    return {"folds": folds, "methods": config["run"]["methods"], "steps": steps, "max_steps": max(steps),
-            "meta_epochs": {m: config[m]["meta_epochs"] for m in ("maml", "fomaml")},
-            "meta_sets": {m: [config[m]["n_support"], config[m]["n_query"]] for m in ("maml", "fomaml")},
-            "supervised": {k: config["supervised"][k] for k in ("max_epochs", "samples_per_epoch", "batch_size",
-                                                               "validation_windows", "bn_stat_windows")},
-            "eval_stride": config["run"]["eval_stride"], "frames": dataset.frames, "trials": len(dataset.trials),
+    sections = config.sections
+    return {"folds": folds, "methods": list(config.run.methods), "steps": steps, "max_steps": max(steps),
+            "meta_epochs": {m: sections[m].meta_epochs for m in META_LEARNERS},
+            "meta_sets": {m: [sections[m].n_support, sections[m].n_query] for m in META_LEARNERS},
+            "supervised": {k: getattr(sections["supervised"], k) for k in ("max_epochs", "samples_per_epoch", "batch_size",
+                                                                          "validation_windows", "bn_stat_windows")},
+            "eval_stride": config.run.eval_stride, "frames": dataset.frames, "trials": len(dataset.trials),
             "model": model_config, "tuning": tuning}
 
 
@@ -50,7 +55,7 @@ def fold_counts(harness, fold, repeats: int) -> dict:
             "calibration_windows": cal, "evaluation_windows": ev}
 
 
-def tuning_counts(config: dict, registry: dict, dataset, tmp: str) -> dict:
+def tuning_counts(config, registry: dict, dataset, tmp: str) -> dict:
     """`reproduce`'s tuning stage at the suite's tune settings: its inner folds (each pre-trains MAML,
     FOMAML and the supervised model once) and, per probe and method, the S3 point's adaptation."""
     from fewshotgait.harness.cells import Harness
@@ -60,20 +65,19 @@ def tuning_counts(config: dict, registry: dict, dataset, tmp: str) -> dict:
     tuned = tuning_config(config)
     harness = Harness(tuned, registry, dataset, RunFolder(tmp + "/tune"))
     # As reproduce tunes: every method of run.methods that fine-tunes (not DE).
-    methods = [n for n in config["run"]["methods"] if registry[n].method is not None and registry[n].method.fine_tunes]
-    inner = [fold_counts(harness, item.fold, tuned["run"]["repeats"]) for item in inner_folds(harness)]
-    # reproduce's stages: tune.reproduce where this version has it (alpha, beta, lr), else one "lr" stage.
-    stages = list(config["tune"].get("reproduce", [config["tune"]["parameter"]]))
-    return {"stages": stages, "meta_epochs": config["tune"].get("meta_epochs", 0),
-            "budget": config["tune"]["budget"], "methods": methods,
-            "steps": tuned["grid"]["steps"], "folds": inner}
+    methods = [n for n in config.run.methods if registry[n].method is not None and registry[n].method.fine_tunes]
+    inner = [fold_counts(harness, item.fold, tuned.run.repeats) for item in inner_folds(harness)]
+    # reproduce's stages: tune.reproduce (alpha, beta, lr).
+    return {"stages": list(config.tune.reproduce), "meta_epochs": config.tune.meta_epochs,
+            "budget": config.tune.budget, "methods": methods,
+            "steps": list(tuned.grid.steps), "folds": inner}
 
 
 def resolve_repeats() -> int:
-    from fewshotgait.harness.config import resolve_run
+    from fewshotgait.config import resolve_run
     from fewshotgait.harness.registry import discover
 
-    return resolve_run("paper", [], None, None, discover())["run"]["repeats"]
+    return resolve_run("paper", [], None, None, discover()).run.repeats
 
 
 def paper_estimate(counts: dict, rates: dict) -> dict:

@@ -343,23 +343,23 @@ def bench_meta_step(repeats: int, smoke: bool) -> dict:
     quick suite's data: tasks/s as training runs them."""
     from fewshotgait.data.datasets import load_data
     from fewshotgait.data.windows import WindowedData
-    from fewshotgait.training import MAML_DEFAULTS, task_batch
+    from fewshotgait.training import MetaSettings, task_batch
 
-    dataset = load_data(None, simulator_overrides={"subjects": 3, "treadmill_seconds": 20.0,
+    dataset = load_data(None, simulator={"subjects": 3, "treadmill_seconds": 20.0,
                                                    "treadmill_trials_per_condition": 1, "stair_trials": 2})
     window = 50 if smoke else 100
     data = WindowedData(dataset, window, DEVICE)
     cfg = ModelConfig(channels=len(dataset.channels), window=window, **({"conv_filters": 8, "feature_dim": 32,
                                                                            "head_hidden": 16} if smoke else {}))
-    s = MAML_DEFAULTS
-    B, n, m = (8, 20, 30) if smoke else (s["meta_batch"], s["n_support"], s["n_query"])
+    s = MetaSettings()  # MAML's defaults
+    B, n, m = (8, 20, 30) if smoke else (s.meta_batch, s.n_support, s.n_query)
     rng = np.random.default_rng(0)
     out = {}
     for name, first_order in (("second_order", False), ("first_order", True)):
         learner = engine.MetaLearner(model.init_params(cfg, torch.Generator().manual_seed(0), device=DEVICE),
                                      model.init_buffers(cfg, device=DEVICE),
-                                     engine.MetaConfig(inner_lr=s["inner_lr"], first_order=first_order, fused=True),
-                                     meta_lr=s["meta_lr"])
+                                     engine.MetaConfig(inner_lr=s.inner_lr, first_order=first_order, fused=True),
+                                     meta_lr=s.meta_lr)
 
         def step():
             chosen = [data.tasks[i] for i in rng.choice(len(data.tasks), size=B, replace=False)]

@@ -33,7 +33,7 @@ def run_probe(out: str, device: str = "auto") -> dict:
     through the harness; pre-training and cells timed separately."""
     from fewshotgait.data.datasets import dataset_for
     from fewshotgait.harness.cells import Harness
-    from fewshotgait.harness.config import resolve_run
+    from fewshotgait.config import resolve_run
     from fewshotgait.harness.registry import discover
     from fewshotgait.harness.run_folder import RunFolder
 
@@ -43,10 +43,10 @@ def run_probe(out: str, device: str = "auto") -> dict:
     dataset = dataset_for(config)
     folder = RunFolder(out)
     harness = Harness(config, registry, dataset, folder)
-    folder.prepare(harness.manifest(harness.plan()), force=True)
+    folder.prepare(harness.manifest(harness.plan()), force=True, registry=registry)
     fold = harness.folds[0]
     pretrain_s, cells_s, records = 0.0, {}, 0
-    for name in config["run"]["methods"]:
+    for name in config.run.methods:
         method = registry[name].method
         t0 = time.perf_counter()
         pretrained = harness.pretrained(method, fold)

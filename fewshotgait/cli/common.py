@@ -103,7 +103,7 @@ print_config_option = click.option(
 def print_resolved(config: dict, registry: dict, command: str, suite: str, overrides, tuned_dir=None,
                    header=()) -> None:
     """--print-config: the TOML on stdout (plain: rich would read brackets as markup), nothing written."""
-    from fewshotgait.harness.config import read_suite
+    from fewshotgait.config import read_suite
     from fewshotgait.workflows.preview import render
 
     click.echo(render(config, registry, command, str(read_suite(suite)[1]), overrides, tuned_dir, header), nl=False)

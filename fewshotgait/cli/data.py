@@ -113,7 +113,7 @@ def synth(out_dir: str, subjects: int, treadmill_seconds: float, seed: int, fmt:
     from fewshotgait.data.simulator import preset_values
 
     preset_values(preset)  # refuses an unknown preset before anything is written
-    dataset = load_data(None, simulator_overrides={"preset": preset, "subjects": subjects,
+    dataset = load_data(None, simulator={"preset": preset, "subjects": subjects,
                                                    "treadmill_seconds": treadmill_seconds}, seed=seed)
     written = write_recordings(dataset, out_dir, fmt=fmt)
     stdout.print(f"wrote {len(written)} files ({dataset.frames} frames, {len(dataset.trials)} trials) to {out_dir}")
@@ -135,18 +135,38 @@ def data_import(src: str, map_file: str, out_dir: str, fmt: str) -> None:
                  f" {done['out']}; {done['trimmed_frames']} leading frames without a determinable phase trimmed")
 
 
-@data.command()
-@click.option("--out", "out_dir", type=click.Path(file_okay=False), required=True,
-              help="Directory for the candidates' run folders and calibration.json (an interrupted fit resumes).")
-@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",
-              help="Change the fit's evaluation scale (appended to calibration.FIT_SCALE), e.g. run.folds=['S01','S02'] for a quick look.")
-def calibrate(out_dir: str, overrides: tuple[str, ...]) -> None:
-    """Refit the simulator's cross-subject shift on the zero-shot DE baseline (docs/SIMULATOR.md)."""
-    from fewshotgait.workflows.simfit import fit
+def fit_simulator_options(command):
+    command = click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",
+                           help="Change the fit's evaluation scale (appended to"
+                                " fewshotgait.workflows.simfit.FIT_SCALE), e.g. run.folds=['S01','S02'] for a quick"
+                                " look.")(command)
+    return click.option("--out", "out_dir", type=click.Path(file_okay=False), required=True,
+                        help="Directory for the candidates' run folders and simulator-fit.json (an interrupted fit"
+                             " resumes).")(command)
+
+
+def _fit_simulator(out_dir: str, overrides) -> None:
+    from fewshotgait.workflows.simfit import FIT_FILE, fit
 
     result = fit(out_dir, extra=list(overrides), log=stdout.print)
     best = result["best"]
-    stdout.print(f"best: {best['candidate']} (loss {best['loss']:.1f}); written {out_dir}/calibration.json")
+    stdout.print(f"best: {best['candidate']} (loss {best['loss']:.1f}); written {out_dir}/{FIT_FILE}")
+
+
+@data.command("fit-simulator")
+@fit_simulator_options
+def fit_simulator(out_dir: str, overrides: tuple[str, ...]) -> None:
+    """Fit the simulator's stated-ASSUMPTION cross-subject shift on the zero-shot DE baseline (docs/SIMULATOR.md)."""
+    _fit_simulator(out_dir, overrides)
+
+
+@data.command("calibrate", hidden=True)
+@fit_simulator_options
+def calibrate(out_dir: str, overrides: tuple[str, ...]) -> None:
+    """The former name of `data fit-simulator` (calibration is the new wearer's few seconds of data)."""
+    print("fewshotgait: `data calibrate` is now `data fit-simulator` (it fits the simulator; calibration is a new"
+          " wearer's few seconds of data); running it", file=sys.stderr)
+    _fit_simulator(out_dir, overrides)
 
 
 @data.command()

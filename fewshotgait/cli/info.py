@@ -12,7 +12,7 @@ from fewshotgait.cli.common import device_option, stdout
 @click.command("suites")
 def list_suites_command() -> None:
     """List the declared suites."""
-    from fewshotgait.harness.config import suite_descriptions
+    from fewshotgait.config import suite_descriptions
     from fewshotgait.report.console import print_suites
 
     print_suites(stdout, suite_descriptions())

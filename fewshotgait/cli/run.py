@@ -50,7 +50,7 @@ def run(suite, overrides, data_dir, seed, out_dir, force, tuned_dir, executor, w
     from fewshotgait.report.console import print_result_tables
 
     if print_config:
-        from fewshotgait.harness.config import resolve_run
+        from fewshotgait.config import resolve_run
         from fewshotgait.harness.registry import discover
 
         registry = discover()
@@ -61,7 +61,7 @@ def run(suite, overrides, data_dir, seed, out_dir, force, tuned_dir, executor, w
 
     result = run_suite(suite, data=data_dir, out=out_dir, overrides=with_precision(overrides, precision, device), seed=seed,
                        force=force, executor=executor, workers=workers, address=address, tuned_dir=tuned_dir)
-    print_result_tables(stdout, result.bundle(), result.config["run"]["protocol"])
+    print_result_tables(stdout, result.bundle(), result.config.run.protocol)
     stdout.print(f"results in {result.path}")
     report_failures(result.failures, f"failed; the others are complete in {result.path}")
 
@@ -87,7 +87,7 @@ def report_command(run_dir: str, fmt: str, out_file: str | None, no_files: bool)
     if not no_files:
         write_outputs(folder, bundle)
     if fmt == "rich":
-        print_result_tables(stdout, bundle, folder.read_manifest()["config"]["run"]["protocol"])
+        print_result_tables(stdout, bundle, folder.config().run.protocol)
     elif fmt == "json":
         click.echo(json.dumps(as_json(bundle), indent=2))
     elif fmt == "html":
@@ -173,7 +173,7 @@ def reproduce_command(suite, overrides, budget, data_dir, seed, out_dir, force, 
     """Tune every method's lr on inner folds, run the suite with them, and compare with the paper."""
     from pathlib import Path
 
-    from fewshotgait.harness.config import resolve_run
+    from fewshotgait.config import resolve_run
     from fewshotgait.harness.executors import make_executor
     from fewshotgait.harness.registry import discover
     from fewshotgait.harness.run_folder import default_out
@@ -182,7 +182,7 @@ def reproduce_command(suite, overrides, budget, data_dir, seed, out_dir, force, 
 
     registry = discover()
     config = resolve_run(suite, with_budget(overrides, precision, budget, device), data_dir, seed, registry)
-    out = Path(out_dir) if out_dir else default_out(f"reproduce-{config['suite']['name']}")
+    out = Path(out_dir) if out_dir else default_out(f"reproduce-{config.suite.name}")
     if print_config:
         from fewshotgait.workflows.preview import reproduce_header
         from fewshotgait.workflows.reproduce import TUNED

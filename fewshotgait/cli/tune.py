@@ -42,7 +42,7 @@ def tune_lr(method, suite, budget, overrides, data_dir, seed, out_dir, force, tu
     """Select a method's fine-tuning learning rate by Bayesian optimisation on inner validation subjects."""
     from pathlib import Path
 
-    from fewshotgait.harness.config import resolve_run
+    from fewshotgait.config import resolve_run
     from fewshotgait.harness.registry import discover
     from fewshotgait.harness.run_folder import default_out
     from fewshotgait.harness.tuned_lrs import pinned_methods
@@ -58,7 +58,7 @@ def tune_lr(method, suite, budget, overrides, data_dir, seed, out_dir, force, tu
         header = tune_lr_header(config, registry, methods_to_tune(config, registry, method))
         print_resolved(config, registry, "tune-lr", suite, overrides, tuned_dir, header)
         return
-    out = Path(out_dir) if out_dir else default_out(f"tune-{config['suite']['name']}-{method}")
+    out = Path(out_dir) if out_dir else default_out(f"tune-{config.suite.name}-{method}")
     for result in tune(config, registry, method, out, tuned=tuned_dir, force=force,
                        pinned=pinned_methods(overrides)):
         stdout.print(probe_table(result))

@@ -1,6 +1,15 @@
-"""Where a dataset comes from (a recordings directory or the simulator) and what it holds."""
+"""Where a dataset comes from, as a registry of data sources, and what a dataset holds.
+
+A configuration's `data.source` names its source: "simulator" (the default data), a recordings
+directory (docs/RECORDINGS.md), or "memory:<name>" (a Dataset the Python API was handed). Each source
+is one `DataSource` entry: what `data.source` values it serves and how it loads them. A new source (a
+public dataset's own layout, say) is one `register_source` call and its test; `fewshotgait data
+sources` lists them (docs/DEVELOPMENT.md, "Adding a data source").
+"""
 from __future__ import annotations
 
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -10,27 +19,67 @@ from fewshotgait.data.schema import MODES, PHASES, Dataset
 from fewshotgait.errors import FewShotGaitError
 
 
-def load_data(data_dir: str | Path | None, window: int = 100, simulator_overrides: dict | None = None,
-              seed: int = 0) -> Dataset:
-    """The recordings in `data_dir`, or the simulator's dataset when it is None."""
+@dataclass(frozen=True)
+class DataSource:
+    """One kind of data: `serves(source)` says whether a data.source value names it; `load(data)`
+    reads it, `data` being the configuration's [data] section (source, window, seed, simulator)."""
+
+    name: str
+    description: str
+    serves: Callable[[str], bool]
+    load: Callable[[object], Dataset]
+
+
+SOURCES: dict[str, DataSource] = {}
+
+
+def register_source(source: DataSource) -> DataSource:
+    """Add a data source; the first registered that serves a data.source value loads it."""
+    SOURCES[source.name] = source
+    return source
+
+
+def source_of(source: str) -> DataSource:
+    for entry in SOURCES.values():
+        if entry.serves(source):
+            return entry
+    raise FewShotGaitError(f"data.source {source!r}: no data source serves it (known: {', '.join(SOURCES)})")
+
+
+def _simulated(data) -> Dataset:
+    from fewshotgait.data.simulator import simulate  # imported lazily: only the simulator needs it
+
+    return simulate(data.simulator, seed=data.seed)
+
+
+def _in_memory(data) -> Dataset:
+    raise FewShotGaitError(f"the run used an in-memory dataset ({data.source!r}): pass it again (--data DIR"
+                           " on the command line, data= in Python)")
+
+
+register_source(DataSource("simulator", "the soft-sensor gait simulator (docs/SIMULATOR.md), [data.simulator]",
+                           lambda source: source == "simulator", _simulated))
+register_source(DataSource("memory", "a Dataset handed to the Python API (memory:<name>); not reloadable",
+                           lambda source: source.startswith("memory:"), _in_memory))
+register_source(DataSource("recordings", "a recordings directory in the file contract (docs/RECORDINGS.md)",
+                           lambda source: True, lambda data: load_recordings(data.source, min_frames=data.window)))
+
+
+def dataset_for(data) -> Dataset:
+    """The dataset of a configuration's [data] section (or of a configuration: its .data)."""
+    data = getattr(data, "data", data)
+    return source_of(data.source).load(data)
+
+
+def load_data(data_dir: str | Path | None, window: int = 100, simulator=None, seed: int = 0) -> Dataset:
+    """The recordings in `data_dir`, or the simulator's dataset (a SimulatorConfig, or a dict of its
+    fields) when it is None."""
     if data_dir is not None:
         return load_recordings(data_dir, min_frames=window)
-    from fewshotgait.data.simulator import (  # imported lazily: only the simulator needs it
-        SimulatorConfig,
-        simulate,
-    )
+    from fewshotgait.data.simulator import SimulatorConfig, simulate
 
-    return simulate(SimulatorConfig(**(simulator_overrides or {})), seed=seed)
-
-
-def dataset_for(config: dict) -> Dataset:
-    """The dataset a resolved configuration names in its [data] section."""
-    data = config["data"]
-    if data["source"].startswith("memory:"):
-        raise FewShotGaitError(f"the run used an in-memory dataset ({data['source']!r}): pass it again (--data DIR"
-                               " on the command line, data= in Python)")
-    source = None if data["source"] == "simulator" else data["source"]
-    return load_data(source, window=data["window"], simulator_overrides=data["simulator"], seed=data["seed"])
+    config = simulator if isinstance(simulator, SimulatorConfig) else SimulatorConfig(**(simulator or {}))
+    return simulate(config, seed=seed)
 
 
 def summarize(dataset: Dataset) -> dict:

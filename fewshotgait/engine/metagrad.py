@@ -428,6 +428,12 @@ class MetaLearner:
     outer "adam": theta <- Adam(theta, grad sum_i L_qry(theta'_i)) per meta-batch; "algorithm1": the
     paper's theta <- theta - beta * grad sum_i L_qry(theta'_i) over every task, no momentum.
     `params` always holds the current values.
+
+    What the inner loop adapts: every parameter at cfg.inner_lr, the names in `trainable`, or
+    `step_sizes` (StepSizes). Step sizes are meta-learned with theta (Meta-SGD, LSLR), as leaves f
+    whose engine value is `step_size_scale * f` (the gradient chain-ruled through the scale, so a
+    method can learn alpha / alpha_0 while the engine sees alpha in the rule's units), or held
+    constant with `learn_step_sizes=False` (ANIL's heads-only inner loop).
     """
 
     def __init__(
@@ -442,6 +448,8 @@ class MetaLearner:
         trainable: Collection[str] | None = None,
         step_sizes: StepSizes | None = None,
         step_size_lr: float | None = None,
+        step_size_scale: float = 1.0,
+        learn_step_sizes: bool = True,
     ) -> None:
         if outer not in ("adam", "algorithm1"):
             raise ValueError(f"outer must be 'adam' or 'algorithm1', got {outer!r}")
@@ -452,8 +460,13 @@ class MetaLearner:
         self.outer = outer
         self.trainable = trainable
         optimizer = torch.optim.Adam if outer == "adam" else torch.optim.SGD
-        if step_sizes is None:
+        self.step_size_scale = step_size_scale
+        self.fixed_step_sizes = None
+        if step_sizes is None or not learn_step_sizes:
             self.step_sizes = None
+            if step_sizes is not None:
+                check_step_sizes(self.params, step_sizes, trainable)
+                self.fixed_step_sizes = step_sizes
             self.optimizer = optimizer(list(self.params.values()), lr=meta_lr)
         else:
             # Meta-learned step sizes (Meta-SGD, LSLR): a second parameter group of the same optimiser,
@@ -474,12 +487,19 @@ class MetaLearner:
         one at a time, so only one is in memory); returns the summed query loss before it."""
         total, summed, summed_lr = 0.0, None, None
         for b, tasks in enumerate(batches):
-            if self.step_sizes is None:
+            if self.fixed_step_sizes is not None:
+                value, grads, _ = meta_loss_and_grad(self.params, self.buffers, tasks, self.cfg, self.weights,
+                                                     trainable=self.trainable, step_sizes=self.fixed_step_sizes)
+            elif self.step_sizes is None:
                 value, grads = meta_loss_and_grad(self.params, self.buffers, tasks, self.cfg, self.weights,
                                                   trainable=self.trainable)
             else:
+                scale = self.step_size_scale
+                sizes = [{k: scale * v.detach() for k, v in step.items()} for step in self.step_sizes]
                 value, grads, lr_grads = meta_loss_and_grad(self.params, self.buffers, tasks, self.cfg, self.weights,
-                                                            trainable=self.trainable, step_sizes=self.step_sizes)
+                                                            trainable=self.trainable, step_sizes=sizes)
+                # d/d f = scale * d/d (scale * f), per batch before the sum (the order the sums always had).
+                lr_grads = [{k: scale * g[k] for k in step} for g, step in zip(lr_grads, self.step_sizes)]
                 summed_lr = lr_grads if summed_lr is None else [{k: a[k] + g[k] for k in a}
                                                                 for a, g in zip(summed_lr, lr_grads)]
             summed = grads if summed is None else {k: summed[k] + grads[k] for k in summed}

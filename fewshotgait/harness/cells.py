@@ -12,7 +12,6 @@ derived from the suite seed and the names of what it is for, so that
 from __future__ import annotations
 
 import contextlib
-import hashlib
 import math
 import time
 from dataclasses import dataclass, field
@@ -25,11 +24,14 @@ from fewshotgait.data.windows import Fold, Task, WindowedData, calibration_split
 from fewshotgait.engine import device, precision
 from fewshotgait.errors import ConfigError, FewShotGaitError, describe
 from fewshotgait.harness import deployment
-from fewshotgait.harness.config import LATER_KEYS, for_hashing, lr_of, pretraining_settings
+from fewshotgait.config.identity import artifact_identity, identity
+from fewshotgait.config.tree import Config
+from fewshotgait.config.upgrade import v1_artifact_key
 from fewshotgait.harness.divergence import Bounds, calibration_loss, divergence, finite
 from fewshotgait.harness.metrics import incline_rmse, point_metrics
 from fewshotgait.harness.records import Record, failed_record, point_record
-from fewshotgait.harness.run_folder import SCHEMA_VERSION, RunFolder, provenance, stable_hash
+from fewshotgait.harness.run_folder import RunFolder, provenance
+from fewshotgait.harness.seeds import data_fingerprint, derive_seed
 from fewshotgait.training import (
     Calibration,
     FineTuning,
@@ -39,24 +41,10 @@ from fewshotgait.training import (
     adapt_sets,
 )
 from fewshotgait.model import Labels, ModelConfig
+from fewshotgait.training import settings_for_pretraining
 from fewshotgait.util.progress import Progress
 
 ADAPT_BATCH = 8  # calibration sets adapted together (bounds the parameter copies held at once)
-FINETUNING_KEYS = ("lr", "bn_stats")  # keys of a method's own section that only fine-tuning reads
-
-
-def derive_seed(*parts) -> int:
-    digest = hashlib.sha256("\x1f".join(map(str, parts)).encode()).digest()
-    return int.from_bytes(digest[:8], "little") >> 1
-
-
-def data_fingerprint(dataset: Dataset) -> str:
-    h = hashlib.sha256(f"{dataset.name}|{dataset.fs_hz}|{dataset.channels}".encode())
-    for t in dataset.trials:
-        h.update(f"{t.subject}|{t.trial}|{t.frames}".encode())
-        for array in (t.signals, t.mode, t.phase, t.incline_deg):
-            h.update(np.ascontiguousarray(array).tobytes())
-    return h.hexdigest()[:16]
 
 
 @dataclass
@@ -126,50 +114,49 @@ def labelled_frames(seconds: float, fs_hz: float, window: int, reading: str = "r
     return frames - (window - 1)
 
 
-def evaluation_frames(run: dict, fs_hz: float) -> int:
+def evaluation_frames(run, fs_hz: float) -> int:
     """run.min_evaluation_seconds in frames (at least one evaluation window)."""
-    return max(1, round(run["min_evaluation_seconds"] * fs_hz))
+    return max(1, round(run.min_evaluation_seconds * fs_hz))
 
 
 class Harness:
-    def __init__(self, config: dict, registry: dict, dataset: Dataset, folder: RunFolder,
+    def __init__(self, config: Config, registry: dict, dataset: Dataset, folder: RunFolder,
                  progress: Progress | None = None):
         self.config = config
         self.registry = registry
         self.dataset = dataset
         self.folder = folder
         self.progress = progress or Progress(enabled=False)
-        run = config["run"]
-        self.window = config["data"]["window"]
-        self.seed = run["seed"]
-        self.precision = run.get("precision", "fp32")  # absent from manifests written before it existed
-        self.device = device.resolve(run.get("device", "cpu"))  # refuses cuda where there is none
+        run = config.run
+        self.window = config.data.window
+        self.seed = run.seed
+        self.precision = run.precision
+        self.device = device.resolve(run.device)  # refuses cuda where there is none
         self.data = WindowedData(dataset, self.window, self.device)
         self.bounds = Bounds.of(run)
-        self.model_config = ModelConfig(channels=len(dataset.channels), window=self.window, **config["model"])
-        self.weights = model.LossWeights(**config["loss"])
-        held_out = None if run["folds"] == "all" else list(run["folds"])
-        self.folds = leave_one_subject_out(dataset.subjects, held_out)
+        self.model_config = ModelConfig.of(config.model, len(dataset.channels), self.window)
+        self.weights = config.loss
+        self.folds = leave_one_subject_out(dataset.subjects, run.held_out)
         self.fingerprint = data_fingerprint(dataset)
         self._pretrained: dict[str, Pretrained] = {}
 
     # ---------------------------------------------------------------------------------- planning
     def points(self, fold: Fold, repeat: int) -> tuple[list[Point], list[dict]]:
-        run, fs = self.config["run"], self.dataset.fs_hz
+        run, fs = self.config.run, self.dataset.fs_hz
         min_eval = evaluation_frames(run, fs)
         points, excluded = [], []
         for task in self.data.tasks_of([fold.held_out]):
             u = np.random.default_rng(derive_seed(self.seed, "calibration", task.subject, task.trial, repeat)).random()
-            for seconds in sorted(self.config["grid"]["calibration_seconds"]):
+            for seconds in sorted(self.config.grid.calibration_seconds):
                 # With "inside", a segment of `seconds` is the span of its frames - (k-1) labelled windows.
-                frames = labelled_frames(seconds, fs, self.window, run.get("calibration_windows", "reach_back"))
-                start = first_label(task, self.window, frames, min_eval, u, run["calibration_offset"])
+                frames = labelled_frames(seconds, fs, self.window, run.calibration_windows)
+                start = first_label(task, self.window, frames, min_eval, u, run.calibration_offset)
                 if start is None:
                     excluded.append({"subject": task.subject, "trial": task.trial, "calibration_seconds": seconds,
                                      "frames": task.frames})
                     continue
                 calibration, evaluation = calibration_split(task, self.window, frames, start, min_eval)
-                points.append(Point(task, seconds, calibration, evaluation[::run["eval_stride"]]))
+                points.append(Point(task, seconds, calibration, evaluation[::run.eval_stride]))
         return points, excluded
 
     def plan(self) -> Plan:
@@ -180,7 +167,7 @@ class Harness:
         point would keep fewer than MIN_SUBJECTS_PER_POINT subjects (every fold, with fewer folds).
         A subject left out of every point has no cell: its fold is dropped from the run.
         """
-        lengths = sorted(self.config["grid"]["calibration_seconds"])
+        lengths = sorted(self.config.grid.calibration_seconds)
         plan = Plan(list(self.folds))
         serving: dict[float, list[str]] = {seconds: [] for seconds in lengths}
         for fold in self.folds:
@@ -197,7 +184,7 @@ class Harness:
             if len(serving[seconds]) < needed:
                 which = f"subject {serving[seconds][0]} only" if serving[seconds] else "no subject"
                 raise ConfigError(f"grid.calibration_seconds: no trial is long enough for {seconds} s of calibration"
-                                  f" plus {self.config['run']['min_evaluation_seconds']} s of evaluation"
+                                  f" plus {self.config.run.min_evaluation_seconds} s of evaluation"
                                   f" (window {self.window} frames) in {needed} subject{'s' if needed > 1 else ''}"
                                   f" ({which}); drop that length or lower run.min_evaluation_seconds")
         plan.folds = [f for f in self.folds if any(f.held_out in serving[s] for s in lengths)]
@@ -206,27 +193,31 @@ class Harness:
 
     # ------------------------------------------------------------------------------- pre-training
     def pretrain_key(self, method, fold: Fold) -> tuple[str, int]:
+        """(the artifact's name in the run folder, the pre-training seed) of `method` on `fold`."""
         seed = derive_seed(self.seed, fold.held_out, method.pretraining)
-        settings = pretraining_settings(self.config, method)
-        for (section, key), neutral in LATER_KEYS.items():
-            if section == method.settings_section and settings.get(key, neutral) == neutral:
-                settings.pop(key, None)  # artifacts meta-trained before the key existed still match
-        for key in FINETUNING_KEYS:
-            if key not in method.settings_defaults:
-                # The section's fine-tuning keys (maml.lr, maml.bn_stats): pre-training never reads them,
-                # so `--set maml.lr=...` or tune-lr reuse the meta-trained model.
-                settings.pop(key, None)
-        key = stable_hash({"pretraining": method.pretraining, "settings": settings,
-                           "model": self.config["model"], "loss": self.config["loss"], "window": self.window,
-                           "train": fold.train_subjects, "data": self.fingerprint, "seed": seed,
-                           "schema": SCHEMA_VERSION, **self._precision_key()})
+        key = artifact_identity(pretraining=method.pretraining, settings=self.pretraining_settings(method),
+                                config=self.config, train=fold.train_subjects, data=self.fingerprint, seed=seed)
         return f"{method.pretraining}-{fold.held_out}-{key}", seed
 
-    def _precision_key(self) -> dict:
-        # fp32 on the CPU adds nothing, so artifacts cached before run.precision and run.device existed
-        # still match.
-        return {**({} if self.precision == "fp32" else {"precision": self.precision}),
-                **({} if self.device == "cpu" else {"device": self.device})}
+    def pretraining_settings(self, method):
+        """The method's settings as its pre-training reads them (a rule that follows [finetune] resolved)."""
+        return settings_for_pretraining(self.config.settings_of(method), self.config.finetune)
+
+    def cached_artifact(self, method, fold: Fold, migrate: bool = True) -> Pretrained | None:
+        """The artifact the run folder holds for `method` on `fold`, or None. A folder written under
+        schema 1 named it otherwise (config.upgrade.v1_artifact_key): found under that name, it is
+        renamed to this schema's (`migrate`: by a command that holds the folder's lock) or read there."""
+        key, seed = self.pretrain_key(method, fold)
+        if self.folder.legacy_artifacts and not self.folder.artifact_path(key).is_file():
+            settings = self.config.settings_of(method)
+            old = v1_artifact_key(self.config.to_dict(), pretraining=method.pretraining,
+                                  section=method.settings_section, settings_keys=set(settings.to_dict()),
+                                  held_out=fold.held_out, train=fold.train_subjects, fingerprint=self.fingerprint,
+                                  seed=seed)
+            if not migrate:
+                return self.folder.load_artifact(old)
+            self.folder.rename_artifact(old, key)
+        return self.folder.load_artifact(key)
 
     def compute_scope(self):
         """The context all of a run's computation executes in: run.device's settings (fewshotgait.engine.device)
@@ -249,7 +240,7 @@ class Harness:
         mean, std = self.data.channel_stats(tasks)
         buffers = {**model.init_buffers(self.model_config, device=self.device), "input_mean": mean, "input_std": std}
         context = PretrainContext(self.data, tasks, self.model_config, buffers,
-                                  pretraining_settings(self.config, method), seed,
+                                  self.pretraining_settings(method), seed,
                                   self.progress.callback(f"{fold.held_out} {method.pretraining}"), self.weights,
                                   self.device)
         started = time.perf_counter()
@@ -263,7 +254,7 @@ class Harness:
         key = self.pretrain_key(method, fold)[0]
         if key in self._pretrained:
             return self._pretrained[key]
-        artifact = self.folder.load_artifact(key)
+        artifact = self.cached_artifact(method, fold)
         if artifact is None:
             artifact = self.compute_pretrained(method, fold)
             self.folder.save_artifact(key, artifact)
@@ -278,21 +269,22 @@ class Harness:
     def cell_id(self, fold: Fold, method_name: str, repeat: int) -> str:
         return f"{fold.held_out}/{method_name}/{repeat}"
 
-    def lr_of(self, method_name: str, method) -> float:
-        return lr_of(self.config, method_name, method)
+    def lr_of(self, method_name: str, method=None) -> float:
+        """The fine-tuning lr the configuration gives method `method_name` (0: it does not fine-tune)."""
+        return self.config.lr_of(method_name)
 
     def finetuning(self, method_name: str, seed: int) -> FineTuning:
         """The fine-tuning protocol handed to the method: [finetune], its bn_stats, the [loss] weights."""
-        section = self.config["finetune"]
-        return FineTuning(step=section["step"], batch_size=section["batch_size"],
-                          bn_stats=self.config.get(method_name, {}).get("bn_stats", "running"),
+        section = self.config.finetune
+        return FineTuning(step=section.step, batch_size=section.batch_size,
+                          bn_stats=self.config.adaptation_of(method_name).bn_stats,
                           weights=self.weights, seed=seed)
 
     def todo(self) -> list[tuple[Fold, str, int]]:
         """(fold, method, repeat) of every cell not yet complete in the run folder."""
         done = self.folder.completed_cells()
-        return [(f, m, r) for f in self.folds for m in self.config["run"]["methods"]
-                for r in range(self.config["run"]["repeats"]) if self.cell_id(f, m, r) not in done]
+        return [(f, m, r) for f in self.folds for m in self.config.run.methods
+                for r in range(self.config.run.repeats) if self.cell_id(f, m, r) not in done]
 
     def method_of(self, name: str):
         entry = self.registry[name]
@@ -319,7 +311,7 @@ class Harness:
             return [self.failed_record(fold, name, repeat, error)]
 
     def failed_record(self, fold: Fold, name: str, repeat: int, error: str) -> Record:
-        return failed_record(subject=fold.held_out, method=name, protocol=self.config["run"]["protocol"],
+        return failed_record(subject=fold.held_out, method=name, protocol=self.config.run.protocol,
                              repeat=repeat, error=error)
 
     def pretrained_or_failure(self, name: str, fold: Fold, broken: dict):
@@ -345,7 +337,7 @@ class Harness:
         (fewshotgait.harness.executors: local, processes, ray), so resume and atomicity are the same.
         """
         todo = self.todo()
-        total = len(self.folds) * len(self.config["run"]["methods"]) * self.config["run"]["repeats"]
+        total = len(self.folds) * len(self.config.run.methods) * self.config.run.repeats
         self.progress.start_cells(len(todo), total=total)
         if executor is None:
             broken: dict = {}
@@ -372,7 +364,7 @@ class Harness:
     def adaptation_groups(self, points: list[Point], protocol: str | None = None) -> list[list[Point]]:
         """The points adapted together, in order: ADAPT_BATCH trials at a time (protocol "task"), or
         per calibration length, shortest first, every trial of it pooled into one set ("subject")."""
-        if (self.config["run"]["protocol"] if protocol is None else protocol) == "task":
+        if (self.config.run.protocol if protocol is None else protocol) == "task":
             return [points[i:i + ADAPT_BATCH] for i in range(0, len(points), ADAPT_BATCH)]
         lengths = sorted({p.calibration_seconds for p in points})
         return [[p for p in points if p.calibration_seconds == s] for s in lengths]
@@ -386,10 +378,10 @@ class Harness:
     def evaluate_cell(self, method, name: str, pretrained: Pretrained, fold: Fold, repeat: int,
                       lr: float | None = None) -> list[Record]:
         """Records of one cell; `lr` (tune-lr's probe) replaces the configured learning rate."""
-        steps = sorted(self.config["grid"]["steps"])
+        steps = sorted(self.config.grid.steps)
         points, _ = self.points(fold, repeat)
         lr = self.lr_of(name, method) if lr is None else float(lr)
-        protocol = self.config["run"]["protocol"]
+        protocol = self.config.run.protocol
         records = []
         for group_index, group in enumerate(self.adaptation_groups(points)):
             if protocol == "task":
@@ -463,7 +455,7 @@ class Harness:
         points, _ = self.points(fold, repeat)
         lengths = sorted({p.calibration_seconds for p in points})
         chosen = [p for p in points if p.calibration_seconds == (seconds if seconds in lengths else lengths[0])]
-        if not (self.config["run"]["protocol"] == "subject" if pooled is None else pooled):
+        if not (self.config.run.protocol == "subject" if pooled is None else pooled):
             chosen = chosen[:1]
         return self.calibration(np.concatenate([p.calibration for p in chosen]))
 
@@ -471,15 +463,15 @@ class Harness:
     def manifest(self, plan: Plan) -> dict:
         methods = {n: {"package": self.registry[n].package, "version": self.registry[n].version,
                        "target": self.registry[n].target,
-                       "bn_stats": self.config.get(n, {}).get("bn_stats"),
+                       "bn_stats": self.config.adaptation_of(n).bn_stats,
                        # What of the fine-tuning protocol the method does not honour (Method.ignores).
                        **({"ignores": dict(self.registry[n].method.ignores)}
                           if getattr(self.registry[n].method, "ignores", None) else {})}
-                   for n in self.config["run"]["methods"]}
+                   for n in self.config.run.methods}
         return {
             **provenance(),
-            "config": self.config,
-            "config_hash": stable_hash({"config": for_hashing(self.config), "data": self.fingerprint}),
+            "config": self.config.to_dict(),
+            "config_hash": identity(self.config, "run", data=self.fingerprint),
             "device": device.describe(self.device),
             "data": {"name": self.dataset.name, "fingerprint": self.fingerprint, "subjects": self.dataset.subjects,
                      "trials": len(self.dataset.trials), "frames": self.dataset.frames, "fs_hz": self.dataset.fs_hz,

@@ -34,13 +34,13 @@ def check_recordings(directory: str, window: int | None = None, suite: str | Non
 
     lengths, min_eval, reading = DEFAULT_CHECK_SECONDS, 1.0, "reach_back"
     if suite is not None:
-        from fewshotgait.harness.config import resolve_run
+        from fewshotgait.config import resolve_run
         from fewshotgait.harness.registry import discover
 
         config = resolve_run(suite, [], None, None, discover())
-        lengths, min_eval = config["grid"]["calibration_seconds"], config["run"]["min_evaluation_seconds"]
-        reading = config["run"]["calibration_windows"]
-        window = window or config["data"]["window"]
+        lengths, min_eval = config.grid.calibration_seconds, config.run.min_evaluation_seconds
+        reading = config.run.calibration_windows
+        window = window or config.data.window
     window = window or DEFAULT_WINDOW
     dataset = load_data(directory, window=window)
     return {**summarize(dataset), "window": window, "min_evaluation_seconds": min_eval,

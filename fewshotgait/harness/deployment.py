@@ -116,13 +116,13 @@ def attach(harness, records: list[dict], method, name: str, pretrained, fold, re
     (one record without timing) are returned as they are."""
     if not records or records[0].get("status") == "failed":
         return records
-    from fewshotgait.harness.run_folder import stable_hash
+    from fewshotgait.harness.seeds import derive_seed
     from fewshotgait.training import adapt_sets
 
-    steps = max(harness.config["grid"]["steps"])
+    steps = max(harness.config.grid.steps)
     lr = harness.lr_of(name, method)
-    seed = int(stable_hash([harness.seed, fold.held_out, name, repeat, "deployment"]), 16) >> 1
-    calibration = harness.calibration_at(fold, repeat, harness.config["report"]["s3_calibration_seconds"])
+    seed = derive_seed(harness.seed, fold.held_out, name, repeat, "deployment")  # the package's one seed scheme
+    calibration = harness.calibration_at(fold, repeat, harness.config.report.s3_calibration_seconds)
     finetuning = harness.finetuning(name, seed)
     with harness.compute_scope():
         predictor = adapt_sets(method, pretrained, [calibration], steps, lr, seed, finetuning)[0][steps]

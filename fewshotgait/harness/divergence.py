@@ -33,9 +33,9 @@ class Bounds:
     loss_ratio: float = math.inf
 
     @classmethod
-    def of(cls, run: dict) -> Bounds:
-        """The bounds of a [run] section; a manifest from before they existed has none."""
-        return cls(float(run.get("diverged_rmse_deg", math.inf)), float(run.get("diverged_loss_ratio", math.inf)))
+    def of(cls, run) -> Bounds:
+        """The bounds of a [run] section (config.sections.RunSettings)."""
+        return cls(float(run.diverged_rmse_deg), float(run.diverged_loss_ratio))
 
     @property
     def needs_loss(self) -> bool:

@@ -35,8 +35,10 @@ from dataclasses import dataclass
 
 import torch
 
+from fewshotgait.config.tree import Config
 from fewshotgait.engine.device import on_device
 from fewshotgait.errors import ConfigError, describe
+from fewshotgait.util.hashing import stable_hash
 from fewshotgait.harness.cells import Harness, MethodFailure
 from fewshotgait.training import Pretrained
 
@@ -52,8 +54,8 @@ _POOL: dict = {}
 class Job:
     """What a worker needs to rebuild the harness: shipped once per worker, not per cell."""
 
-    key: str  # the run's config hash
-    config: dict
+    key: str  # a hash of the whole configuration and the data
+    config: Config
     dataset: object
     compute: dict  # compute_environment() of the driver
 
@@ -145,9 +147,8 @@ class _Driver:
         self.workers = workers
 
     def job(self, harness: Harness) -> Job:
-        from fewshotgait.harness.run_folder import stable_hash
-
-        return Job(stable_hash({"config": harness.config, "data": harness.fingerprint}), harness.config,
+        # Not an identity: the key a worker rebuilds its harness on, so any difference at all counts.
+        return Job(stable_hash({"config": harness.config.to_dict(), "data": harness.fingerprint}), harness.config,
                    harness.dataset, compute_environment())
 
     def execute(self, harness: Harness, todo):
@@ -163,7 +164,7 @@ class _Driver:
                 artifacts[f"broken:{name}"] = exc
                 continue
             if key not in artifacts and key not in needed:
-                cached = harness.folder.load_artifact(key)
+                cached = harness.cached_artifact(harness.method_of(name), fold)
                 if cached is not None:
                     cached.info["cached"] = True
                     artifacts[key] = cached

@@ -7,6 +7,7 @@ fewshotgait distribution itself).
 """
 from __future__ import annotations
 
+import dataclasses
 import os
 from dataclasses import dataclass
 from importlib.metadata import EntryPoint, entry_points
@@ -89,7 +90,56 @@ def discover(autoload: bool | None = None) -> dict[str, MethodEntry]:
             found[f"{ep.name} ({package})"] = clash
             continue
         found[ep.name] = _load(ep, package, version)
+    check_sections(found)
     return found
+
+
+def _declared(method):
+    """What a method declares for its settings section: its Settings class, its older dict, or None."""
+    declared = getattr(method, "settings", None)
+    return declared if declared is not None else (dict(getattr(method, "settings_defaults", {}) or {}) or None)
+
+
+def section_conflict(method, first, first_name: str) -> str | None:
+    """Why `method`'s declaration of a settings section that `first_name` declared first (as `first`)
+    cannot share it, or None: the same class, or an older dict of that class's very defaults."""
+    mine = _declared(method)
+    if mine is None or mine is first:
+        return None
+    if isinstance(mine, dict) and isinstance(first, type) and mine == first().to_dict():
+        return None  # a plugin written against the dict of before, e.g. SUPERVISED_DEFAULTS
+    if isinstance(mine, dict) and isinstance(first, dict) and mine == first:
+        return None
+    what = first.__name__ if isinstance(first, type) else "a dict of defaults"
+    return (f"its settings section {method.settings_section!r} is already declared by {first_name} as {what},"
+            " and this method declares it differently; use a section of its own (settings_section)")
+
+
+def check_sections(found: dict[str, MethodEntry]) -> None:
+    """Mark broken, with the reason, a method whose settings section clashes: declared differently
+    from the method that declared it first, or holding `lr` / `bn_stats` in a table of the method's own
+    name (those keys are its fine-tuning lr and BatchNorm statistics there)."""
+    first: dict[str, tuple] = {}
+    for name, entry in found.items():
+        method = entry.method
+        if method is None:
+            continue
+        section = getattr(method, "settings_section", "") or ""
+        declared = _declared(method)
+        if declared is None:
+            continue
+        keys = set(declared) if isinstance(declared, dict) else {f.name for f in dataclasses.fields(declared)}
+        if section == name and keys & {"lr", "bn_stats"}:
+            entry.method, entry.error = None, (f"does not satisfy the Method interface: its settings declare"
+                                               f" {sorted(keys & {'lr', 'bn_stats'})} in the table {name!r}, where"
+                                               " they are its fine-tuning lr and BatchNorm statistics")
+            continue
+        if section in first:
+            problem = section_conflict(method, first[section][1], first[section][0])
+            if problem:
+                entry.method, entry.error = None, f"does not satisfy the Method interface: {problem}"
+            continue
+        first[section] = (name, declared)
 
 
 def get_method(name: str, registry: dict[str, MethodEntry] | None = None):

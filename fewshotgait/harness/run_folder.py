@@ -8,7 +8,6 @@ written, never corrupts another, and a resumed run redoes exactly the incomplete
 from __future__ import annotations
 
 import contextlib
-import hashlib
 import io
 import json
 import os
@@ -22,19 +21,17 @@ from typing import Iterator
 import torch
 from filelock import FileLock, Timeout
 
+from fewshotgait.config.identity import identity
+from fewshotgait.config.tree import Config, from_dict
+from fewshotgait.config.upgrade import SCHEMA_VERSION, schema_of, upgrade
 from fewshotgait.errors import FewShotGaitError
 from fewshotgait.harness.records import Record
 from fewshotgait.util.atomic import atomic_path, atomic_write_text
 
-SCHEMA_VERSION = 1
 RECORDS = "records.jsonl"
 MANIFEST = "manifest.json"
 LOCK = ".fewshotgait.lock"
 ARTIFACT_FORMAT = "fewshotgait-artifact-1"
-
-
-def stable_hash(obj) -> str:
-    return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
 def git_state() -> dict:
@@ -84,21 +81,27 @@ def default_out(name: str) -> Path:
     return RESULTS_DIR / f"{name}-{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}"
 
 
-def records_key(manifest: dict) -> str | None:
-    """The hash of what a run's records depend on: its configuration less the report section (which
-    only turns records into tables), and its data; None for a manifest without them."""
-    from fewshotgait.harness.config import for_hashing
-
+def identities(manifest: dict, registry) -> tuple[str, str] | None:
+    """(run identity, records identity) of a manifest, at the current schema (an older one upgraded
+    first: config.upgrade); None for a manifest without a configuration and data."""
+    manifest = upgrade(manifest)
     config, data = manifest.get("config"), manifest.get("data")
     if not isinstance(config, dict) or not isinstance(data, dict):
         return None
-    hashed = {section: value for section, value in for_hashing(config).items() if section != "report"}
-    return stable_hash({"config": hashed, "data": data.get("fingerprint")})
+    typed = from_dict(config, registry)
+    return (identity(typed, "run", data=data.get("fingerprint")), identity(typed, "records", data=data.get("fingerprint")))
 
 
 class RunFolder:
     def __init__(self, path: str | Path):
         self.path = Path(path)
+        # The schema_version of the first manifest read here: what the folder was written under before
+        # this command.
+        self.found_schema: int | None = None
+        # Whether artifacts may still carry the names schema 1 gave them (config.upgrade.v1_artifact_key):
+        # from a schema-1 manifest on, every manifest this folder gets says so, and the harness renames
+        # each such artifact when it first needs it.
+        self.legacy_artifacts = False
 
     # ------------------------------------------------------------------------- one writer at a time
     @contextlib.contextmanager
@@ -124,15 +127,19 @@ class RunFolder:
             lock.release()
 
     # ------------------------------------------------------------------ creation and the manifest
-    def prepare(self, manifest: dict, force: bool) -> list[str]:
-        """Create the folder, or check that an existing one was made by the same configuration.
+    def prepare(self, manifest: dict, force: bool, registry) -> list[str]:
+        """Create the folder, or check that an existing one was made by the same configuration (its
+        manifest upgraded to the current schema first, so a folder of an older version is compared as
+        the configuration it ran).
 
         A folder whose configuration differs only in its report settings (how records become tables)
         keeps its records: they do not depend on those settings. Returns those settings' names
         ([] if none changed), so the caller can say that the tables follow the new ones."""
         existing = self.read_manifest()
-        changed = existing is not None and existing.get("config_hash") != manifest["config_hash"]
-        report_only = changed and records_key(existing) == records_key(manifest) is not None
+        ours = identities(manifest, registry)
+        theirs = identities(existing, registry) if existing is not None else None
+        changed = existing is not None and theirs != ours
+        report_only = changed and theirs is not None and theirs[1] == ours[1]
         if changed and not report_only and not force:
             raise FewShotGaitError(
                 f"{self.path}: holds a run with a different configuration (manifest config_hash"
@@ -148,7 +155,8 @@ class RunFolder:
             raise FewShotGaitError(f"{self.path}: cannot write the results folder ({exc.strerror})") from None
         if not report_only:
             return []
-        old, new = existing["config"].get("report", {}), manifest["config"].get("report", {})
+        old = upgrade(existing)["config"].get("report", {})
+        new = manifest["config"].get("report", {})
         return sorted(f"report.{key}" for key in set(old) | set(new) if old.get(key) != new.get(key))
 
     def read_manifest(self) -> dict | None:
@@ -156,9 +164,18 @@ class RunFolder:
         if not path.is_file():
             return None
         try:
-            return json.loads(path.read_text(encoding="utf-8"))
+            manifest = json.loads(path.read_text(encoding="utf-8"))
         except json.JSONDecodeError as exc:
             raise FewShotGaitError(f"{path}: not valid JSON ({exc})") from None
+        if self.found_schema is None and isinstance(manifest, dict):
+            self.found_schema = schema_of(manifest)
+            self.legacy_artifacts = self.found_schema == 1 or bool(manifest.get("legacy_artifacts"))
+        return manifest
+
+    def config(self) -> Config:
+        """The run's configuration, typed: its core sections (what reports read), each method's table as
+        its manifest holds it; a folder of an older schema read as the configuration it ran."""
+        return from_dict(upgrade(self.run_manifest())["config"])
 
     def run_manifest(self) -> dict:
         """The manifest of a run folder; a folder without one is refused as bad input."""
@@ -168,6 +185,8 @@ class RunFolder:
         return manifest
 
     def write_manifest(self, manifest: dict) -> None:
+        if self.legacy_artifacts:
+            manifest = {**manifest, "legacy_artifacts": True}
         atomic_write_text(self.path / MANIFEST, json.dumps(manifest, indent=2, default=str) + "\n")
 
     # ------------------------------------------------------------------------------------ records
@@ -246,6 +265,15 @@ class RunFolder:
             raise FewShotGaitError(f"{path}: refused, not a fewshotgait artifact of tensors and JSON ({reason});"
                                    " delete it and the run computes it again") from None
         return Pretrained(params, buffers, info)
+
+    def rename_artifact(self, old: str, new: str) -> bool:
+        """Give the artifact saved as `old` the name `new` (an upgrade of an older folder's naming);
+        False where there is none. Atomic: the file has one name or the other."""
+        source, target = self.artifact_path(old), self.artifact_path(new)
+        if not source.is_file() or target.exists():
+            return False
+        os.replace(source, target)
+        return True
 
     def save_artifact(self, key: str, artifact) -> None:
         """Save a Pretrained: its params and buffers (name -> tensor) and its info (JSON)."""

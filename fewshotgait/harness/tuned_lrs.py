@@ -13,7 +13,9 @@ from collections.abc import Collection, Iterable
 from pathlib import Path
 
 from fewshotgait.errors import FewShotGaitError, describe
-from fewshotgait.harness.config import TUNED_PARAMETERS, lr_of, lr_origin, parse_assignment
+from fewshotgait.config.sections import TUNED_PARAMETERS
+from fewshotgait.config.suites import parse_assignment
+from fewshotgait.config.tree import Config
 from fewshotgait.harness.run_folder import RESULTS_DIR
 
 TUNED_ENV = "FEWSHOTGAIT_TUNED_DIR"
@@ -79,16 +81,18 @@ def registered(directory, suite: str, name: str, parameter: str) -> tuple[Path, 
     return paths[0], None
 
 
-def apply_settings(config: dict, registry: dict, name: str, fingerprint: str, pinned: Collection[str], directory,
-                   parameters: Collection[str], used: list, ignored: list) -> dict:
-    """Put the matching registered alpha / beta (parameters other than "lr") of method `name` into its
-    settings block; returns {"<section>.<key>": {"value", "file", "objective"}} of those applied."""
-    method, suite, applied = registry[name].method, config["suite"]["name"], {}
-    section = config.get(method.settings_section or "", {})
+def apply_settings(config: Config, registry: dict, name: str, fingerprint: str, pinned: Collection[str], directory,
+                   parameters: Collection[str], used: list, ignored: list) -> tuple[Config, dict]:
+    """The configuration with the matching registered alpha / beta (parameters other than "lr") of
+    method `name` in its settings section, and {"<section>.<key>": {"value", "file", "objective"}} of
+    those applied."""
+    suite, applied = config.suite.name, {}
+    section_name = config.section_name(name)
+    section = config.sections.get(section_name)
     for parameter in parameters:
-        if parameter == "lr" or parameter not in section:
+        if parameter == "lr" or section is None or parameter not in section.to_dict():
             continue
-        key = f"{method.settings_section}.{parameter}"
+        key = f"{section_name}.{parameter}"
         path, document = registered(directory, suite, name, parameter)
         if document is None:
             continue
@@ -98,43 +102,35 @@ def apply_settings(config: dict, registry: dict, name: str, fingerprint: str, pi
         if why is not None:
             ignored.append(f"{path} ({why})")
             continue
-        section[parameter] = float(document["lr"])
+        section = section.updated({parameter: float(document["lr"])}, section_name)
+        config = config.with_section(section_name, section, origin=f"tuned {path}", keys=(parameter,))
         applied[key] = {"value": float(document["lr"]), "file": str(path), "objective": document.get("objective")}
         used.append(f"{name} {parameter}={document['lr']:.3g}")
-    return applied
+    return config, applied
 
 
-def resolve_lrs(config: dict, registry: dict, fingerprint: str, pinned: Collection[str] = (),
+def resolve_lrs(config: Config, registry: dict, fingerprint: str, pinned: Collection[str] = (),
                 directory: str | os.PathLike | None = None, parameters: Collection[str] = TUNED_PARAMETERS,
-                methods: Collection[str] | None = None) -> tuple[dict, str | None]:
-    """Put each matching tuned value of `parameters` into `config` (in place) for `methods` (default
-    run.methods); return the manifest's "lr" block ({method: {"value", "source": "set"|"tuned"|"suite"|
+                methods: Collection[str] | None = None) -> tuple[Config, dict, str | None]:
+    """The configuration with each matching tuned value of `parameters` put in for `methods` (default
+    run.methods), the manifest's "lr" block ({method: {"value", "source": "set"|"tuned"|"suite"|
     "default"|"follows <key>", "file"}}, plus "settings": the tuned alpha / beta applied) and a one-line note."""
     block, used, ignored = {}, [], []
-    suite = config["suite"]["name"]
-    for name in config["run"]["methods"] if methods is None else methods:
+    suite = config.suite.name
+    for name in config.run.methods if methods is None else methods:
         entry = registry[name]
         if entry.method is None or not entry.method.fine_tunes:
             continue
-        settings = apply_settings(config, registry, name, fingerprint, pinned, directory, parameters, used,
-                                  ignored) if config["tune"]["use_tuned"] else {}
-        value = lr_of(config, name, entry.method)
-        follows = lr_origin(config, name, entry.method)
-        if name in pinned:
-            item = {"value": value, "source": "set", "file": None}
-        elif follows in settings:  # the lr is a tuned alpha
-            item = {"value": value, "source": "tuned", "file": settings[follows]["file"],
-                    "objective": settings[follows]["objective"]}
-        elif follows:  # it is the inner step size (MAML), itself from the defaults or the suite
-            item = {"value": value, "source": f"follows {follows}", "file": None}
-        else:
-            item = {"value": value, "source": "default" if value == float(entry.method.default_lr) else "suite",
-                    "file": None}
-        if config["tune"]["use_tuned"] and "lr" in parameters and name not in pinned:
+        settings = {}
+        if config.tune.use_tuned:
+            config, settings = apply_settings(config, registry, name, fingerprint, pinned, directory, parameters,
+                                              used, ignored)
+        item = lr_item(config, name, entry, pinned, settings)
+        if config.tune.use_tuned and "lr" in parameters and name not in pinned:
             path, document = registered(directory, suite, name, "lr")
             why = None if document is None else mismatch(document, suite, name, entry.version, fingerprint)
             if document is not None and why is None:
-                config[name]["lr"] = float(document["lr"])
+                config = config.with_lr(name, float(document["lr"]), origin=f"tuned {path}")
                 item = {"value": float(document["lr"]), "source": "tuned", "file": str(path),
                         "objective": document.get("objective")}
                 used.append(f"{name}={document['lr']:.3g}")
@@ -149,4 +145,18 @@ def resolve_lrs(config: dict, registry: dict, fingerprint: str, pinned: Collecti
         parts.append(f"using tuned learning rates {', '.join(used)} from {tuned_dir(directory)}")
     if ignored:
         parts.append(f"ignoring {'; '.join(ignored)}")
-    return block, ("; ".join(parts) if parts else None)
+    return config, block, ("; ".join(parts) if parts else None)
+
+
+def lr_item(config: Config, name: str, entry, pinned: Collection[str], settings: dict) -> dict:
+    """Where method `name`'s lr comes from before any registered lr: a --set, a tuned alpha it follows,
+    the key it follows, its default, or the suite."""
+    value, follows = config.lr_of(name), config.lr_follows(name)
+    if name in pinned:
+        return {"value": value, "source": "set", "file": None}
+    if follows in settings:  # the lr is a tuned alpha
+        return {"value": value, "source": "tuned", "file": settings[follows]["file"],
+                "objective": settings[follows]["objective"]}
+    if follows:  # it is the inner step size (MAML), itself from the defaults or the suite
+        return {"value": value, "source": f"follows {follows}", "file": None}
+    return {"value": value, "source": "default" if value == float(entry.method.default_lr) else "suite", "file": None}

@@ -18,7 +18,7 @@ def rebuild(folder: RunFolder) -> ReportBundle:
     if not records:
         raise FewShotGaitError(f"{folder.path}: no complete records yet")
     # Points that failed or diverged are listed as such by the reports, never averaged in.
-    bundle = build(records, manifest["config"]["report"])
+    bundle = build(records, folder.config().report)
     note = left_out_note(manifest.get("left_out", []))
     if note:
         for table in bundle.tables.values():

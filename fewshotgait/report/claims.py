@@ -36,6 +36,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import stats
 
+from fewshotgait.config.sections import ReportSettings, RunSettings
+from fewshotgait.config.tree import Config
 from fewshotgait.data.schema import PHASES
 
 PASS, FAIL, NOT_DISTINGUISHABLE, NOT_TESTABLE = "pass", "fail", "not distinguishable", "not testable"
@@ -222,27 +224,27 @@ def grid_columns(view: View, key: str, keep: Callable, what: str) -> list:
 
 
 # ---------------------------------------------------------------------------------- the claims
-def claim_1(view: View, config: dict, verdict: Verdict) -> None:
+def claim_1(view: View, config: Config, verdict: Verdict) -> None:
     view.need("s3_subjects", "maml", "Average")
     for metric in OUTPUTS:
         for other in need_others(view, "s3_subjects", BASELINES, "Average"):
             better(view, verdict, "s3_subjects", metric, "maml", other, "Average")
 
 
-def claim_2(view: View, config: dict, verdict: Verdict) -> None:
+def claim_2(view: View, config: Config, verdict: Verdict) -> None:
     for step in grid_columns(view, "s2", lambda s: s >= S2_FROM_STEPS, f"step count >= {S2_FROM_STEPS}"):
         view.need("s2", "maml", step)
         for metric in OUTPUTS:
             for other in need_others(view, "s2", BASELINES, step):
                 better(view, verdict, "s2", metric, "maml", other, step, f"{step} steps, {SHORT[metric]}")
-    seconds = config["report"]["s2_calibration_seconds"]
+    seconds = config.report.s2_calibration_seconds
     if seconds != 3.5:
         verdict.coverage = f"the run's S2 calibration is {seconds:g} s; the paper's 3.5 s"
 
 
-def claim_3(view: View, config: dict, verdict: Verdict) -> None:
-    if config["run"]["protocol"] != "task":
-        raise Untestable(f"protocol '{config['run']['protocol']}': RI's mode accuracy of the paper comes from the"
+def claim_3(view: View, config: Config, verdict: Verdict) -> None:
+    if config.run.protocol != "task":
+        raise Untestable(f"protocol '{config.run.protocol}': RI's mode accuracy of the paper comes from the"
                          " task protocol, where each calibration set holds its trial's mode")
     view.need("s3_subjects", "ri", "Average", ("phase_accuracy", "mode_accuracy"))
     for other in need_others(view, "s3_subjects", PRETRAINED, "Average", ("phase_accuracy",), "pre-trained method"):
@@ -251,7 +253,7 @@ def claim_3(view: View, config: dict, verdict: Verdict) -> None:
     level(verdict, "ri mode", view.mean("s3_subjects", "mode_accuracy", "ri", "Average"), RI_MODE_AT_LEAST, False)
 
 
-def claim_4(view: View, config: dict, verdict: Verdict) -> None:
+def claim_4(view: View, config: Config, verdict: Verdict) -> None:
     view.need("s3_subjects", "de", "Average", ("incline_rmse",))
     for other in need_others(view, "s3_subjects", ("maml", "ri", "tl", "sft"), "Average", ("incline_rmse",),
                              "other paper method"):
@@ -276,7 +278,7 @@ def stair_gaps(view: View, metric: str, method: str) -> tuple[float, dict | None
     return point, {s: gap(lambda mode: by_mode[mode][s]) for s in sorted(subjects)}
 
 
-def claim_5(view: View, config: dict, verdict: Verdict) -> None:
+def claim_5(view: View, config: Config, verdict: Verdict) -> None:
     table = view.table("s3_modes")
     missing = [m for m in TREADMILL + STAIRS if m not in table.columns]
     if missing:
@@ -302,7 +304,7 @@ def claim_5(view: View, config: dict, verdict: Verdict) -> None:
                         detail)
 
 
-def claim_6(view: View, config: dict, verdict: Verdict) -> None:
+def claim_6(view: View, config: Config, verdict: Verdict) -> None:
     for seconds in grid_columns(view, "s1", lambda s: s > S1_SUFFICIENT_ABOVE_SECONDS,
                                 f"calibration length > {S1_SUFFICIENT_ABOVE_SECONDS:g} s"):
         view.need("s1", "ri", seconds, ("mode_accuracy",))
@@ -310,7 +312,7 @@ def claim_6(view: View, config: dict, verdict: Verdict) -> None:
             better(view, verdict, "s1", "mode_accuracy", "ri", other, seconds, f"{seconds:g} s, mode")
 
 
-def claim_7(view: View, config: dict, verdict: Verdict) -> None:
+def claim_7(view: View, config: Config, verdict: Verdict) -> None:
     subjects_table = view.table("s3_subjects")
     view.need("s3_subjects", "sft", "Average", ("incline_rmse",))
     others = need_others(view, "s3_subjects", ("maml", "ri", "de", "tl"), "Average", ("incline_rmse",),
@@ -346,7 +348,7 @@ def adjacent_share(matrix) -> tuple[float | None, float]:
     return (adjacent / errors if errors else None), errors
 
 
-def claim_8(view: View, config: dict, verdict: Verdict) -> None:
+def claim_8(view: View, config: Config, verdict: Verdict) -> None:
     methods = [m for m in PAPER_METHODS if m in view.confusion]
     if not methods:
         raise Untestable("the run has no gait-phase confusion counts at its confusion point")
@@ -357,7 +359,7 @@ def claim_8(view: View, config: dict, verdict: Verdict) -> None:
                     f" (more than {ADJACENT_CHANCE:.0%})", status, "point", f"errors {errors:g}")
 
 
-def claim_9(view: View, config: dict, verdict: Verdict) -> None:
+def claim_9(view: View, config: Config, verdict: Verdict) -> None:
     for seconds in grid_columns(view, "s1", lambda s: s >= S1_BEST_FROM_SECONDS,
                                 f"calibration length >= {S1_BEST_FROM_SECONDS:g} s"):
         view.need("s1", "maml", seconds)
@@ -366,7 +368,7 @@ def claim_9(view: View, config: dict, verdict: Verdict) -> None:
                 better(view, verdict, "s1", metric, "maml", other, seconds, f"{seconds:g} s, {SHORT[metric]}")
 
 
-def claim_10(view: View, config: dict, verdict: Verdict) -> None:
+def claim_10(view: View, config: Config, verdict: Verdict) -> None:
     for seconds in grid_columns(view, "s1", lambda s: s > S1_SUFFICIENT_ABOVE_SECONDS,
                                 f"calibration length > {S1_SUFFICIENT_ABOVE_SECONDS:g} s"):
         view.need("s1", "ri", seconds, ("incline_rmse",))
@@ -374,7 +376,7 @@ def claim_10(view: View, config: dict, verdict: Verdict) -> None:
             similar(view, verdict, "s1", "incline_rmse", "ri", other, seconds, f"{seconds:g} s, incline")
 
 
-def claim_11(view: View, config: dict, verdict: Verdict) -> None:
+def claim_11(view: View, config: Config, verdict: Verdict) -> None:
     if 0 not in view.table("s2").columns:
         raise Untestable("the S2 table has no 0-step point")
     for method in ("maml", "de"):
@@ -384,7 +386,7 @@ def claim_11(view: View, config: dict, verdict: Verdict) -> None:
         better(view, verdict, "s2", metric, "de", "maml", 0, f"0 steps, {SHORT[metric]}")
 
 
-def claim_12(view: View, config: dict, verdict: Verdict) -> None:
+def claim_12(view: View, config: Config, verdict: Verdict) -> None:
     for method in ("tl", "maml"):
         view.need("s3_subjects", method, "Average", ("phase_accuracy",))
     subjects = [c for c in view.table("s3_subjects").columns if c != "Average"]
@@ -489,7 +491,7 @@ def combine(comparisons: list[dict]) -> str:
     return PASS if all(s == PASS for s in statuses) else NOT_DISTINGUISHABLE
 
 
-def run_claims(view: View, config: dict) -> list[Verdict]:
+def run_claims(view: View, config: Config) -> list[Verdict]:
     verdicts = []
     for claim in CLAIMS:
         verdict = Verdict(claim.number, claim.claim, claim.criterion, source=claim.source, quote=claim.quote,
@@ -511,7 +513,7 @@ def run_claims(view: View, config: dict) -> list[Verdict]:
     return verdicts
 
 
-def evaluate(tables: dict, confusion: dict | None, config: dict) -> list[Verdict]:
+def evaluate(tables: dict, confusion: dict | None, config: Config) -> list[Verdict]:
     """Every claim's verdict on a run's tables; `config` needs run.protocol and the report block."""
     return run_claims(View(tables, confusion), config)
 
@@ -539,7 +541,8 @@ def paper_view(results) -> View:
 
 def evaluate_on_paper(results) -> list[Verdict]:
     """Every claim on the paper's own tables (point comparisons: they print means only)."""
-    config = {"run": {"protocol": results.protocol}, "report": {"s2_calibration_seconds": results.calibration_seconds}}
+    config = Config(run=RunSettings(protocol=results.protocol),
+                    report=ReportSettings(s2_calibration_seconds=float(results.calibration_seconds)))
     return run_claims(paper_view(results), config)
 
 

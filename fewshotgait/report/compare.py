@@ -21,6 +21,8 @@ import functools
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from fewshotgait.config.tree import Config, from_dict
+from fewshotgait.config.upgrade import upgrade
 from fewshotgait.errors import FewShotGaitError
 from fewshotgait.harness.metrics import METRICS
 from fewshotgait.harness.run_folder import RunFolder
@@ -42,14 +44,14 @@ class ComparedRun:
     manifest: dict
     bundle: ReportBundle  # fewshotgait.report.bundle.rebuild(folder)
 
-    @property
-    def config(self) -> dict:
-        return self.manifest["config"]
+    @functools.cached_property
+    def config(self) -> Config:
+        """The run's configuration, typed (an older folder's as the configuration it ran)."""
+        return from_dict(upgrade(self.manifest)["config"])
 
     @property
     def point(self) -> tuple[float, int]:
-        report_block = self.config["report"]
-        return float(report_block["s3_calibration_seconds"]), int(report_block["s3_steps"])
+        return float(self.config.report.s3_calibration_seconds), int(self.config.report.s3_steps)
 
     @property
     def aggregate(self) -> str:
@@ -162,7 +164,7 @@ def against_paper(run: ComparedRun, reference: PaperResults) -> Comparison:
     if "s3_subjects" not in run.bundle.tables:
         notes.append(f"The run has no complete records at its S3 point ({point_text(seconds, steps)}): every run"
                      " value is '-'.")
-    protocol = run.config["run"]["protocol"]
+    protocol = run.config.run.protocol
     if protocol != reference.protocol:
         notes.append(f"The run's protocol is '{protocol}'; the paper adapts to each trial on its own"
                      f" ('{reference.protocol}').")
@@ -190,7 +192,7 @@ def against_paper(run: ComparedRun, reference: PaperResults) -> Comparison:
     if not per_subject:
         have = ", ".join(run.columns("s3_subjects")) or "none"
         notes.append(f"Per-subject rows left out: the run's subjects ({have}) are not the paper's {', '.join(subjects)}.")
-    elif run.config["data"]["source"] == "simulator":
+    elif run.config.data.source == "simulator":
         notes.append("The run's data is the simulator: its subject S01 is a simulated person, not the paper's Sub01.")
     failed = [r for r in run.bundle.failed if r.get("status") != "diverged"]
     diverged = [r for r in run.bundle.failed if r.get("status") == "diverged"]
@@ -253,7 +255,7 @@ def between_runs(a: ComparedRun, b: ComparedRun) -> Comparison:
     notes = comparison.notes
     if a.point != b.point:
         notes.append(f"The S3 points differ: A at {point_text(*a.point)}, B at {point_text(*b.point)}.")
-    for what, x, y in (("protocol", a.config["run"]["protocol"], b.config["run"]["protocol"]),
+    for what, x, y in (("protocol", a.config.run.protocol, b.config.run.protocol),
                        ("aggregation", a.aggregate, b.aggregate)):
         if x != y:
             notes.append(f"The {what}s differ: A '{x}', B '{y}'.")

@@ -13,6 +13,8 @@ import html
 import tempfile
 from pathlib import Path
 
+from fewshotgait.config.tree import from_dict
+from fewshotgait.config.upgrade import upgrade
 from fewshotgait.data.schema import PHASES
 from fewshotgait.harness.metrics import METRIC_TITLES
 from fewshotgait.report import deployment
@@ -42,26 +44,24 @@ def esc(value) -> str:
 
 
 def manifest_items(manifest: dict, bundle: ReportBundle) -> list[tuple[str, str]]:
-    config = manifest.get("config", {})
-    run, data, git, machine = config.get("run", {}), manifest.get("data", {}), manifest.get("git", {}), \
-        manifest.get("machine", {})
+    config = from_dict(upgrade(manifest).get("config") or {})  # typed; an older folder's as it ran
+    run, data, git, machine = config.run, manifest.get("data", {}), manifest.get("git", {}), manifest.get("machine", {})
     methods = manifest.get("methods", {})
     failed = [r for r in bundle.failed if r.get("status") == "failed"]
     diverged = [r for r in bundle.failed if r.get("status") == "diverged"]
     return [
-        ("suite", f"{config.get('suite', {}).get('name', '')}: {config.get('suite', {}).get('description', '')}"),
-        ("protocol", run.get("protocol", "")),
+        ("suite", f"{config.suite.name}: {config.suite.description}"),
+        ("protocol", run.protocol),
         ("data", f"{data.get('name')} (fingerprint {data.get('fingerprint')}; {len(data.get('subjects', []))} subjects,"
                  f" {data.get('trials')} trials, {data.get('frames')} frames at {data.get('fs_hz')} Hz;"
-                 f" source {config.get('data', {}).get('source')})"),
+                 f" source {config.data.source})"),
         ("folds", ", ".join(manifest.get("folds", []))),
         ("methods", ", ".join(f"{n} ({m.get('package')} {m.get('version')})" for n, m in methods.items())),
-        ("repeats, seed", f"{run.get('repeats')}, {run.get('seed')}"),
-        ("grid", f"calibration seconds {config.get('grid', {}).get('calibration_seconds')},"
-                 f" steps {config.get('grid', {}).get('steps')}"),
+        ("repeats, seed", f"{run.repeats}, {run.seed}"),
+        ("grid", f"calibration seconds {list(config.grid.calibration_seconds)}, steps {list(config.grid.steps)}"),
         ("statistics", f"within a subject: {bundle.aggregate}; across subjects:"
                        f" {INTERVAL_NAMES[bundle.interval]}"),
-        ("precision", run.get("precision", "fp32")),
+        ("precision", run.precision),
         ("excluded trials", str(len(manifest.get("excluded", [])))),
         ("failed cells, diverged points", f"{len(failed)}, {len(diverged)}"),
         ("config hash", manifest.get("config_hash", "")),
@@ -159,7 +159,7 @@ def figure(key: str, caption: str, png: bytes) -> str:
 
 def render(manifest: dict, bundle: ReportBundle) -> str:
     """The whole page as one string."""
-    title = f"fewshotgait report: {manifest.get('config', {}).get('suite', {}).get('name', 'run')}"
+    title = f"fewshotgait report: {from_dict(upgrade(manifest).get('config') or {}).suite.name or 'run'}"
     parts = [f"<h1>{esc(title)}</h1>", "<h2>Run</h2>", '<dl class="manifest">']
     parts += [f"<dt>{esc(k)}</dt><dd>{esc(v)}</dd>" for k, v in manifest_items(manifest, bundle)]
     parts.append("</dl>")

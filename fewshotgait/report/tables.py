@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from fewshotgait.harness.config import AGGREGATIONS, CONFUSION_WEIGHTINGS
+from fewshotgait.config.sections import AGGREGATIONS, CONFUSION_WEIGHTINGS, ReportSettings
 from fewshotgait.harness.metrics import LOWER_IS_BETTER, METRIC_TITLES, METRICS
 from fewshotgait.harness.records import Record
 from fewshotgait.report import deployment
@@ -493,31 +493,27 @@ class ReportBundle:
     confusion_left_out: dict[str, int] = field(default_factory=dict)  # per method: diverged points not in the matrix
 
 
-def build(records: list[Record], settings: dict) -> ReportBundle:
+def build(records: list[Record], settings: ReportSettings) -> ReportBundle:
     """Every table the records support, keyed by name, plus summary and confusion matrices, at the
-    points a run's report settings (its config's `report` section) name.
-
-    Keys absent from manifests written before they existed mean what those reports used
-    (config.LATER_KEYS): report.aggregate "pooled", report.interval "bootstrap", report.confusion
-    "windows" (records are the same either way; only the reduction over them differs)."""
-    how = settings.get("aggregate", "pooled")
-    kind = settings.get("interval", "bootstrap")
-    weighting = settings.get("confusion", "windows")
-    s1 = curve_table(records, "s1", f"S1 data efficiency ({settings['s1_steps']} fine-tuning steps)",
-                     "calibration_seconds", {"steps": settings["s1_steps"]}, how, kind)
-    s2 = curve_table(records, "s2", f"S2 computation efficiency ({settings['s2_calibration_seconds']:g} s calibration)",
-                     "steps", {"calibration_seconds": settings["s2_calibration_seconds"]}, how, kind)
-    subjects = per_subject_table(records, settings["s3_calibration_seconds"], settings["s3_steps"], how, kind)
-    modes = per_mode_table(records, settings["s3_calibration_seconds"], settings["s3_steps"], how, kind)
-    confusion_point = (settings["s2_calibration_seconds"], settings["confusion_steps"])
+    points a run's report settings (its config's `report` section) name. An older run folder's
+    settings are read as its version wrote them (fewshotgait.config.upgrade: report.aggregate "pooled",
+    report.interval "bootstrap", report.confusion "windows" where its manifest has none)."""
+    how, kind, weighting = settings.aggregate, settings.interval, settings.confusion
+    s1 = curve_table(records, "s1", f"S1 data efficiency ({settings.s1_steps} fine-tuning steps)",
+                     "calibration_seconds", {"steps": settings.s1_steps}, how, kind)
+    s2 = curve_table(records, "s2", f"S2 computation efficiency ({settings.s2_calibration_seconds:g} s calibration)",
+                     "steps", {"calibration_seconds": settings.s2_calibration_seconds}, how, kind)
+    subjects = per_subject_table(records, settings.s3_calibration_seconds, settings.s3_steps, how, kind)
+    modes = per_mode_table(records, settings.s3_calibration_seconds, settings.s3_steps, how, kind)
+    confusion_point = (settings.s2_calibration_seconds, settings.confusion_steps)
     return ReportBundle(
         tables={t.key: t for t in (s1, s2, subjects, modes) if t is not None},
         aggregate=how,
         interval=kind,
-        summary=summary(records, settings["s3_calibration_seconds"], settings["s3_steps"], how, kind),
+        summary=summary(records, settings.s3_calibration_seconds, settings.s3_steps, how, kind),
         deployment=deployment.summarize(records),
         confusion=confusion_matrices(records, *confusion_point, weighting),
-        confusion_point={"calibration_seconds": settings["s2_calibration_seconds"], "steps": settings["confusion_steps"]},
+        confusion_point={"calibration_seconds": settings.s2_calibration_seconds, "steps": settings.confusion_steps},
         failed=[r for r in records if r.get("status") != "ok"],
         confusion_weighting=weighting,
         confusion_left_out=confusion_left_out(records, *confusion_point),

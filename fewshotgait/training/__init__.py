@@ -33,35 +33,35 @@ from fewshotgait.training.interface import (
     predict_many,
 )
 from fewshotgait.training.meta import (
-    ANIL_DEFAULTS,
-    FOMAML_DEFAULTS,
     INNER_PARAMS,
     INNER_STEPS,
-    LSLR_DEFAULTS,
     MAML_DEFAULTS,
-    METASGD_DEFAULTS,
     OUTERS,
     QUERY_BNS,
     STEP_SIZES_AS,
     SUPPORTS,
+    MetaSettings,
     head_names,
     inner_rule,
     meta_config,
     meta_pretrain,
     meta_train,
+    refuse_minibatch_for_learned_steps,
+    resolved_inner_step,
+    settings_for_pretraining,
 )
-from fewshotgait.training.reptile import REPTILE_DEFAULTS, reptile_epsilon, reptile_pretrain, reptile_update
-from fewshotgait.training.supervised import SUPERVISED_DEFAULTS, random_init, supervised_pretrain
+from fewshotgait.training.reptile import REPTILE_DEFAULTS, ReptileSettings, reptile_epsilon, reptile_pretrain, reptile_update
+from fewshotgait.training.supervised import SUPERVISED_DEFAULTS, SupervisedSettings, random_init, supervised_pretrain
 
 __all__ = [
     "Method", "PretrainContext", "Pretrained", "Calibration", "FineTuning", "Predictor", "PredictorSet",
     "STEP_RULES", "BN_STATS", "adapt_sets", "interface_problem", "predict_many",
     "windows_and_labels", "population_stats", "task_batch", "support_ends",
-    "SUPERVISED_DEFAULTS", "supervised_pretrain", "random_init",
-    "MAML_DEFAULTS", "FOMAML_DEFAULTS", "ANIL_DEFAULTS", "METASGD_DEFAULTS", "LSLR_DEFAULTS", "OUTERS", "SUPPORTS",
-    "QUERY_BNS", "INNER_STEPS", "INNER_PARAMS", "STEP_SIZES_AS", "inner_rule", "meta_config", "meta_pretrain",
-    "meta_train", "head_names",
-    "REPTILE_DEFAULTS", "reptile_pretrain", "reptile_epsilon", "reptile_update",
+    "SupervisedSettings", "SUPERVISED_DEFAULTS", "supervised_pretrain", "random_init",
+    "MetaSettings", "MAML_DEFAULTS", "OUTERS", "SUPPORTS", "QUERY_BNS", "INNER_STEPS", "INNER_PARAMS", "STEP_SIZES_AS",
+    "inner_rule", "meta_config", "meta_pretrain", "meta_train", "head_names", "resolved_inner_step",
+    "settings_for_pretraining", "refuse_minibatch_for_learned_steps",
+    "ReptileSettings", "REPTILE_DEFAULTS", "reptile_pretrain", "reptile_epsilon", "reptile_update",
     "FINETUNE_PATHS", "finetune", "finetune_many", "finetune_reference", "minibatch_plan", "finetune_learned",
     "step_sizes_of", "without_step_sizes",
 ]

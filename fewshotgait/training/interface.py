@@ -16,7 +16,9 @@ is listed as broken at discovery, with the signature it needs (interface_problem
 
 Methods whose `pretraining` key and settings agree share one pre-training artifact per fold
 (DE, TL and SFT share the supervised model); the harness computes it once and caches it by a
-hash of its inputs. Settings live in the suite's block named by `settings_section`.
+hash of its inputs. Settings live in the suite's table named by `settings_section`, typed by the
+method's `settings` class (a fewshotgait.settings.Settings dataclass: defaults, sources, checks);
+`context.settings` is an instance of it, as the suite resolved it.
 """
 from __future__ import annotations
 
@@ -33,6 +35,7 @@ from fewshotgait.data.windows import Task, WindowedData
 from fewshotgait.engine import fused
 from fewshotgait.engine.precision import full
 from fewshotgait.model import BNStats, Buffers, Labels, LossWeights, ModelConfig, Outputs, Params
+from fewshotgait.settings import Settings
 
 
 @dataclass
@@ -43,7 +46,7 @@ class PretrainContext:
     tasks: list[Task]  # the training subjects' trials
     model: ModelConfig
     buffers: Buffers  # input normalisation from the training subjects; BN statistics unset
-    settings: dict  # the method's resolved settings block
+    settings: Settings  # the method's settings section, resolved (an instance of Method.settings)
     seed: int
     progress: Callable[[str, int, int], None] = lambda label, done, total: None
     weights: LossWeights = LossWeights()  # the suite's [loss] weights, for every training loss
@@ -182,8 +185,11 @@ class Method:
     tunable: tuple[float, float] = (1e-7, 1e-1)
     #: Key of the shared pre-training artifact (methods with equal keys and settings share it).
     pretraining: str = ""
-    #: The settings block this method reads, and its defaults.
+    #: The settings table this method reads (methods that share pre-training share it: "supervised"),
+    #: and its Settings dataclass: every key with its default, source and checks (None: no settings).
     settings_section: str = ""
+    settings: type[Settings] | None = None
+    #: The older form of `settings`, a plain dict of defaults (typed by their values); kept for plugins.
     settings_defaults: dict = {}
     #: BatchNorm statistics it fine-tunes and deploys with (FineTuning.bn_stats), the default of the
     #: suite key `<name>.bn_stats`.
@@ -260,8 +266,7 @@ def signature_problem(obj) -> str | None:
     return None
 
 
-REQUIRED_ATTRIBUTES = ("name", "description", "pretraining", "settings_section", "settings_defaults",
-                       "default_lr", "tunable")
+REQUIRED_ATTRIBUTES = ("name", "description", "pretraining", "settings_section", "default_lr", "tunable")
 
 
 def interface_problem(obj) -> str | None:
@@ -282,6 +287,11 @@ def interface_problem(obj) -> str | None:
     lo, hi = obj.tunable
     if not (0 < lo < hi):
         return f"tunable range {obj.tunable!r} is not 0 < low < high"
-    if not isinstance(obj.settings_defaults, dict):
+    declared = getattr(obj, "settings", None)
+    if declared is not None and not (isinstance(declared, type) and issubclass(declared, Settings)):
+        return f"settings is {declared!r}, not a fewshotgait.settings.Settings dataclass"
+    if not isinstance(getattr(obj, "settings_defaults", {}), dict):
         return "settings_defaults is not a dict"
+    if (declared is not None or getattr(obj, "settings_defaults", {})) and not getattr(obj, "settings_section", ""):
+        return "declares settings but no settings_section to read them from"
     return None

@@ -1,34 +1,41 @@
 """Supervised pre-training (DE, TL and SFT share its model) and random initialisation (RI)."""
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import torch
 
 from fewshotgait import model
 from fewshotgait.engine import fused
 from fewshotgait.model import LossWeights
+from fewshotgait.settings import Settings, setting
 from fewshotgait.training.batches import population_stats, windows_and_labels
 from fewshotgait.training.interface import PretrainContext, Pretrained
 
 
-SUPERVISED_DEFAULTS = {
-    "lr": 1e-3,  # Adam
-    "batch_size": 200,  # the paper's
-    "max_epochs": 30,
-    # An epoch is this many random training windows: neighbouring windows share 99% of their
-    # frames, so a full pass over ~3 M windows mostly repeats itself.
-    "samples_per_epoch": 100_000,
-    # Convergence rule: stop when the validation loss has not improved by min_delta for
-    # `patience` epochs; keep the best epoch's parameters.
-    "patience": 3,
-    "min_delta": 1e-3,
-    # Validation windows: the last share of every training trial (its own frames), training
-    # subjects only.
-    "validation_share": 0.15,
-    "validation_windows": 5000,
-    "bn_stat_windows": 20_000,  # windows for the deployment BatchNorm statistics
-    "fused": True,  # gradients by fewshotgait.engine.fused (same values as autograd, faster)
-}
+@dataclass(frozen=True)
+class SupervisedSettings(Settings):
+    """Supervised pre-training's settings (DE, TL, SFT and any plugin that reads the "supervised" section)."""
+
+    lr: float = setting(1e-3, affects="pretraining", above=0, doc="Adam's learning rate")
+    batch_size: int = setting(200, affects="pretraining", at_least=1, source="the paper's batch of 200 (Sec. IV)")
+    max_epochs: int = setting(30, affects="pretraining", at_least=0)
+    # An epoch is this many random training windows: neighbouring windows share 99% of their frames, so a
+    # full pass over ~3 M windows mostly repeats itself.
+    samples_per_epoch: int = setting(100_000, affects="pretraining", at_least=1)
+    # Convergence rule: stop when the validation loss has not improved by min_delta for `patience`
+    # epochs; keep the best epoch's parameters.
+    patience: int = setting(3, affects="pretraining", at_least=1)
+    min_delta: float = setting(1e-3, affects="pretraining", at_least=0)
+    # Validation windows: the last share of every training trial (its own frames), training subjects only.
+    validation_share: float = setting(0.15, affects="pretraining", at_least=0)
+    validation_windows: int = setting(5000, affects="pretraining", at_least=1)
+    bn_stat_windows: int = setting(20_000, affects="pretraining", at_least=1,
+                                   doc="training windows for the deployment BatchNorm statistics")
+    fused: bool = setting(True, affects="pretraining",
+                          doc="gradients by fewshotgait.engine.fused (the same values as autograd, faster)")
+
 
 def supervised_pretrain(ctx: PretrainContext, weights: LossWeights | None = None) -> Pretrained:
     """Adam on all training windows (batch 200) until the validation loss plateaus; the loss weights are
@@ -38,23 +45,23 @@ def supervised_pretrain(ctx: PretrainContext, weights: LossWeights | None = None
     train_ends, val_ends = [], []
     for task in ctx.tasks:
         ends = task.window_ends(data.window)
-        cut = int(len(ends) * (1 - s["validation_share"]))
+        cut = int(len(ends) * (1 - s.validation_share))
         train_ends.append(ends[:max(cut - data.window, 1)])  # a k-frame gap keeps the sets frame-disjoint
         val_ends.append(ends[cut:])
     train_ends = np.concatenate(train_ends)
     val_ends = np.concatenate(val_ends)
-    val_ends = rng.choice(val_ends, size=min(s["validation_windows"], len(val_ends)), replace=False)
+    val_ends = rng.choice(val_ends, size=min(s.validation_windows, len(val_ends)), replace=False)
     x_val, y_val = windows_and_labels(data, val_ends)
 
     params = {k: v.requires_grad_(True)
               for k, v in model.init_params(ctx.model, ctx.generator(), device=ctx.device).items()}
-    optimizer = torch.optim.Adam(params.values(), lr=s["lr"])
-    use_fused = s.get("fused", True) and fused.supports(params)
+    optimizer = torch.optim.Adam(params.values(), lr=s.lr)
+    use_fused = getattr(s, "fused", True) and fused.supports(params)
     best, best_loss, stale, history = None, float("inf"), 0, []
-    batches = max(1, s["samples_per_epoch"] // s["batch_size"])
-    for epoch in range(s["max_epochs"]):
+    batches = max(1, s.samples_per_epoch // s.batch_size)
+    for epoch in range(s.max_epochs):
         for b in range(batches):
-            x, y = windows_and_labels(data, rng.choice(train_ends, size=s["batch_size"]))
+            x, y = windows_and_labels(data, rng.choice(train_ends, size=s.batch_size))
             optimizer.zero_grad(set_to_none=True)
             if use_fused:  # the same gradient as autograd on model.loss, ~2.5x faster (fused.py)
                 _, grads = fused.loss_and_grad(params, ctx.buffers, x, y, weights, "batch")
@@ -63,22 +70,26 @@ def supervised_pretrain(ctx: PretrainContext, weights: LossWeights | None = None
             else:
                 model.loss(params, ctx.buffers, x, y, weights, "batch").backward()
             optimizer.step()
-            ctx.progress("supervised", epoch * batches + b + 1, s["max_epochs"] * batches)
+            ctx.progress("supervised", epoch * batches + b + 1, s.max_epochs * batches)
         with torch.no_grad():
             # Validation normalises with the training windows' statistics, as deployment will.
-            buffers = population_stats(params, ctx.buffers, data, ctx.tasks, s["bn_stat_windows"], rng)
+            buffers = population_stats(params, ctx.buffers, data, ctx.tasks, s.bn_stat_windows, rng)
             val_loss = float(model.loss(params, buffers, x_val, y_val, weights, "running"))
         history.append(val_loss)
-        if val_loss < best_loss - s["min_delta"]:
+        if val_loss < best_loss - s.min_delta:
             best, best_loss, stale = {k: v.detach().clone() for k, v in params.items()}, val_loss, 0
         else:
             stale += 1
-            if stale >= s["patience"]:
+            if stale >= s.patience:
                 break
-    buffers = population_stats(best, ctx.buffers, data, ctx.tasks, s["bn_stat_windows"], rng)
+    buffers = population_stats(best, ctx.buffers, data, ctx.tasks, s.bn_stat_windows, rng)
     return Pretrained(best, buffers, {"epochs": len(history), "validation_loss": history,
                                       "best_validation_loss": best_loss})
 
 def random_init(ctx: PretrainContext) -> Pretrained:
     """No pre-training: a seeded random initialisation (input scaling still from training data)."""
     return Pretrained(model.init_params(ctx.model, ctx.generator(), device=ctx.device), dict(ctx.buffers), {})
+
+
+# The settings of before the typed sections, as a dict: what plugins written against it import.
+SUPERVISED_DEFAULTS = SupervisedSettings().to_dict()

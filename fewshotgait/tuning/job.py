@@ -25,9 +25,13 @@ from pathlib import Path
 from fewshotgait.data.datasets import dataset_for
 from fewshotgait.engine import device
 from fewshotgait.errors import ConfigError, FewShotGaitError
-from fewshotgait.harness.cells import Harness, derive_seed
-from fewshotgait.harness.config import TUNED_PARAMETERS, for_hashing
-from fewshotgait.harness.run_folder import SCHEMA_VERSION, RunFolder, provenance, stable_hash, utc_now
+from fewshotgait.config.identity import identity
+from fewshotgait.config.sections import TUNED_PARAMETERS
+from fewshotgait.config.tree import Config, from_dict
+from fewshotgait.config.upgrade import SCHEMA_VERSION, schema_of, upgrade
+from fewshotgait.harness.cells import Harness
+from fewshotgait.harness.seeds import derive_seed
+from fewshotgait.harness.run_folder import RunFolder, provenance, utc_now
 from fewshotgait.harness.tuned_lrs import resolve_lrs, tuned_path
 from fewshotgait.tuning import objective
 from fewshotgait.tuning.objective import InnerFold, check_points, inner_folds, objective_text, tuning_config
@@ -37,22 +41,22 @@ from fewshotgait.util.atomic import atomic_write_text
 from fewshotgait.util.progress import Progress
 
 
-def methods_to_tune(config: dict, registry: dict, method: str) -> list[str]:
+def methods_to_tune(config: Config, registry: dict, method: str) -> list[str]:
     from fewshotgait.harness.registry import get_method
 
-    parameter = config["tune"]["parameter"]
+    parameter = config.tune.parameter
     if method == "all":  # broken plugins and methods without fine-tuning are left out
-        names = [n for n in config["run"]["methods"]
+        names = [n for n in config.run.methods
                  if registry[n].method is not None and registry[n].method.fine_tunes]
         if parameter != "lr":  # only the methods that have an alpha (beta)
-            names = [n for n in names if parameter in config.get(registry[n].method.settings_section, {})]
+            names = [n for n in names if parameter in config.setting_names(n)]
         if not names:
-            raise ConfigError(f"no method of run.methods ({', '.join(config['run']['methods'])}) fine-tunes;"
+            raise ConfigError(f"no method of run.methods ({', '.join(config.run.methods)}) fine-tunes;"
                               " nothing to tune")
         return names
     entry = registry.get(method)
     if parameter != "lr" and entry is not None and entry.method is not None and \
-            parameter not in config.get(entry.method.settings_section, {}):
+            parameter not in config.setting_names(method):
         raise ConfigError(f"tune.parameter = {parameter!r}: method {method!r} has no {parameter} to tune"
                           " (only MAML-style methods do)")
     if not get_method(method, registry).fine_tunes:
@@ -67,18 +71,35 @@ def tuned_range(method, parameter: str) -> tuple[float, float]:
     return tuple(getattr(method, "tunable_ranges", {}).get(parameter, method.tunable))
 
 
-def probe_key(config: dict, fingerprint: str, name: str, entry) -> str:
-    """What a probe's value depends on: everything but the budget (so a larger budget resumes)."""
-    hashed = for_hashing(config, keep=(name,))  # the tuned method's settings, whether run.methods lists it or not
-    for key in ("budget", "use_tuned"):
-        hashed["tune"].pop(key, None)
-    for section, key in (("run", "methods"), ("suite", "description")):
-        hashed[section].pop(key, None)
-    return stable_hash({"config": hashed, "data": fingerprint, "method": name, "version": entry.version,
-                        "package": entry.package, "tunable": list(entry.method.tunable), "schema": SCHEMA_VERSION})
+def probe_key(config: Config, fingerprint: str, name: str, entry) -> str:
+    """What a probe's value depends on (config.identity "probe": everything but the budget, so a larger
+    budget resumes), for the tuned method whether run.methods lists it or not, and the method itself."""
+    tuned = config.replace(run=config.run.replace(methods=(name,)))
+    return identity(tuned, "probe", data=fingerprint, method=name, version=entry.version, package=entry.package,
+                    tunable=list(entry.method.tunable))
 
 
-def read_probes(path: Path, key: str, force: bool) -> list[Probe]:
+def upgraded_probe_key(previous: dict | None, harness: Harness, registry: dict, name: str, entry, key: str) -> str | None:
+    """The key a tuning folder written under an older schema gave its probes of `name`, where its
+    manifest, upgraded (config.upgrade), describes this same configuration; None otherwise. The probe
+    log holds that key on every line, and the older scheme cannot be recomputed from the new one."""
+    if not previous or schema_of(previous) == SCHEMA_VERSION or previous.get("kind") != "tune-lr":
+        return None
+    old = from_dict(upgrade(previous)["config"], registry)
+    fingerprint = (previous.get("data") or {}).get("fingerprint")
+    if probe_key(old, fingerprint, name, entry) != key:
+        return None
+    log = harness.folder.path / f"probes-{name}.jsonl"
+    first = log.read_text(encoding="utf-8").splitlines()[:1] if log.is_file() else []
+    try:
+        return json.loads(first[0]).get("key") if first else None
+    except json.JSONDecodeError:
+        return None
+
+
+def read_probes(path: Path, key: str, force: bool, upgraded_from: str | None = None) -> list[Probe]:
+    """The probes logged under `key`; those under `upgraded_from` too (the key an older schema gave the
+    same configuration: upgraded_probe_key), which are rewritten under `key`."""
     if not path.is_file():
         return []
     lines = path.read_text(encoding="utf-8").splitlines()
@@ -90,12 +111,14 @@ def read_probes(path: Path, key: str, force: bool) -> list[Probe]:
             if number == len(lines):
                 break  # a torn last line (the log is replaced atomically, so only a hand edit makes one)
             raise FewShotGaitError(f"{path}:{number}: not valid JSON") from None
-        if record.get("key") != key:
+        if record.get("key") != key and not (upgraded_from is not None and record.get("key") == upgraded_from):
             if force:
                 return []
             raise FewShotGaitError(f"{path}: probes of another configuration (key {record.get('key')} != {key});"
                                    " use another --out or --force")
         probes.append(Probe.from_json(record))
+    if upgraded_from is not None and any(json.loads(line).get("key") == upgraded_from for line in lines[:len(probes)]):
+        write_probes(path, probes, key)  # under this schema's key from now on
     return probes
 
 
@@ -112,14 +135,14 @@ def tune(config: dict, registry: dict, method: str, out: str | os.PathLike, tune
     tuned_lrs.pinned_methods): beta is tuned at the tuned alpha, the lr at both."""
     names = methods_to_tune(config, registry, method)  # refuses DE before any data is loaded
     progress = progress or Progress()
-    skipped = [n for n in config["run"]["methods"] if n not in names] if method == "all" else []
+    skipped = [n for n in config.run.methods if n not in names] if method == "all" else []
     if skipped:
         progress.log(f"tune-lr all: {', '.join(names)} (not {', '.join(skipped)}: no fine-tuning lr, or broken)")
     out = Path(out)
     harness = Harness(tuning_config(config), registry, dataset_for(config), RunFolder(out), progress)
-    earlier = TUNED_PARAMETERS[:TUNED_PARAMETERS.index(config["tune"]["parameter"])]
-    _, note = resolve_lrs(harness.config, registry, harness.fingerprint, pinned, tuned, parameters=earlier,
-                          methods=names)
+    earlier = TUNED_PARAMETERS[:TUNED_PARAMETERS.index(config.tune.parameter)]
+    harness.config, _, note = resolve_lrs(harness.config, registry, harness.fingerprint, pinned, tuned,
+                                          parameters=earlier, methods=names)
     if note:
         progress.log(note)
     folds = inner_folds(harness)
@@ -130,13 +153,14 @@ def tune(config: dict, registry: dict, method: str, out: str | os.PathLike, tune
             (out / "artifacts").mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise FewShotGaitError(f"{out}: cannot write the tuning folder ({exc.strerror})") from None
+        previous = harness.folder.read_manifest()  # before it is replaced: an older schema's probes resume
         harness.folder.write_manifest(manifest(harness, names, folds))
-        return [tune_method(harness, registry, name, folds, out, tuned, force, progress) for name in names]
+        return [tune_method(harness, registry, name, folds, out, tuned, force, progress, previous) for name in names]
 
 
 def manifest(harness: Harness, names: list[str], folds: list[InnerFold]) -> dict:
     return {"kind": "tune-lr", **provenance(),
-            "suite": harness.config["suite"]["name"], "config": harness.config,
+            "suite": harness.config.suite.name, "config": harness.config.to_dict(),
             "device": device.describe(harness.device),
             "methods": {n: {"package": harness.registry[n].package, "version": harness.registry[n].version}
                         for n in names},
@@ -146,16 +170,16 @@ def manifest(harness: Harness, names: list[str], folds: list[InnerFold]) -> dict
 
 
 def tune_method(harness: Harness, registry: dict, name: str, folds: list[InnerFold], out: Path, tuned,
-                force: bool, progress: Progress) -> TuneResult:
+                force: bool, progress: Progress, previous: dict | None = None) -> TuneResult:
     entry = registry[name]
     method = entry.method
-    settings = harness.config["tune"]
-    budget = settings["budget"]
-    bounds = tuple(math.log10(b) for b in tuned_range(method, settings["parameter"]))
+    settings = harness.config.tune
+    budget = settings.budget
+    bounds = tuple(math.log10(b) for b in tuned_range(method, settings.parameter))
     seed = derive_seed(harness.seed, "tune", name)
     key = probe_key(harness.config, harness.fingerprint, name, entry)
     log = out / f"probes-{name}.jsonl"
-    logged = read_probes(log, key, force)
+    logged = read_probes(log, key, force, upgraded_probe_key(previous, harness, registry, name, entry, key))
     replayed = min(len(logged), budget)
     if logged:
         progress.log(f"resuming {name}: {replayed} of {budget} probes replayed from {log}"
@@ -175,7 +199,7 @@ def tune_method(harness: Harness, registry: dict, name: str, folds: list[InnerFo
                      f" objective {probe.objective:.4f} ({probe.seconds:.1f} s)")
 
     started = time.perf_counter()
-    probes = search(evaluate, bounds, budget, settings["initial_points"], seed, settings["xi"], logged, on_probe)
+    probes = search(evaluate, bounds, budget, settings.initial_points, seed, settings.xi, logged, on_probe)
     best = best_probe(probes)
     result = TuneResult(name, probes, best, replayed, len(probes) - replayed, time.perf_counter() - started,
                         float(method.default_lr), objective_text(harness.config), {})
@@ -187,21 +211,21 @@ def tune_method(harness: Harness, registry: dict, name: str, folds: list[InnerFo
 def tuned_document(harness: Harness, entry, name: str, result: TuneResult, folds: list[InnerFold], key: str,
                    seed: int, out: Path) -> dict:
     """tuned-<m>.json: the best lr, what it was tuned on and how, and every probe."""
-    settings, best, method = harness.config["tune"], result.best, entry.method
+    settings, best, method = harness.config.tune, result.best, entry.method
     return {
         "schema_version": SCHEMA_VERSION, "kind": "fewshotgait tuned learning rate",
-        "suite": harness.config["suite"]["name"], "method": name, "method_package": entry.package,
+        "suite": harness.config.suite.name, "method": name, "method_package": entry.package,
         "method_version": entry.version, "data": {"name": harness.dataset.name, "fingerprint": harness.fingerprint},
         "lr": best.lr, "log10_lr": best.log10_lr, "objective": best.objective, "metrics": finite(best.metrics),
         # What "lr" is: the fine-tuning lr, or (MAML) the inner step size alpha that `run` meta-trains at.
-        "parameter": settings["parameter"],
+        "parameter": settings.parameter,
         "default_lr": float(method.default_lr), "objective_definition": result.objective,
-        "search": {"range": list(tuned_range(method, settings["parameter"])), "budget": settings["budget"],
-                   "initial_points": settings["initial_points"], "acquisition": ACQUISITION, "xi": settings["xi"],
+        "search": {"range": list(tuned_range(method, settings.parameter)), "budget": settings.budget,
+                   "initial_points": settings.initial_points, "acquisition": ACQUISITION, "xi": settings.xi,
                    "seed": seed},
         "inner_folds": [{"outer": f.outer, "validation": f.fold.held_out, "train": list(f.fold.train_subjects)}
                         for f in folds],
-        "tune": settings, "key": key, "folder": str(out),
+        "tune": settings.to_dict(), "key": key, "folder": str(out),
         "created_utc": utc_now(),
         "probes": [p.to_json() for p in result.probes],
     }
@@ -210,11 +234,11 @@ def tuned_document(harness: Harness, entry, name: str, result: TuneResult, folds
 def write_results(harness: Harness, result: TuneResult, document: dict, bounds: tuple[float, float], out: Path,
                   tuned) -> dict:
     """tuned-<m>.json, probes-<m>.md, the registered copy and tune-<m>.png; their paths."""
-    name, suite = result.method, harness.config["suite"]["name"]
+    name, suite = result.method, harness.config.suite.name
     text = json.dumps(document, indent=2) + "\n"
     files = {"log": out / f"probes-{name}.jsonl", "json": out / f"tuned-{name}.json",
              "table": out / f"probes-{name}.md", "figure": out / f"tune-{name}.png",
-             "registered": tuned_path(tuned, suite, name, harness.config["tune"]["parameter"])}
+             "registered": tuned_path(tuned, suite, name, harness.config.tune.parameter)}
     atomic_write_text(files["json"], text)
     atomic_write_text(files["table"], markdown_table(result) + "\n")
     try:
@@ -222,5 +246,5 @@ def write_results(harness: Harness, result: TuneResult, document: dict, bounds: 
         atomic_write_text(files["registered"], text)
     except OSError as exc:
         raise FewShotGaitError(f"{files['registered']}: cannot register the tuned lr ({exc.strerror})") from None
-    tuning_figure(result, files["figure"], bounds, harness.config["tune"]["xi"], suite)
+    tuning_figure(result, files["figure"], bounds, harness.config.tune.xi, suite)
     return files

@@ -18,15 +18,17 @@ search that chooses the probes: fewshotgait.tuning.search; the job: fewshotgait.
 from __future__ import annotations
 
 import contextlib
-import copy
 import math
 from dataclasses import dataclass
 
 import numpy as np
 
+from fewshotgait.config.sections import GridSettings
+from fewshotgait.config.tree import Config
 from fewshotgait.data.windows import Fold
 from fewshotgait.errors import ConfigError, FewShotGaitError
-from fewshotgait.harness.cells import Harness, MethodFailure, derive_seed
+from fewshotgait.harness.cells import Harness, MethodFailure
+from fewshotgait.harness.seeds import derive_seed
 from fewshotgait.harness.metrics import METRICS
 from fewshotgait.report.tables import DIVERGED_SCORE, RMSE_CAP
 
@@ -40,12 +42,12 @@ def objective_value(metrics: dict, incline_weight: float) -> float:
     return (metrics["phase_accuracy"] + metrics["mode_accuracy"]) / 2 - incline_weight * rmse
 
 
-def objective_text(config: dict) -> str:
-    report, tune = config["report"], config["tune"]
-    text = (f"mean of gait-phase and mode accuracy at {report['s3_calibration_seconds']:g} s calibration,"
-            f" {report['s3_steps']} steps ({config['run']['protocol']} protocol), on inner validation subjects")
-    if tune["incline_weight"]:
-        text += f", minus {tune['incline_weight']:g} x incline RMSE (deg, capped at {RMSE_CAP:g})"
+def objective_text(config: Config) -> str:
+    report, tune = config.report, config.tune
+    text = (f"mean of gait-phase and mode accuracy at {report.s3_calibration_seconds:g} s calibration,"
+            f" {report.s3_steps} steps ({config.run.protocol} protocol), on inner validation subjects")
+    if tune.incline_weight:
+        text += f", minus {tune.incline_weight:g} x incline RMSE (deg, capped at {RMSE_CAP:g})"
     return text
 
 
@@ -55,25 +57,23 @@ class InnerFold:
     fold: Fold  # held_out = the validation subject; train_subjects = the rest of the outer training set
 
 
-def tuning_config(config: dict) -> dict:
+def tuning_config(config: Config) -> Config:
     """The suite's configuration reduced to the S3 point, for the tuning harness."""
-    tuned = copy.deepcopy(config)
-    tuned["grid"] = {"calibration_seconds": [float(config["report"]["s3_calibration_seconds"])],
-                     "steps": [int(config["report"]["s3_steps"])]}
-    tuned["run"]["repeats"] = config["tune"]["repeats"]
-    return tuned
+    grid = GridSettings(calibration_seconds=(float(config.report.s3_calibration_seconds),),
+                        steps=(int(config.report.s3_steps),))
+    return config.replace(grid=grid, run=config.run.replace(repeats=config.tune.repeats))
 
 
 def inner_folds(harness: Harness) -> list[InnerFold]:
-    tune = harness.config["tune"]
+    tune = harness.config.tune
     outer = harness.folds
-    if tune["outer_folds"] > len(outer):
-        raise ConfigError(f"tune.outer_folds={tune['outer_folds']} but the suite has {len(outer)} folds")
-    chosen = outer if tune["outer_folds"] == 0 else outer[:tune["outer_folds"]]
+    if tune.outer_folds > len(outer):
+        raise ConfigError(f"tune.outer_folds={tune.outer_folds} but the suite has {len(outer)} folds")
+    chosen = outer if tune.outer_folds == 0 else outer[:tune.outer_folds]
     folds = []
     for fold in chosen:
         train = list(fold.train_subjects)
-        k = tune["validation_subjects"]
+        k = tune.validation_subjects
         if k > len(train) - 1:
             raise ConfigError(f"tune.validation_subjects={k}, but outer fold {fold.held_out} has {len(train)} training"
                               " subjects and at least one must remain for pre-training")
@@ -88,8 +88,8 @@ def check_points(harness: Harness, folds: list[InnerFold]) -> None:
     for item in folds:
         if not harness.points(item.fold, 0)[0]:
             raise ConfigError(f"validation subject {item.fold.held_out}: no trial is long enough for"
-                              f" {harness.config['grid']['calibration_seconds'][0]:g} s of calibration plus"
-                              f" {harness.config['run']['min_evaluation_seconds']:g} s of evaluation")
+                              f" {harness.config.grid.calibration_seconds[0]:g} s of calibration plus"
+                              f" {harness.config.run.min_evaluation_seconds:g} s of evaluation")
 
 
 def point_values(record: dict) -> dict:
@@ -108,18 +108,18 @@ def score(harness: Harness, method, name: str, folds: list[InnerFold], lr: float
     where `<name>.lr = "inner_lr"`). A validation
     subject's metrics are aggregated as report.aggregate says (mode_mean by default:
     fewshotgait.report.tables.aggregate)."""
-    tune = harness.config["tune"]
+    tune = harness.config.tune
     per_fold = []
     with tuned_setting(harness, method, tune, lr):
         for item in folds:
             pretrained = harness.pretrained(method, item.fold)
             head = {"outer": item.outer, "validation": item.fold.held_out}
             try:
-                records = [r for repeat in range(tune["repeats"])
+                records = [r for repeat in range(tune.repeats)
                            for r in harness.evaluate_cell(method, name, pretrained, item.fold, repeat,
-                                                          lr=lr if tune["parameter"] == "lr" else None)]
+                                                          lr=lr if tune.parameter == "lr" else None)]
             except MethodFailure as exc:
-                if tune["parameter"] == "lr":  # the pre-trained model does not depend on the probe
+                if tune.parameter == "lr":  # the pre-trained model does not depend on the probe
                     raise FewShotGaitError(f"tuning {name}: its pre-trained model for validation subject"
                                            f" {item.fold.held_out} is broken: {exc}") from None
                 # alpha / beta made meta-training itself diverge: a result of this probe, scored as a
@@ -127,11 +127,11 @@ def score(harness: Harness, method, name: str, folds: list[InnerFold], lr: float
                 per_fold.append({**head, "points": 0, "diverged": "meta-training", "failure": str(exc),
                                  **{m: DIVERGED_SCORE[m] for m in METRICS}})
                 continue
-            metrics = fold_metrics(records, harness.config["report"]["aggregate"])
+            metrics = fold_metrics(records, harness.config.report.aggregate)
             per_fold.append({**head, "points": len(records),
                              "diverged": sum(r.get("status", "ok") != "ok" for r in records), **metrics})
     metrics = {m: float(np.mean([f[m] for f in per_fold])) for m in METRICS}
-    return objective_value(metrics, tune["incline_weight"]), {"metrics": metrics, "folds": per_fold}
+    return objective_value(metrics, tune.incline_weight), {"metrics": metrics, "folds": per_fold}
 
 
 def fold_metrics(records: list[dict], how: str) -> dict:
@@ -147,20 +147,21 @@ def fold_metrics(records: list[dict], how: str) -> dict:
 
 
 @contextlib.contextmanager
-def tuned_setting(harness: Harness, method, tune: dict, value: float):
-    """For tune.parameter = "inner_lr" / "meta_lr": the harness's config holds the probe's alpha / beta (and the tuning
-    meta-epochs) while the probe runs; pre-training artifacts are keyed by them, so each probe
-    meta-trains once per inner fold and a resumed tuning reuses it."""
-    if tune["parameter"] == "lr":
+def tuned_setting(harness: Harness, method, tune, value: float):
+    """For tune.parameter = "inner_lr" / "meta_lr": the harness's configuration holds the probe's alpha /
+    beta (and the tuning meta-epochs) while the probe runs; pre-training artifacts are keyed by them, so
+    each probe meta-trains once per inner fold and a resumed tuning reuses it."""
+    if tune.parameter == "lr":
         yield
         return
-    section = harness.config[method.settings_section]
-    saved = dict(section)
-    section[tune["parameter"]] = float(value)
-    if tune["meta_epochs"] > 0 and "meta_epochs" in section:
-        section["meta_epochs"] = tune["meta_epochs"]
+    saved = harness.config
+    section_name = method.settings_section
+    section = saved.sections[section_name]
+    changes = {tune.parameter: float(value)}
+    if tune.meta_epochs > 0 and "meta_epochs" in section.to_dict():
+        changes["meta_epochs"] = tune.meta_epochs
+    harness.config = saved.with_section(section_name, section.updated(changes, section_name))
     try:
         yield
     finally:
-        section.clear()
-        section.update(saved)
+        harness.config = saved

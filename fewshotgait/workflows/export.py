@@ -17,7 +17,6 @@ subject, steps, run) as an extra file. ONNX is written too when the `onnx` packa
 """
 from __future__ import annotations
 
-import copy
 import json
 import warnings
 from pathlib import Path
@@ -76,37 +75,23 @@ def as_module(predictor) -> torch.nn.Module:
     return CallablePredictor(predictor).eval()
 
 
-def with_defaults(config: dict, registry: dict) -> dict:
-    """A manifest's configuration with the settings added since it was written filled in at their
-    defaults (which behave as their absence did), so that older run folders still export."""
-    from fewshotgait.harness.config import defaults
-
-    def fill(into: dict, base: dict) -> dict:
-        for key, value in base.items():
-            if key not in into:
-                into[key] = copy.deepcopy(value)
-            elif isinstance(value, dict) and isinstance(into[key], dict):
-                fill(into[key], value)
-        return into
-
-    return fill(copy.deepcopy(config), defaults(registry))
-
-
 def adapted(run_dir: str | Path, method_name: str, subject: str, steps: int | None = None, data=None):
     """(predictor, harness, fold, calibration, info) of one held-out subject's adapted model."""
+    from fewshotgait.config import from_dict, upgrade
     from fewshotgait.data.datasets import dataset_for, load_data
     from fewshotgait.data.schema import Dataset
-    from fewshotgait.harness.cells import Harness, MethodFailure, data_fingerprint
+    from fewshotgait.harness.cells import Harness, MethodFailure
     from fewshotgait.harness.registry import discover
+    from fewshotgait.harness.seeds import data_fingerprint
     from fewshotgait.harness.run_folder import RunFolder
     from fewshotgait.training import adapt_sets
 
     folder = RunFolder(run_dir)
-    manifest = folder.run_manifest()
+    manifest = upgrade(folder.run_manifest())  # an older folder read as the configuration it ran
     registry = discover()
-    config = with_defaults(manifest["config"], registry)
-    if method_name not in config["run"]["methods"]:
-        raise FewShotGaitError(f"--method {method_name!r}: not in this run (its methods: {', '.join(config['run']['methods'])})")
+    config = from_dict(manifest["config"], registry)
+    if method_name not in config.run.methods:
+        raise FewShotGaitError(f"--method {method_name!r}: not in this run (its methods: {', '.join(config.run.methods)})")
     if subject not in manifest["folds"]:
         raise FewShotGaitError(f"--subject {subject!r}: not a held-out subject of this run (its folds:"
                                f" {', '.join(manifest['folds'])})")
@@ -115,7 +100,7 @@ def adapted(run_dir: str | Path, method_name: str, subject: str, steps: int | No
     if isinstance(data, Dataset):
         dataset = data
     elif data is not None:
-        dataset = load_data(data, window=config["data"]["window"])
+        dataset = load_data(data, window=config.data.window)
     else:
         dataset = dataset_for(config)
     if data_fingerprint(dataset) != manifest["data"]["fingerprint"]:
@@ -128,13 +113,13 @@ def adapted(run_dir: str | Path, method_name: str, subject: str, steps: int | No
     except MethodFailure as exc:
         raise FewShotGaitError(str(exc)) from None
     key = harness.pretrain_key(method, fold)[0]
-    pretrained = folder.load_artifact(key)
+    pretrained = harness.cached_artifact(method, fold, migrate=False)  # export reads; it renames nothing
     if pretrained is None:
         raise FewShotGaitError(f"{folder.path}: no pre-trained {method.pretraining!r} artifact {key} for subject"
                                f" {subject} in artifacts/ (run or resume the run first)")
-    report = config["report"]
-    seconds = report["s3_calibration_seconds"]
-    steps = report["s3_steps"] if steps is None else steps
+    report = config.report
+    seconds = report.s3_calibration_seconds
+    steps = report.s3_steps if steps is None else steps
     # The run's own adaptation at that length under protocol "subject" (every trial pooled), repeat 0:
     # its calibration set and seeds as Harness.evaluate_cell makes them (the shortest length if
     # `seconds` is not on the grid, as deployment.calibration_at).
@@ -150,7 +135,7 @@ def adapted(run_dir: str | Path, method_name: str, subject: str, steps: int | No
         predictor = adapt_sets(method, pretrained, [calibration], steps, lr, seed, finetuning)[0][steps]
     info = {"method": method_name, "subject": subject, "steps": steps, "calibration_seconds": seconds,
             "calibration_windows": int(len(calibration.x)), "lr": lr, "pooled_over_trials": True,
-            "run_protocol": config["run"]["protocol"], "run": str(folder.path), "config_hash": manifest["config_hash"],
+            "run_protocol": config.run.protocol, "run": str(folder.path), "config_hash": manifest["config_hash"],
             "data_fingerprint": manifest["data"]["fingerprint"], "channels": list(dataset.channels),
             "window": harness.window, "fs_hz": dataset.fs_hz, "modes": list(MODES), "phases": list(PHASES),
             "outputs": list(OUTPUTS)}

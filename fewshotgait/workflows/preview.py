@@ -9,25 +9,21 @@ could apply, since a tuned file matches on the data's fingerprint.
 """
 from __future__ import annotations
 
-import copy
-
+from fewshotgait.config.tree import CORE, Config
 from fewshotgait.data.datasets import dataset_for
-from fewshotgait.harness.cells import data_fingerprint
-from fewshotgait.harness.config import lr_of, lr_origin
+from fewshotgait.harness.seeds import data_fingerprint
 from fewshotgait.harness.registry import BUILTIN_DISTRIBUTION
 from fewshotgait.harness.tuned_lrs import pinned_methods, resolve_lrs, tuned_dir
 from fewshotgait.util.toml import dumps
 
 
-def resolved_lrs(config: dict, registry: dict, overrides=(), directory=None) -> tuple[dict, dict, str | None]:
-    """(a copy of config with the tuned values `run` would use put in, resolve_lrs' lr block, its note)."""
-    config = copy.deepcopy(config)
+def resolved_lrs(config: Config, registry: dict, overrides=(), directory=None) -> tuple[Config, dict, str | None]:
+    """(config with the tuned values `run` would use put in, resolve_lrs' lr block, its note)."""
     pinned = pinned_methods(overrides)
     fingerprint = ""  # no tuned file of this suite, nothing to match: the data need not be loaded
-    if config["tune"]["use_tuned"] and any(tuned_dir(directory).glob(f"{config['suite']['name']}-*.json")):
+    if config.tune.use_tuned and any(tuned_dir(directory).glob(f"{config.suite.name}-*.json")):
         fingerprint = data_fingerprint(dataset_for(config))
-    block, note = resolve_lrs(config, registry, fingerprint, pinned, directory)
-    return config, block, note
+    return resolve_lrs(config, registry, fingerprint, pinned, directory)
 
 
 def source_text(item: dict, entry, suite_path: str) -> str:
@@ -52,40 +48,58 @@ def source_text(item: dict, entry, suite_path: str) -> str:
     return text
 
 
-def lr_comments(config: dict, registry: dict, block: dict, suite_path: str) -> dict:
+def lr_comments(config: Config, registry: dict, block: dict, suite_path: str) -> dict:
     """{(method, "lr"): its source, (section, key): the file of a tuned alpha or beta}, for util.toml.dumps."""
     comments = {}
     for name, item in block.items():
         entry = registry[name]
         text = source_text(item, entry, suite_path)
-        if lr_origin(config, name, entry.method):  # it names (or, unset, means) another key: say its value
-            text = f"fine-tunes at {lr_of(config, name, entry.method):g}; {text}"
+        if config.lr_follows(name):  # it names another key: say its value
+            text = f"fine-tunes at {config.lr_of(name):g}; {text}"
         comments[(name, "lr")] = text
         for key, applied in item.get("settings", {}).items():  # "maml.inner_lr": {"value", "file", ...}
             comments[tuple(key.split("."))] = f"source: registered tuned {key}, {applied['file']}"
-    for name, entry in registry.items():  # the sections of methods this command does not run
-        if name not in block and entry.method is not None and entry.method.fine_tunes and name in config:
+    for name, entry in registry.items():  # the tables of methods this command does not run
+        if name not in block and entry.method is not None and entry.method.fine_tunes and name in config.adaptation:
             comments[(name, "lr")] = "not in run.methods"
     return comments
 
 
-def render(config: dict, registry: dict, command: str, suite_path: str, overrides=(), tuned_dir=None,
+def setting_comments(config: Config) -> dict:
+    """{(table, ..., key): where its value comes from} for every key but the lrs: a --set, the suite
+    file, a [meta] budget, a tuned file, or the default with its stated source."""
+    comments = {}
+    for path, origin in config.origins.items():
+        comments[path] = "source: the suite file" if origin == "suite" else f"source: {origin}"
+    tables = {name: getattr(config, name) for name in CORE}
+    tables.update(config.sections)
+    for table, section in tables.items():
+        for key in section.to_dict():
+            stated = section.field_meta(key, "source")
+            if stated and (table, key) not in comments:
+                comments[(table, key)] = f"default: {stated}"
+    return comments
+
+
+def render(config: Config, registry: dict, command: str, suite_path: str, overrides=(), tuned_dir=None,
            header: list[str] = ()) -> str:
     """The TOML `command --print-config` prints: comment lines (header, tuned-lr note), then the config."""
     resolved, block, note = resolved_lrs(config, registry, overrides, tuned_dir)
     lines = [f"# fewshotgait {command} --print-config: the resolved configuration (defaults < {suite_path}"
-             " < --set); nothing was run or written."]
+             " < --set; a method's key unset there takes its [meta] value where it inherits one); nothing was"
+             " run or written."]
     lines += [f"# {line}" for line in header]
     if note:
         lines.append(f"# {note}")
-    return "\n".join(lines) + "\n\n" + dumps(resolved, lr_comments(resolved, registry, block, suite_path))
+    comments = {**setting_comments(resolved), **lr_comments(resolved, registry, block, suite_path)}
+    return "\n".join(lines) + "\n\n" + dumps(resolved.to_dict(), comments)
 
 
 def tune_lr_header(config: dict, registry: dict, names: list[str]) -> list[str]:
     """What `tune-lr` would tune: the methods, the parameter, each search range and the budget."""
-    tune = config["tune"]
-    lines = [f"tune-lr would tune {tune['parameter']} of {', '.join(names)} on inner folds ([tune] below):"
-             f" {tune['budget']} probes each, {tune['initial_points']} of them random"]
+    tune = config.tune
+    lines = [f"tune-lr would tune {tune.parameter} of {', '.join(names)} on inner folds ([tune] below):"
+             f" {tune.budget} probes each, {tune.initial_points} of them random"]
     for name in names:
         lo, hi = registry[name].method.tunable
         lines.append(f"  {name}: log-uniform over [{lo:g}, {hi:g}]")
@@ -95,19 +109,16 @@ def tune_lr_header(config: dict, registry: dict, names: list[str]) -> list[str]:
 def reproduce_header(config: dict, registry: dict, overrides) -> list[str]:
     """What `reproduce` would tune before its run, stage by stage (its own tuning_stages), and what it
     leaves as configured."""
-    from fewshotgait.errors import ConfigError
-    from fewshotgait.workflows.reproduce import TUNED, tuning_stages, unpinned_methods
+    from fewshotgait.workflows.reproduce import TUNED, refuse_tune_parameter, tuning_stages, unpinned_methods
 
-    if config["tune"]["parameter"] != "lr":  # refused as reproduce refuses it
-        raise ConfigError(f"reproduce tunes the parameters of tune.reproduce ({', '.join(config['tune']['reproduce'])});"
-                          f" tune.parameter = {config['tune']['parameter']!r} is tune-lr's setting")
+    refuse_tune_parameter(config)  # refused as reproduce refuses it
     pinned = pinned_methods(overrides)
     _, not_tuned = unpinned_methods(config, registry, pinned)
-    tunable = [n for n in config["run"]["methods"] if registry[n].method is not None and registry[n].method.fine_tunes]
+    tunable = [n for n in config.run.methods if registry[n].method is not None and registry[n].method.fine_tunes]
     lines = ["reproduce would first tune on inner folds ([tune] below), then run with the tuned values"
              f" (registered in OUT/{TUNED}, replacing those below), then compare with the paper:"]
     for folder, parameter, group in tuning_stages(config, registry, tunable, pinned):
-        lines.append(f"  OUT/{folder}: {parameter} of {', '.join(group)}, {config['tune']['budget']} probes each")
+        lines.append(f"  OUT/{folder}: {parameter} of {', '.join(group)}, {config.tune.budget} probes each")
     for name, why in not_tuned.items():
         lines.append(f"  lr not tuned: {name} ({why})")
     return lines

@@ -6,7 +6,7 @@
    OUT/tune-meta_lr, then every fine-tuning method's lr in OUT/tune (MAML's at the tuned alpha and
    beta), each registered in OUT/tuned. The paper tunes alpha and beta and reports neither, so
    reproduce tunes them by default. A value a --set pins is not tuned (run would ignore it).
-2. Run: the suite with those lrs (fewshotgait.workflows.run.run_suite, tuned_dir OUT/tuned), in OUT/run,
+2. Run: the suite with those lrs (fewshotgait.workflows.run.run_config, tuned_dir OUT/tuned), in OUT/run,
    with its tables and figures.
 3. Compare: the run against the paper's tables and claims (fewshotgait.report.compare), written to
    OUT/compare.md and OUT/compare.json.
@@ -18,14 +18,14 @@ Only the CLI imports this module.
 """
 from __future__ import annotations
 
-import copy
 import os
 from collections.abc import Collection
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from fewshotgait.config.tree import Config
 from fewshotgait.errors import ConfigError
-from fewshotgait.harness.config import TUNED_PARAMETERS
+from fewshotgait.config.sections import TUNED_PARAMETERS
 from fewshotgait.harness.run_folder import RunFolder
 from fewshotgait.harness.tuned_lrs import pinned_methods
 from fewshotgait.report.bundle import rebuild, write_outputs
@@ -36,7 +36,7 @@ from fewshotgait.tuning.job import tune
 from fewshotgait.tuning.search import TuneResult
 from fewshotgait.util.atomic import atomic_write_text
 from fewshotgait.util.progress import Progress
-from fewshotgait.workflows.run import run_suite
+from fewshotgait.workflows.run import run_config
 
 TUNE, TUNED, RUN = "tune", "tuned", "run"  # the stages' sub-folders of OUT
 
@@ -52,10 +52,10 @@ class Reproduction:
     files: dict = field(default_factory=dict)
 
 
-def unpinned_methods(config: dict, registry: dict, pinned) -> tuple[list[str], dict]:
+def unpinned_methods(config: Config, registry: dict, pinned) -> tuple[list[str], dict]:
     """The fine-tuning methods of run.methods to tune, and those left out because a --set pins their lr."""
     names, skipped = [], {}
-    for name in config["run"]["methods"]:
+    for name in config.run.methods:
         method = registry[name].method
         if method is None or not method.fine_tunes:
             continue  # DE, broken plugins: no lr (tune-lr all leaves them out too)
@@ -66,7 +66,7 @@ def unpinned_methods(config: dict, registry: dict, pinned) -> tuple[list[str], d
     return names, skipped
 
 
-def tuning_stages(config: dict, registry: dict, names: list[str],
+def tuning_stages(config: Config, registry: dict, names: list[str],
                   pinned: Collection[str] = ()) -> list[tuple[str, str, list[str]]]:
     """(sub-folder, tune.parameter, methods) of each tuning call, in the order they run.
 
@@ -76,41 +76,45 @@ def tuning_stages(config: dict, registry: dict, names: list[str],
     "meta_lr" those that have the setting and whose setting no --set pins, in OUT/tune-<parameter>.
     """
     stages = []
-    for parameter in (p for p in TUNED_PARAMETERS if p in config["tune"]["reproduce"]):
+    for parameter in (p for p in TUNED_PARAMETERS if p in config.tune.reproduce):
         if parameter == "lr":
             group = [n for n in names if n not in pinned]
         else:
-            group = [n for n in names if parameter in config.get(registry[n].method.settings_section or "", {})
+            group = [n for n in names if parameter in config.setting_names(n)
                      and f"{registry[n].method.settings_section}.{parameter}" not in pinned]
         if group:
             stages.append((TUNE if parameter == "lr" else f"{TUNE}-{parameter}", parameter, group))
     return stages
 
 
-def reproduce(config: dict, registry: dict, out: str | os.PathLike, overrides=(), force: bool = False,
+def refuse_tune_parameter(config: Config) -> None:
+    """reproduce tunes tune.reproduce's parameters; tune.parameter is tune-lr's setting."""
+    if config.tune.parameter != "lr":
+        raise ConfigError(f"reproduce tunes the parameters of tune.reproduce ({', '.join(config.tune.reproduce)});"
+                          f" tune.parameter = {config.tune.parameter!r} is tune-lr's setting")
+
+
+def reproduce(config: Config, registry: dict, out: str | os.PathLike, overrides=(), force: bool = False,
               progress: Progress | None = None, executor=None) -> Reproduction:
     """Tune, run and compare; every stage resumes in its sub-folder of `out`."""
     out = Path(out)
     progress = progress or Progress()
     pinned = pinned_methods(overrides)
-    if config["tune"]["parameter"] != "lr":
-        raise ConfigError(f"reproduce tunes the parameters of tune.reproduce ({', '.join(config['tune']['reproduce'])});"
-                          f" tune.parameter = {config['tune']['parameter']!r} is tune-lr's setting")
+    refuse_tune_parameter(config)
     names, not_tuned = unpinned_methods(config, registry, pinned)
-    tunable = [n for n in config["run"]["methods"] if registry[n].method is not None and registry[n].method.fine_tunes]
+    tunable = [n for n in config.run.methods if registry[n].method is not None and registry[n].method.fine_tunes]
     results = []
     for folder, parameter, group in tuning_stages(config, registry, tunable, pinned):
         # run.methods is no input of a probe's value (tuning.probe_key): narrowing it only picks
         # which methods are tuned.
-        tuning_config = copy.deepcopy(config)
-        tuning_config["run"]["methods"] = group
-        tuning_config["tune"]["parameter"] = parameter
+        tuning_config = config.replace(run=config.run.replace(methods=tuple(group)),
+                                       tune=config.tune.replace(parameter=parameter))
         progress.log(f"reproduce: tuning {parameter} of {', '.join(group)} in {out / folder}")
         results += [(parameter, result) for result in tune(tuning_config, registry, "all", out / folder,
                                                              tuned=out / TUNED, force=force, progress=progress,
                                                              pinned=pinned)]
-    progress.log(f"reproduce: running suite {config['suite']['name']} in {out / RUN}")
-    folder, failures = run_suite(config, registry, out / RUN, force=force, progress=progress, pinned_lr=pinned,
+    progress.log(f"reproduce: running suite {config.suite.name} in {out / RUN}")
+    folder, failures = run_config(config, registry, out / RUN, force=force, progress=progress, pinned_lr=pinned,
                                  tuned_dir=out / TUNED, executor=executor)
     bundle = rebuild(folder)
     write_outputs(folder, bundle)

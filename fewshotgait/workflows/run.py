@@ -1,10 +1,11 @@
-"""The job behind `fewshotgait run`: run a resolved suite into its run folder."""
+"""The job behind `fewshotgait run`: run a resolved configuration into its run folder (the API's
+fewshotgait.run_suite resolves a suite and calls this)."""
 from __future__ import annotations
 
-import copy
 from collections.abc import Collection
 from pathlib import Path
 
+from fewshotgait.config.tree import Config
 from fewshotgait.data.datasets import dataset_for
 from fewshotgait.engine import device
 from fewshotgait.harness.cells import Harness
@@ -13,7 +14,7 @@ from fewshotgait.harness.tuned_lrs import resolve_lrs
 from fewshotgait.util.progress import Progress
 
 
-def run_suite(config: dict, registry: dict, out: Path, force: bool = False,
+def run_config(config: Config, registry: dict, out: Path, force: bool = False,
               progress: Progress | None = None, pinned_lr: Collection[str] = (),
               tuned_dir: str | Path | None = None, executor=None, dataset=None) -> tuple[RunFolder, list[dict]]:
     """Run every cell not yet done in `out`; returns the folder and the cells that failed.
@@ -25,8 +26,8 @@ def run_suite(config: dict, registry: dict, out: Path, force: bool = False,
     dataset = dataset if dataset is not None else dataset_for(config)
     folder = RunFolder(out)
     progress = progress or Progress()
-    harness = Harness(copy.deepcopy(config), registry, dataset, folder, progress)
-    lrs, note = resolve_lrs(harness.config, registry, harness.fingerprint, pinned_lr, tuned_dir)
+    harness = Harness(config, registry, dataset, folder, progress)
+    harness.config, lrs, note = resolve_lrs(harness.config, registry, harness.fingerprint, pinned_lr, tuned_dir)
     if note:
         progress.log(note)
     plan = harness.plan()  # refuses an impossible grid before anything is written
@@ -35,10 +36,10 @@ def run_suite(config: dict, registry: dict, out: Path, force: bool = False,
                      f" {item['calibration_seconds']:g} s of calibration and is left out of that point")
     for item in plan.left_out:
         progress.log(f"warning: subject {item['subject']}: no trial is long enough for {item['calibration_seconds']:g} s"
-                     f" of calibration plus {config['run']['min_evaluation_seconds']:g} s of evaluation; the subject is"
+                     f" of calibration plus {config.run.min_evaluation_seconds:g} s of evaluation; the subject is"
                      " left out of that grid point")
     with folder.lock("run"):  # one writer per run folder
-        changed = folder.prepare({**harness.manifest(plan), "lr": lrs}, force=force)
+        changed = folder.prepare({**harness.manifest(plan), "lr": lrs}, force=force, registry=registry)
         if changed:
             progress.log(f"note: {folder.path} was run with other {', '.join(changed)}; its records do not depend"
                          " on them, so they are kept, and its tables follow this run's settings")

@@ -2,10 +2,10 @@
 zero-shot baseline (DE: supervised pre-training on eight subjects, no adaptation) scores on the
 held-out subject about as the paper's DE row of S3 does. No adapted method's numbers are used.
 
-`fit(out)` (CLI: `fewshotgait data calibrate --out DIR`) runs DE through the ordinary harness at the
+`fit(out)` (CLI: `fewshotgait data fit-simulator --out DIR`; `data calibrate` was its former name) runs DE through the ordinary harness at the
 paper's scale (FIT_SCALE: the `paper` suite, DE only, one grid point) for every candidate of a small
 grid over FREE_PARAMETERS, scores each with the paper's metrics (`pooled_de`), and writes
-`calibration.json` (every candidate, its metrics and loss, and the best). Each candidate is a normal run folder under DIR, so an
+`simulator-fit.json` (FIT_FILE: every candidate, its metrics and loss, and the best). Each candidate is a normal run folder under DIR, so an
 interrupted fit resumes. docs/SIMULATOR.md ("Calibration") has the result and the reasoning.
 """
 from __future__ import annotations
@@ -17,6 +17,8 @@ from pathlib import Path
 from fewshotgait.data.schema import MODES
 from fewshotgait.errors import ConfigError
 from fewshotgait.util.atomic import atomic_write_text
+
+FIT_FILE = "simulator-fit.json"  # what a fit writes in its folder
 
 def paper_de() -> dict:
     """The paper's DE row of S3 (3.5 s calibration, 4 steps) from fewshotgait/reference/paper_results.json:
@@ -134,9 +136,9 @@ def grid(parameters: dict = FREE_PARAMETERS) -> list[dict]:
     return [dict(zip(names, values)) for values in itertools.product(*(parameters[n] for n in names))]
 
 
-def resolve_candidate(candidate: dict, extra=(), registry: dict | None = None) -> dict:
+def resolve_candidate(candidate: dict, extra=(), registry: dict | None = None):
     """The resolved `paper` suite configuration of one candidate at FIT_SCALE (+ `extra`)."""
-    from fewshotgait.harness.config import resolve_run
+    from fewshotgait.config import resolve_run
     from fewshotgait.harness.registry import discover
 
     return resolve_run("paper", FIT_SCALE + candidate_overrides(candidate) + list(extra), None, None,
@@ -147,19 +149,19 @@ def evaluate(candidate: dict, out: Path, extra: list[str] = (), progress=None) -
     """DE at FIT_SCALE on the simulator with `candidate`, in run folder `out` (resumes)."""
     from fewshotgait.harness.registry import discover
     from fewshotgait.util.progress import Progress
-    from fewshotgait.workflows.run import run_suite
+    from fewshotgait.workflows.run import run_config
 
     registry = discover()
     config = resolve_candidate(candidate, extra, registry)
-    folder, failures = run_suite(config, registry, out, progress=progress or Progress(enabled=False),
+    folder, failures = run_config(config, registry, out, progress=progress or Progress(enabled=False),
                                  pinned_lr=("de",))
     if failures:
-        raise ConfigError(f"{out}: {len(failures)} DE cells failed during calibration")
+        raise ConfigError(f"{out}: {len(failures)} DE cells failed during the simulator fit")
     return pooled_de(folder.read_records())
 
 
 def fit(out: str | Path, parameters: dict = FREE_PARAMETERS, extra: list[str] = (), log=print) -> dict:
-    """Evaluate every grid candidate; write DIR/calibration.json; return it."""
+    """Evaluate every grid candidate; write DIR/simulator-fit.json (FIT_FILE); return it."""
     out = Path(out)
     for candidate in grid(parameters):  # refuse a bad --set before anything is written
         resolve_candidate(candidate, extra)
@@ -177,5 +179,5 @@ def fit(out: str | Path, parameters: dict = FREE_PARAMETERS, extra: list[str] = 
         result = {"scale": FIT_SCALE + list(extra), "target": paper_de(), "loss_scale": LOSS_SCALE,
                   "mode_weight": MODE_WEIGHT, "candidates": rows,
                   "best": min(rows, key=lambda r: r["loss"])}
-        atomic_write_text(out / "calibration.json", json.dumps(result, indent=2) + "\n")
+        atomic_write_text(out / FIT_FILE, json.dumps(result, indent=2) + "\n")
     return result

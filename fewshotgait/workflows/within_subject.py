@@ -32,13 +32,13 @@ from fewshotgait.errors import ConfigError
 from fewshotgait.harness.metrics import point_metrics
 from fewshotgait.training import PretrainContext
 from fewshotgait.model import Labels, LossWeights, ModelConfig
-from fewshotgait.training import SUPERVISED_DEFAULTS, supervised_pretrain
+from fewshotgait.training import SupervisedSettings, supervised_pretrain
 
-#: The supervised procedure's settings for the reference: SUPERVISED_DEFAULTS with a smaller budget,
+#: The supervised procedure's settings for the reference: SupervisedSettings with a smaller budget,
 #: so one subject trains in seconds to a minute on one CPU core (the quick suite's supervised budget,
 #: 8 epochs instead of 5 because a single subject has less variety to learn than eight).
-WITHIN_SUBJECT_SETTINGS = {**SUPERVISED_DEFAULTS, "max_epochs": 8, "samples_per_epoch": 8000,
-                           "validation_windows": 2000, "bn_stat_windows": 4000}
+WITHIN_SUBJECT_SETTINGS = SupervisedSettings(max_epochs=8, samples_per_epoch=8000, validation_windows=2000,
+                                             bn_stat_windows=4000)
 #: Share of a lone trial's frames that train (the time-cut fallback of split_trials).
 TRAIN_SHARE = 0.7
 #: Every EVAL_STRIDE-th scored window is evaluated (the suites' run.eval_stride).
@@ -108,7 +108,7 @@ def within_subject_reference(dataset: Dataset, window: int = 100, subjects=None,
     if unknown:
         raise ConfigError(f"within-subject reference: unknown subject {unknown[0]!r}"
                           f" (subjects: {', '.join(dataset.subjects)})")
-    settings = {**WITHIN_SUBJECT_SETTINGS, **(settings or {})}
+    settings = WITHIN_SUBJECT_SETTINGS.replace(**(settings or {}))
     cfg = ModelConfig(channels=len(dataset.channels), window=window, **(model_config or {}))
     per_subject, seconds = {}, {}
     for i, subject in enumerate(chosen):

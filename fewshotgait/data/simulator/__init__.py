@@ -4,9 +4,8 @@
 ``simulate(config, seed)`` gives a ``schema.Dataset``; ``simulate_with_truth`` also the ground truth a
 recording would not have. The modules, in the order a dataset is built:
 
-- config: ``SimulatorConfig`` (every knob; the defaults are the "calibrated" preset), the presets
-  (``preset_values``, ``apply_preset``) and ``for_hashing``, which keeps clean-preset configuration
-  hashes as they were before the realism fields.
+- config: ``SimulatorConfig`` (every knob; the defaults are the "calibrated" preset) and the presets
+  (``preset_values``, ``apply_preset``).
 - protocol: the four channels, the trials of one subject (``protocol``), each trial's plan and the
   recording order.
 - population: each subject's drawn parameters and each day's re-donning of the garment.
@@ -20,10 +19,8 @@ recording would not have. The modules, in the order a dataset is built:
 """
 from fewshotgait.data.simulator.config import (
     PRESETS,
-    REALISM_FIELDS,
     SimulatorConfig,
     apply_preset,
-    for_hashing,
     preset_values,
 )
 from fewshotgait.data.simulator.protocol import CHANNELS, TrialSpec, protocol, stair_incline_deg
@@ -37,7 +34,7 @@ from fewshotgait.data.simulator.trial import (
 )
 
 __all__ = [
-    "CHANNELS", "DATASET_NAME", "PRESETS", "REALISM_FIELDS", "SimulationTruth", "SimulatorConfig", "TrialSpec",
-    "TrialTruth", "apply_preset", "for_hashing", "play_operators", "preset_values", "protocol", "simulate",
+    "CHANNELS", "DATASET_NAME", "PRESETS", "SimulationTruth", "SimulatorConfig", "TrialSpec",
+    "TrialTruth", "apply_preset", "play_operators", "preset_values", "protocol", "simulate",
     "simulate_with_truth", "stair_incline_deg",
 ]

@@ -1,6 +1,6 @@
-"""The simulator's settings: SimulatorConfig (every knob, defaults = the "calibrated" preset), the
-named presets, and what keeps configuration hashes stable across the realism work (REALISM_FIELDS,
-for_hashing). docs/SIMULATOR.md has every parameter with its source."""
+"""The simulator's settings: SimulatorConfig (every knob, defaults = the "calibrated" preset) and the
+named presets. docs/SIMULATOR.md has every parameter with its source; the fields added over the
+versions of run folders are filled in when an older folder is read (fewshotgait.config.upgrade)."""
 from __future__ import annotations
 
 import math
@@ -243,35 +243,11 @@ PRESETS: dict[str, dict] = {
     },
 }
 
-#: Fields added with the realism work (and `preset`): in a clean-preset configuration each holds a
-#: value that behaves as its absence, so config.for_hashing leaves them out there and run folders
-#: and tuned lrs made before them still match.
-REALISM_FIELDS = ("preset", "subject_stair_style_rms_deg", "subject_event_lag_sd_pct") + tuple(
-    f.name for f in fields(SimulatorConfig)[[f.name for f in fields(SimulatorConfig)].index("subject_tails"):])
-
-#: The within-subject fields of issue 25, each off at 0. A configuration holding one of them at 0 hashes
-#: as if the field did not exist, whatever its preset: so run folders and tuned lrs made before them
-#: (calibrated ones too) match again when these are set to 0 and stair_label_jitter_s to its old 0.015.
-WITHIN_SUBJECT_FIELDS = ("stride_feature_timing_sd_pct", "double_support_cv", "treadmill_label_threshold_delay_s",
-                         "treadmill_label_threshold_session_cv", "stair_label_toe_off_extra_jitter_s")
-
-
 def preset_values(name: str) -> dict:
     """Every field of SimulatorConfig as the preset `name` sets it (ConfigError for an unknown name)."""
     if name not in PRESETS:
         raise ConfigError(f"data.simulator.preset: expected one of {', '.join(PRESETS)}, got {name!r}")
     return asdict(SimulatorConfig(preset=name))
-
-
-def for_hashing(values: dict) -> dict:
-    """`values` without the REALISM_FIELDS that hold the clean preset's value, when the preset is
-    clean (the configuration then describes the simulator before those fields existed), and without
-    the WITHIN_SUBJECT_FIELDS that are 0 (off), in any preset."""
-    values = {k: v for k, v in values.items() if not (k in WITHIN_SUBJECT_FIELDS and v == 0)}
-    if values.get("preset") != "clean":
-        return values
-    clean = preset_values("clean")
-    return {k: v for k, v in values.items() if not (k in REALISM_FIELDS and v == clean[k])}
 
 
 def apply_preset(values: dict, explicit) -> dict:

@@ -1,0 +1,193 @@
+"""The core sections of a configuration, each a frozen Settings dataclass (fewshotgait.settings): what
+a suite's [suite], [data], [run], [grid], [report], [finetune], [tune] and [meta] tables hold, with
+each default's source and checks. [model] and [loss] are fewshotgait.model's ModelSettings and
+LossWeights; a method's own table is its Method.settings class plus its Adaptation (lr, bn_stats).
+
+docs/PROTOCOL.md has every protocol choice with its reason; docs/STATISTICS.md the report settings.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from fewshotgait.data.simulator import SimulatorConfig
+from fewshotgait.engine.device import DEVICES
+from fewshotgait.engine.precision import PRECISIONS
+from fewshotgait.errors import ConfigError
+from fewshotgait.settings import Settings, setting
+from fewshotgait.training import BN_STATS, STEP_RULES
+
+PROTOCOLS = ("task", "subject")
+CALIBRATION_WINDOWS = ("reach_back", "inside")
+# report.aggregate, report.interval and report.confusion: fewshotgait/report/tables.py implements them
+# (docs/STATISTICS.md: what each means and where each default comes from).
+AGGREGATIONS = ("per_condition", "mode_mean", "pooled", "per_task")
+INTERVAL_KINDS = ("bootstrap", "t", "paper")
+CONFUSION_WEIGHTINGS = ("per_condition", "windows")
+# tune.parameter: what tune-lr can search, in the order reproduce tunes them (alpha, beta, then the
+# fine-tuning lr); tuning one uses the registered values of those before it.
+TUNED_PARAMETERS = ("inner_lr", "meta_lr", "lr")
+ALL_METHODS = ("maml", "fomaml", "ri", "de", "tl", "sft")  # run.methods' default: the paper's six
+
+
+@dataclass(frozen=True)
+class SuiteInfo(Settings):
+    name: str = setting("", affects="none", doc="the suite file's stem unless it names itself")
+    description: str = setting("", affects="none")
+
+
+@dataclass(frozen=True)
+class DataSettings(Settings):
+    # "simulator", a recordings directory (docs/RECORDINGS.md), or "memory:<name>" (the Python API).
+    source: str = setting("simulator")
+    window: int = setting(100, affects="pretraining", at_least=2,
+                          source="the paper's window of k = 100 frames (Sec. IV)")
+    seed: int = setting(0, doc="the simulator's seed")
+    simulator: SimulatorConfig = field(default_factory=SimulatorConfig, metadata={"affects": "records"})
+
+
+@dataclass(frozen=True)
+class RunSettings(Settings):
+    methods: tuple[str, ...] = setting(ALL_METHODS, source="the paper's six methods")
+    folds: str | tuple[str, ...] = setting("all", doc='"all" or a list of held-out subjects')
+    protocol: str = setting("task", choices=PROTOCOLS, source="docs/PROTOCOL.md (one task is one trial)")
+    repeats: int = setting(2, at_least=1)
+    seed: int = setting(0)
+    eval_stride: int = setting(1, at_least=1, doc="score every s-th evaluation window")
+    min_evaluation_seconds: float = setting(1.0, doc="a trial must keep this much to evaluate on")
+    calibration_offset: str = setting("random", choices=("random", "start"),
+                                      doc='"start": the first seconds of every trial')
+    precision: str = setting("fp32", affects="pretraining", choices=PRECISIONS,
+                             doc="bf16: matrix products under autocast (fewshotgait/engine/precision.py)")
+    # Which windows a calibration segment gives (docs/PROTOCOL.md): "reach_back" (one window per labelled
+    # frame, the first reaching k-1 frames before the segment) or "inside" (only the windows wholly inside).
+    calibration_windows: str = setting("reach_back", choices=CALIBRATION_WINDOWS)
+    # A fine-tune is recorded as diverged beyond these bounds (docs/STATISTICS.md, "Diverged points"):
+    # an incline RMSE (deg) on the evaluation windows above diverged_rmse_deg, or a calibration loss above
+    # diverged_loss_ratio x the loss at 0 steps. inf: no bound.
+    diverged_rmse_deg: float = setting(90.0)
+    diverged_loss_ratio: float = setting(10.0)
+    # "auto" (CUDA when there is one, else the CPU), "cpu" or "cuda" (fewshotgait/engine/device.py);
+    # resolved with the configuration, so the manifest names the device that ran.
+    device: str = setting("auto", affects="pretraining", choices=DEVICES)
+
+    def check(self, where: str) -> None:
+        for key in ("diverged_rmse_deg", "diverged_loss_ratio"):
+            if not getattr(self, key) > 0:  # inf (no bound) passes; nan does not
+                raise ConfigError(f"{where}.{key}: must be a number > 0 (inf: no bound), got {getattr(self, key)!r}")
+        if not self.diverged_loss_ratio > 1:
+            raise ConfigError(f"{where}.diverged_loss_ratio: must be > 1 (a ratio <= 1 calls every fine-tune that"
+                              f" does not lower the calibration loss diverged), got {self.diverged_loss_ratio!r}")
+        if not self.methods:
+            raise ConfigError(f"{where}.methods: no method to run")
+        if len(set(self.methods)) != len(self.methods):
+            raise ConfigError(f"{where}.methods: a method is listed twice: {list(self.methods)}")
+
+    @property
+    def held_out(self) -> list[str] | None:
+        """The held-out subjects run.folds names, or None for every subject."""
+        return None if self.folds == "all" else list(self.folds)
+
+
+@dataclass(frozen=True)
+class GridSettings(Settings):
+    calibration_seconds: tuple[float, ...] = setting((3.5,))
+    steps: tuple[int, ...] = setting((0, 1, 2, 3, 4))
+
+    def check(self, where: str) -> None:
+        if not self.steps or any(s < 0 for s in self.steps):
+            raise ConfigError(f"{where}.steps: need one or more step counts >= 0, got {list(self.steps)}")
+        if not self.calibration_seconds or any(c <= 0 for c in self.calibration_seconds):
+            raise ConfigError(f"{where}.calibration_seconds: need one or more lengths > 0,"
+                              f" got {list(self.calibration_seconds)}")
+
+    @property
+    def scored_steps(self) -> list[int]:
+        """The step counts an adaptation is scored at: the grid's and 0, the divergence baseline."""
+        return sorted({0, *self.steps})
+
+
+@dataclass(frozen=True)
+class ReportSettings(Settings):
+    s1_steps: int = setting(4, affects="report")
+    s2_calibration_seconds: float = setting(3.5, affects="report")
+    s3_calibration_seconds: float = setting(3.5, affects="report")
+    s3_steps: int = setting(4, affects="report")
+    confusion_steps: int = setting(2, affects="report")
+    # Within a subject (fewshotgait/report/tables.py, docs/STATISTICS.md): "per_condition" (pooled within
+    # each condition unit, then the mean over units: the weights that reproduce the paper's Table I
+    # accuracy Averages from its Table II), "mode_mean", "pooled" or "per_task".
+    aggregate: str = setting("per_condition", affects="report", choices=AGGREGATIONS,
+                             source="reproduces the paper's Table I Averages from its Table II (docs/STATISTICS.md)")
+    # Across subjects: "bootstrap" (95% percentile, inside the values' range), "t" (Student-t), or
+    # "paper" (the paper's t-interval over the pooled subject x unit values).
+    interval: str = setting("bootstrap", affects="report", choices=INTERVAL_KINDS)
+    # Gait-phase confusion: "per_condition" (normalised within each condition unit, then averaged as the
+    # averages weigh) or "windows" (counts summed).
+    confusion: str = setting("per_condition", affects="report", choices=CONFUSION_WEIGHTINGS)
+
+
+@dataclass(frozen=True)
+class FineTuneSettings(Settings):
+    # What one fine-tuning step is (fewshotgait.training.FineTuning; the paper does not say): "mean" one
+    # full-batch SGD update on the mean loss, "sum" on the summed loss, "minibatch" one epoch of
+    # mini-batch SGD with `batch_size` windows per batch. "sum" is the only reading under which the
+    # paper's stated RI and SFT lrs move the model at all (docs/results/2026-12-18-step-rule-study.md).
+    step: str = setting("sum", choices=STEP_RULES,
+                        source="the step-rule study's criterion, written before it ran (docs/PROTOCOL.md)")
+    batch_size: int = setting(200, at_least=1, source="the paper's batch size of 200 (Sec. IV)")
+
+
+@dataclass(frozen=True)
+class TuneSettings(Settings):
+    """`fewshotgait tune-lr` (docs/TUNING.md; the code: fewshotgait/tuning/)."""
+
+    budget: int = setting(12, affects="none", at_least=1,
+                          doc="probes in all: the first `initial_points` random, the rest guided")
+    initial_points: int = setting(3, affects="tuning", at_least=1)
+    xi: float = setting(0.01, affects="tuning", at_least=0, doc="expected-improvement exploration margin")
+    incline_weight: float = setting(0.0, affects="tuning", at_least=0,
+                                    doc="objective -= weight * incline RMSE (deg, capped at 90)")
+    outer_folds: int = setting(0, affects="tuning", at_least=0, doc="0: every fold of run.folds; N: the first N")
+    validation_subjects: int = setting(1, affects="tuning", at_least=1)
+    repeats: int = setting(1, affects="tuning", at_least=1)
+    use_tuned: bool = setting(True, affects="none", doc="`run` uses a matching registered tuned value")
+    # What tune-lr searches: "lr" (the fine-tuning lr), "inner_lr" (alpha) or "meta_lr" (beta).
+    parameter: str = setting("lr", affects="tuning", choices=TUNED_PARAMETERS)
+    meta_epochs: int = setting(0, affects="tuning", at_least=0,
+                               doc="> 0: meta-epochs inside tuning for inner_lr / meta_lr (cheaper probes)")
+    # What `reproduce` tunes on inner folds, run in the order alpha, beta, lr (docs/REPRODUCING.md).
+    reproduce: tuple[str, ...] = setting(TUNED_PARAMETERS, affects="tuning")
+
+    def check(self, where: str) -> None:
+        unknown = [p for p in self.reproduce if p not in TUNED_PARAMETERS]
+        if unknown or len(set(self.reproduce)) != len(self.reproduce):
+            raise ConfigError(f"{where}.reproduce: a list of distinct parameters among {', '.join(TUNED_PARAMETERS)},"
+                              f" got {list(self.reproduce)!r}")
+
+
+@dataclass(frozen=True)
+class MetaBudget(Settings):
+    """[meta]: budgets every meta-learner inherits unless its own table sets the key (unset: each
+    method's own default). They enter no identity: what counts is each method's resolved value."""
+
+    meta_epochs: int | None = setting(None, affects="none", at_least=0)
+    meta_batch: int | None = setting(None, affects="none", at_least=1)
+    inner_steps: int | None = setting(None, affects="none", at_least=1)
+    bn_stat_windows: int | None = setting(None, affects="none", at_least=1)
+
+
+@dataclass(frozen=True)
+class Adaptation(Settings):
+    """A method's own adaptation keys in its table: the fine-tuning lr and the BatchNorm statistics."""
+
+    # A number, or the name of the settings key it follows (MAML: "inner_lr"); None: never fine-tunes.
+    lr: float | str | None = setting(None)
+    bn_stats: str = setting("running", choices=BN_STATS)
+
+    def to_dict(self) -> dict:
+        return {"lr": self.lr, "bn_stats": self.bn_stats} if self.lr is not None else {"bn_stats": self.bn_stats}
+
+
+CORE_SECTIONS = {"suite": SuiteInfo, "data": DataSettings, "run": RunSettings, "grid": GridSettings,
+                 "report": ReportSettings, "finetune": FineTuneSettings, "tune": TuneSettings,
+                 "meta": MetaBudget}
