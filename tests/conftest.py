@@ -126,3 +126,18 @@ def api_example_run(tmp_path_factory):
     namespace["printed"] = printed.getvalue()
     namespace["where"] = where
     return namespace
+
+
+def stored_manifest(config, schema: int = 2, drop=(), fingerprint: str = "0123456789abcdef") -> dict:
+    """The manifest a run folder written under `schema` would hold for `config` (a config.Config), less
+    the keys in `drop` (paths such as ("run", "device")): what a folder written before a key existed
+    holds. fewshotgait.harness.run_folder.identities reads it as `run` does."""
+    import copy
+
+    tables = copy.deepcopy(config.to_dict())
+    for path in drop:
+        table = tables
+        for part in path[:-1]:
+            table = table[part]
+        del table[path[-1]]
+    return {"schema_version": schema, "config": tables, "data": {"fingerprint": fingerprint}}

@@ -90,7 +90,7 @@ def test_per_task_is_the_plain_mean_and_differs_from_pooled(dataset):
 
 def test_unknown_aggregation_is_refused():
     from fewshotgait.errors import ConfigError
-    from fewshotgait.harness.config import resolve
+    from fewshotgait.config import resolve
     from fewshotgait.harness.registry import discover
 
     with pytest.raises(ConfigError, match="report.aggregate"):

@@ -12,7 +12,7 @@ import pytest
 import fewshotgait
 from fewshotgait.api import override_strings
 from fewshotgait.errors import FewShotGaitError
-from fewshotgait.harness.config import parse_assignment
+from fewshotgait.config import parse_assignment
 
 
 def raw_records(path):

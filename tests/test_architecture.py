@@ -460,3 +460,75 @@ def test_every_module_and_name_the_docs_cite_exists():
     missing = [f"{path.relative_to(REPO)}: {name}" for path in cited_files()
                for name in missing_names(path.read_text(encoding="utf-8"))]
     assert not missing, missing
+
+
+# ---------------------------------------------------------------- the typed configuration, read as such
+# Below the command line and the API, the configuration is the typed tree of fewshotgait.config
+# (config.run.methods), never a dict read by key. What counts as reading one by key: a string-literal
+# subscript (or .get / .pop / .setdefault with a literal key) of an expression whose access chain names
+# a configuration (CONFIG_NAMES), or that takes "config" out of a document (a manifest's).
+CONFIG_NAMES = {"config", "settings", "section", "cfg", "s"}
+# The one module that reads what older versions wrote, as the dicts they wrote, before it is typed
+# (config.upgrade.manifest_config hands every other reader the typed tree).
+READS_STORED_DICTS = {"fewshotgait/config/upgrade.py"}
+
+
+def access_chain(node: ast.AST) -> list[str]:
+    """The names along an expression's access chain, outermost last: `self.config["run"]` gives
+    ["self", "config", "run"]; a call contributes its function's name; other subscripts nothing."""
+    names = []
+    while True:
+        if isinstance(node, ast.Name):
+            names.append(node.id)
+            break
+        if isinstance(node, ast.Attribute):
+            names.append(node.attr)
+            node = node.value
+        elif isinstance(node, ast.Subscript):
+            if isinstance(node.slice, ast.Constant) and isinstance(node.slice.value, str):
+                names.append(node.slice.value)
+            node = node.value
+        elif isinstance(node, ast.Call):
+            node = node.func
+        else:
+            break
+    return names[::-1]
+
+
+def string_key_reads(source: str) -> list[str]:
+    """Every `<configuration>["key"]` (or .get("key") ...) in a module's source: 'line: code'."""
+    found = []
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.Subscript) and isinstance(node.slice, ast.Constant) and isinstance(node.slice.value, str):
+            key, base = node.slice.value, node.value
+        elif (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute)
+              and node.func.attr in ("get", "pop", "setdefault") and node.args
+              and isinstance(node.args[0], ast.Constant) and isinstance(node.args[0].value, str)):
+            key, base = node.args[0].value, node.func.value
+        else:
+            continue
+        if key == "config" or set(access_chain(base)) & CONFIG_NAMES:
+            found.append(f"{node.lineno}: {ast.unparse(node)}")
+    return found
+
+
+def test_the_string_key_finder_sees_a_configuration_read_by_key():
+    source = ("def f(config, manifest, harness, table, records):\n"
+              "    a = config['run']['methods']\n"  # a configuration by key
+              "    b = harness.config.get('tune')\n"  # the same through an attribute
+              "    c = manifest['config']\n"  # a configuration out of a document
+              "    d = ctx.settings['n_support']\n"  # a method's settings by key
+              "    e = config.run.methods, table.cells[m][s]['mean'], records[0]['metrics']\n"  # typed; not a configuration
+              "    return a, b, c, d, e\n")
+    found = string_key_reads(source)
+    assert sorted(int(line.split(":")[0]) for line in found) == [2, 2, 3, 4, 5], found
+
+
+def test_no_module_below_the_cli_reads_the_configuration_by_string_key():
+    offenders = []
+    for path in modules().values():
+        rel = path.relative_to(ROOT.parent).as_posix()
+        if rel.startswith("fewshotgait/cli/") or rel == "fewshotgait/api.py" or rel in READS_STORED_DICTS:
+            continue
+        offenders += [f"{rel}:{line}" for line in string_key_reads(path.read_text(encoding="utf-8"))]
+    assert not offenders, "read the typed configuration (config.run.methods), not a dict by key:\n" + "\n".join(offenders)

@@ -7,7 +7,7 @@ import pytest
 
 from fewshotgait.data.simulator import preset_values
 from fewshotgait.errors import ConfigError
-from fewshotgait.harness.config import read_suite, resolve
+from fewshotgait.config import read_suite, resolve
 from fewshotgait.harness.registry import discover
 from fewshotgait.workflows.simfit import (
     FIT_SCALE,

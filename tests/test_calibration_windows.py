@@ -13,7 +13,7 @@ import pytest
 
 from fewshotgait.errors import ConfigError
 from fewshotgait.harness.cells import Harness
-from fewshotgait.harness.config import read_suite, resolve
+from fewshotgait.config import read_suite, resolve
 from fewshotgait.harness.registry import discover
 from fewshotgait.harness.run_folder import RunFolder
 from pathlib import Path

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from fewshotgait.harness.config import read_suite, resolve
+from fewshotgait.config import read_suite, resolve
 from fewshotgait.harness.registry import discover
 from fewshotgait.harness.run_folder import RunFolder
 from fewshotgait.report import paper

@@ -146,7 +146,7 @@ def test_an_old_run_folder_resumes_with_its_hash_and_artifacts(cli, old_run):
 def test_the_configuration_hash_and_a_tuned_lr_from_before_still_match(tmp_path):
     from fewshotgait.data.datasets import dataset_for
     from fewshotgait.harness.cells import data_fingerprint
-    from fewshotgait.harness.config import for_hashing, resolve_run
+    from fewshotgait.config import for_hashing, resolve_run
     from fewshotgait.harness.registry import discover
     from fewshotgait.harness.run_folder import stable_hash
     from fewshotgait.harness.tuned_lrs import resolve_lrs

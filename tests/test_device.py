@@ -7,7 +7,6 @@ CUDA). The CUDA runs themselves are tests/test_cuda.py.
 """
 from __future__ import annotations
 
-import copy
 import json
 import subprocess
 import sys
@@ -24,7 +23,9 @@ from fewshotgait.data.windows import WindowedData
 from fewshotgait.engine import device, fused
 from fewshotgait.engine import metagrad as engine
 from fewshotgait.errors import ConfigError
-from fewshotgait.harness.config import for_hashing, read_suite, resolve
+from conftest import stored_manifest
+from fewshotgait.config import read_suite, resolve
+from fewshotgait.harness.run_folder import identities
 from fewshotgait.harness.registry import discover
 from fewshotgait.harness.run_folder import RunFolder
 from fewshotgait.training import PretrainContext
@@ -69,15 +70,15 @@ def test_cuda_without_a_gpu_is_bad_input_of_one_line(tmp_path):
     assert "Traceback" not in proc.stderr and not out.exists()
 
 
-def test_a_cpu_configuration_hashes_as_before_run_device_existed():
-    config = resolve(read_suite(str(TINY))[0], ["run.device=cpu"], discover())
-    assert config["run"]["device"] == "cpu"
-    old = copy.deepcopy(config)
-    del old["run"]["device"]  # what a configuration written before run.device held
-    assert for_hashing(config) == for_hashing(old)
-    cuda = copy.deepcopy(config)
-    cuda["run"]["device"] = "cuda"
-    assert for_hashing(cuda) != for_hashing(config)
+def test_a_cpu_folder_from_before_run_device_is_the_same_configuration():
+    registry = discover()
+    config = resolve(read_suite(str(TINY))[0], ["run.device=cpu"], registry)
+    assert config.run.device == "cpu"
+    today = identities(stored_manifest(config), registry)
+    # What a folder written before run.device held: schema 1 without the key (it ran on the CPU).
+    assert identities(stored_manifest(config, schema=1, drop=[("run", "device")]), registry) == today
+    cuda = config.replace(run=config.run.replace(device="cuda"))
+    assert identities(stored_manifest(cuda), registry) != today
 
 
 @no_gpu

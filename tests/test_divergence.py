@@ -12,7 +12,7 @@ import torch
 
 from fewshotgait.errors import ConfigError
 from fewshotgait.harness.cells import Harness
-from fewshotgait.harness.config import read_suite, resolve
+from fewshotgait.config import read_suite, resolve
 from fewshotgait.harness.divergence import Bounds, calibration_loss, divergence
 from fewshotgait.harness.metrics import incline_rmse
 from fewshotgait.harness.registry import MethodEntry, discover

@@ -205,7 +205,7 @@ def test_loss_weights_and_bn_statistics_reach_the_run(tmp_path):
 
 def test_bad_protocol_values_are_refused():
     from fewshotgait.errors import ConfigError
-    from fewshotgait.harness.config import resolve
+    from fewshotgait.config import resolve
     from fewshotgait.harness.registry import discover
 
     registry = discover()

@@ -15,7 +15,7 @@ from scipy import stats
 
 from fewshotgait.errors import ConfigError
 from fewshotgait.harness.cells import Harness
-from fewshotgait.harness.config import resolve
+from fewshotgait.config import resolve
 from fewshotgait.harness.registry import discover
 from fewshotgait.harness.run_folder import RunFolder
 from fewshotgait.report.statistics import t_interval
@@ -90,7 +90,7 @@ def test_cli_bad_set_exits_2_and_writes_nothing(tmp_path):
 
 
 def harness_for(tmp_path, dataset, overrides=(), name="run"):
-    from fewshotgait.harness.config import read_suite
+    from fewshotgait.config import read_suite
 
     registry = discover()
     suite, _ = read_suite(str(TINY))

@@ -15,7 +15,10 @@ from fewshotgait.data.windows import Task, contiguous_support_query
 from fewshotgait.engine import metagrad as engine
 from fewshotgait.engine.metagrad import MetaConfig, TaskBatch
 from fewshotgait.errors import ConfigError
-from fewshotgait.harness.config import for_hashing, lr_of, lr_origin, pretraining_settings, resolve
+from conftest import stored_manifest
+from fewshotgait.config import resolve
+from fewshotgait.harness.run_folder import identities
+from fewshotgait.training import settings_for_pretraining
 from fewshotgait.harness.registry import discover
 from fewshotgait.model import Labels, ModelConfig
 
@@ -170,29 +173,32 @@ def test_settings_and_their_defaults():
     registry = discover()
     config = resolve({}, [], registry)
     for name in ("maml", "fomaml"):
-        section = config[name]
-        assert (section["outer"], section["support"], section["query_bn"], section["inner_step"]) == \
+        section = config.sections[name]
+        assert (section.outer, section.support, section.query_bn, section.inner_step) == \
                ("algorithm1", "contiguous", "support", "finetune")
-        assert section["lr"] == 3e-4 and lr_of(config, name, registry[name].method) == 3e-4  # the paper's Sec. IV
-        assert lr_origin(config, name, registry[name].method) is None
-    assert config["finetune"]["batch_size"] == 200  # the paper's stated batch size
+        assert config.adaptation_of(name).lr == 3e-4 and config.lr_of(name) == 3e-4  # the paper's Sec. IV
+        assert config.lr_follows(name) is None
+    assert config.finetune.batch_size == 200  # the paper's stated batch size
     follows = resolve({}, ["maml.lr=inner_lr", "maml.inner_lr=0.02"], registry)
-    assert lr_of(follows, "maml", registry["maml"].method) == 0.02
-    assert lr_origin(follows, "maml", registry["maml"].method) == "maml.inner_lr"
+    assert follows.lr_of("maml") == 0.02
+    assert follows.lr_follows("maml") == "maml.inner_lr"
     for bad in ("maml.lr=alpha", "tl.lr=inner_lr", "maml.outer=sgd", "maml.support=segment", "maml.query_bn=query",
                 "maml.inner_step=batch", "tune.parameter=beta", "tune.reproduce=['lr','lr']"):
         with pytest.raises(ConfigError):
             resolve({}, [bad], registry)
 
 
-def test_old_folders_hash_as_before():
-    """A folder from before issue 21 has no outer / support / query_bn (Adam, random windows, the query's
-    own statistics) and a null lr for 'follow alpha': those readings hash as the keys' absence."""
+def test_folders_from_before_issue_21_read_as_the_protocol_they_ran():
+    """A schema-1 folder from before issue 21 has no outer / support / query_bn (Adam, random windows,
+    the query's own statistics) and a null lr for 'follow alpha': it reads as the configuration with
+    those values (config.upgrade), the same identity as a run given them, another than today's."""
     registry = discover()
     old = ["maml.outer=adam", "maml.support=random", "maml.query_bn=own", "maml.lr=inner_lr"]
-    hashed = for_hashing(resolve({}, old, registry))["maml"]
-    assert not {"outer", "support", "query_bn"} & set(hashed) and hashed["lr"] is None
-    assert {"outer", "support", "query_bn"} <= set(for_hashing(resolve({}, [], registry))["maml"])
+    config = resolve({}, old, registry)
+    manifest = stored_manifest(config, schema=1, drop=[("maml", k) for k in ("outer", "support", "query_bn")])
+    manifest["config"]["maml"]["lr"] = None
+    assert identities(manifest, registry) == identities(stored_manifest(config), registry)
+    assert identities(manifest, registry) != identities(stored_manifest(resolve({}, [], registry)), registry)
 
 
 def test_the_inner_step_follows_the_finetuning_step():
@@ -200,15 +206,16 @@ def test_the_inner_step_follows_the_finetuning_step():
     method = registry["maml"].method
 
     def settings(*sets):
-        return pretraining_settings(resolve({}, list(sets), registry), method)
+        config = resolve({}, list(sets), registry)
+        return settings_for_pretraining(config.settings_of(method), config.finetune)
 
-    assert settings()["inner_step"] == "sum"  # [finetune] step's default (the step-rule study)
-    assert settings("finetune.step=mean")["inner_step"] == "mean"
-    assert settings("finetune.step=sum", "maml.inner_step=mean")["inner_step"] == "mean"
+    assert settings().inner_step == "sum"  # [finetune] step's default (the step-rule study)
+    assert settings("finetune.step=mean").inner_step == "mean"
+    assert settings("finetune.step=sum", "maml.inner_step=mean").inner_step == "mean"
     # A mini-batch epoch with one batch of the whole support is the mean rule.
-    assert settings("finetune.step=minibatch")["inner_step"] == "mean"  # 200 >= n_support = 80
+    assert settings("finetune.step=minibatch").inner_step == "mean"  # 200 >= n_support = 80
     small = settings("finetune.step=minibatch", "finetune.batch_size=32")
-    assert small["inner_step"] == "minibatch" and small["inner_batch_size"] == 32
+    assert small.inner_step == "minibatch" and small.inner_batch_size == 32
 
 
 def test_meta_lr_is_tunable_and_registered_on_its_own(tmp_path):
@@ -225,18 +232,16 @@ def test_meta_lr_is_tunable_and_registered_on_its_own(tmp_path):
         job.methods_to_tune(config, registry, "tl")
     assert tuned_path(tmp_path, "s", "maml", "meta_lr").name == "s-maml-meta_lr.json"
     assert tuned_path(tmp_path, "s", "maml").name == "s-maml.json"
-    run = resolve({}, ["run.methods=['maml']"], registry)
-    run["suite"]["name"] = "s"
+    run = resolve({}, ["run.methods=['maml']", "suite.name=s"], registry)
     document = {"suite": "s", "method": "maml", "method_version": registry["maml"].version,
                 "data": {"fingerprint": "f"}, "lr": 2e-5, "parameter": "meta_lr"}
     tuned_path(tmp_path, "s", "maml", "meta_lr").write_text(json.dumps(document))
-    block, _ = resolve_lrs(run, registry, "f", set(), tmp_path)
-    assert run["maml"]["meta_lr"] == 2e-5 and block["maml"]["settings"]["maml.meta_lr"]["value"] == 2e-5
+    run, block, _ = resolve_lrs(run, registry, "f", set(), tmp_path)
+    assert run.sections["maml"].meta_lr == 2e-5 and block["maml"]["settings"]["maml.meta_lr"]["value"] == 2e-5
     assert block["maml"]["source"] == "default" and block["maml"]["value"] == 3e-4  # the lr is its own
-    pinned = resolve({}, ["run.methods=['maml']", "maml.meta_lr=1e-4"], registry)
-    pinned["suite"]["name"] = "s"
-    _, note = resolve_lrs(pinned, registry, "f", pinned_methods(["maml.meta_lr=1e-4"]), tmp_path)
-    assert pinned["maml"]["meta_lr"] == 1e-4 and "--set pins maml.meta_lr" in note
+    pinned = resolve({}, ["run.methods=['maml']", "maml.meta_lr=1e-4", "suite.name=s"], registry)
+    pinned, _, note = resolve_lrs(pinned, registry, "f", pinned_methods(["maml.meta_lr=1e-4"]), tmp_path)
+    assert pinned.sections["maml"].meta_lr == 1e-4 and "--set pins maml.meta_lr" in note
     # reproduce: alpha, then beta at it, then every lr at both.
     stages = resolve({}, ["run.methods=['maml','tl']"], registry)
     assert tuning_stages(stages, registry, ["maml", "tl"]) == [

@@ -48,7 +48,7 @@ def test_a_minibatch_inner_step_is_refused_for_learned_step_sizes(tmp_path, cli)
         lines = result.stderr.strip().splitlines()
         assert len(lines) == 1 and "metasgd.inner_step" in lines[0] and "'mean' or 'sum'" in lines[0]
     # A mini-batch that holds the whole support set is the mean rule: accepted.
-    from fewshotgait.harness.config import resolve
+    from fewshotgait.config import resolve
 
     resolve({}, ["run.methods=['metasgd']", "finetune.step='minibatch'", "finetune.batch_size=200"], discover())
 
@@ -84,7 +84,7 @@ def test_methods_lists_source_and_settings_section(cli):
 def test_the_new_sections_leave_older_hashes_alone():
     """Run folders and tuned files from before the four methods hash as they did: their sections
     count only where run.methods lists them (or tune-lr tunes them)."""
-    from fewshotgait.harness.config import LATER_METHODS, for_hashing, resolve
+    from fewshotgait.config import LATER_METHODS, for_hashing, resolve
     from fewshotgait.tuning.job import probe_key
 
     registry = discover()

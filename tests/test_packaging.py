@@ -31,7 +31,7 @@ def test_wheel_ships_methods_suites_and_reference_data(tmp_path):
 def test_suites_are_found_where_the_package_is_installed():
     import fewshotgait_suites
 
-    from fewshotgait.harness.config import SUITES_DIR, list_suites
+    from fewshotgait.config import SUITES_DIR, list_suites
 
     assert SUITES_DIR == Path(fewshotgait_suites.__file__).resolve().parent
     assert SUITES_DIR.resolve() == (ROOT / "suites").resolve()  # editable install: the checkout's folder

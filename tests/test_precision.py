@@ -17,7 +17,7 @@ from fewshotgait.bench.micro import random_labels, random_windows
 from fewshotgait.engine import metagrad as engine
 from fewshotgait.engine import precision
 from fewshotgait.errors import ConfigError
-from fewshotgait.harness.config import resolve
+from fewshotgait.config import resolve
 from fewshotgait.harness.registry import discover
 from fewshotgait.training import Pretrained, predict_many
 from fewshotgait.model import ModelConfig

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from fewshotgait.harness.config import resolve_run
+from fewshotgait.config import resolve_run
 from fewshotgait.harness.registry import discover
 from fewshotgait.util.toml import dumps, tomllib
 

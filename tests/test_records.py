@@ -6,7 +6,7 @@ import re
 from pathlib import Path
 
 from fewshotgait.harness.cells import Harness, MethodFailure
-from fewshotgait.harness.config import read_suite, resolve
+from fewshotgait.config import read_suite, resolve
 from fewshotgait.harness.records import FIELDS, Record
 from fewshotgait.harness.registry import discover
 from fewshotgait.harness.run_folder import RunFolder

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from fewshotgait.harness.config import LATER_KEYS, core_defaults, for_hashing
+from fewshotgait.config import LATER_KEYS, core_defaults, for_hashing
 from fewshotgait.report.tables import DIVERGED_SCORE, build, condition_unit
 
 REPORT = {"s1_steps": 4, "s2_calibration_seconds": 3.5, "s3_calibration_seconds": 3.5, "s3_steps": 4,
@@ -110,7 +110,7 @@ def test_every_interval_kind_is_named_and_an_html_report_under_paper_renders(cli
     import shutil
     from pathlib import Path
 
-    from fewshotgait.harness.config import INTERVAL_KINDS
+    from fewshotgait.config import INTERVAL_KINDS
     from fewshotgait.report.tables import INTERVAL_NAMES
 
     assert set(INTERVAL_NAMES) == set(INTERVAL_KINDS)

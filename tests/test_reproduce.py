@@ -15,7 +15,7 @@ from fewshotgait.cli import main
 from fewshotgait.data.recordings import write_recordings
 from fewshotgait.harness import cells as harness_module
 from fewshotgait.harness import tuned_lrs as tuned
-from fewshotgait.harness.config import read_suite, resolve
+from fewshotgait.config import read_suite, resolve
 from fewshotgait.harness.registry import discover
 from fewshotgait.harness.run_folder import RunFolder
 from fewshotgait.tuning import objective as tuning

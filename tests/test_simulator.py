@@ -389,7 +389,7 @@ def test_clean_preset_reproduces_the_simulator_before_realism():
 
 def test_explicit_values_beat_the_preset_and_the_resolved_config_holds_effective_values():
     from fewshotgait.errors import ConfigError
-    from fewshotgait.harness.config import read_suite, resolve
+    from fewshotgait.config import read_suite, resolve
     from fewshotgait.harness.registry import discover
 
     assert SimulatorConfig(preset="clean").raw_capacitance is False
@@ -613,7 +613,7 @@ def test_stair_style_changes_stair_kinematics_only():
 def test_a_clean_configuration_hashes_as_before_the_realism_fields():
     """config.for_hashing drops the new fields of a clean configuration (run folders and tuned lrs
     made before them still match) and keeps any that was set away from the clean value."""
-    from fewshotgait.harness.config import for_hashing, read_suite, resolve
+    from fewshotgait.config import for_hashing, read_suite, resolve
     from fewshotgait.harness.registry import discover
 
     before = {"subjects", "treadmill_seconds", "treadmill_trials_per_condition", "stair_trials", "stair_seconds",

@@ -13,7 +13,7 @@ import torch
 
 from fewshotgait.data.windows import WindowedData
 from fewshotgait.harness.cells import Harness
-from fewshotgait.harness.config import read_suite, resolve
+from fewshotgait.config import read_suite, resolve
 from fewshotgait.harness.registry import discover
 from fewshotgait.tuning import job
 from fewshotgait.tuning import objective as inner_objective
@@ -257,7 +257,7 @@ def test_tune_lr_can_tune_maml_alpha_and_run_meta_trains_at_it(tmp_path, cli, re
 
 
 def test_set_inner_lr_beats_a_tuned_alpha(tmp_path):
-    from fewshotgait.harness.config import resolve
+    from fewshotgait.config import resolve
     from fewshotgait.harness.tuned_lrs import pinned_methods, resolve_lrs, tuned_path
 
     registry = discover()

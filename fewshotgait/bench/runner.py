@@ -56,12 +56,12 @@ def sizes(smoke: bool) -> dict:
 
 def micro_benchmarks(result: dict, smoke: bool, log: Callable[[str], None]) -> None:
     """GEMM, meta-training, meta-testing, bf16 and the unit costs, into `result`."""
-    s = sizes(smoke)
-    cfg, meta, test, units, reps = s["cfg"], s["meta"], s["test"], s["units"], s["repeats"]
+    shapes = sizes(smoke)
+    cfg, meta, test, units, reps = shapes["cfg"], shapes["meta"], shapes["test"], shapes["units"], shapes["repeats"]
     log("GEMM throughput")
-    gemm = gemm_gflops(s["gemm_n"], reps)
+    gemm = gemm_gflops(shapes["gemm_n"], reps)
     result["gemm_gflops"] = round(gemm, 1)
-    result["gemm_gflops_model_shape"] = round(gemm_gflops(shape=s["gemm_shape"], repeats=reps), 1)
+    result["gemm_gflops_model_shape"] = round(gemm_gflops(shape=shapes["gemm_shape"], repeats=reps), 1)
     log("meta-training: engine vs per-task loop")
     result.update(bench_meta_train(cfg, meta["B"], meta["n"], meta["m"], meta["repeats"], gemm))
     log("meta-training inner loops: N steps, heads only, step sizes (engine vs per-task loop)")

@@ -69,6 +69,19 @@ def upgrade(document: dict) -> dict:
     return out
 
 
+def manifest_config(manifest: dict, registry=None):
+    """The typed configuration (config.tree.Config) a manifest holds, at the current schema (an older
+    one upgraded first); each method's table typed by the registry's classes where one is given. The one
+    place a stored manifest's configuration is read: every other reader gets the typed tree from here."""
+    from fewshotgait.config.tree import from_dict
+
+    document = upgrade(manifest)
+    tables = document.get("config")
+    if not isinstance(tables, dict) or not isinstance(tables.get("report"), dict):
+        raise FewShotGaitError("manifest.json is not a fewshotgait run manifest (no config.report)")
+    return from_dict(tables, registry)
+
+
 def upgrade_config(config: dict, version: int) -> dict:
     """A configuration dict written under `version`, brought to the current schema (a copy)."""
     config = copy.deepcopy(config)

@@ -8,6 +8,7 @@ written, never corrupts another, and a resumed run redoes exactly the incomplete
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import io
 import json
 import os
@@ -22,8 +23,8 @@ import torch
 from filelock import FileLock, Timeout
 
 from fewshotgait.config.identity import identity
-from fewshotgait.config.tree import Config, from_dict
-from fewshotgait.config.upgrade import SCHEMA_VERSION, schema_of, upgrade
+from fewshotgait.config.tree import Config
+from fewshotgait.config.upgrade import SCHEMA_VERSION, manifest_config, schema_of
 from fewshotgait.errors import FewShotGaitError
 from fewshotgait.harness.records import Record
 from fewshotgait.util.atomic import atomic_path, atomic_write_text
@@ -84,11 +85,13 @@ def default_out(name: str) -> Path:
 def identities(manifest: dict, registry) -> tuple[str, str] | None:
     """(run identity, records identity) of a manifest, at the current schema (an older one upgraded
     first: config.upgrade); None for a manifest without a configuration and data."""
-    manifest = upgrade(manifest)
-    config, data = manifest.get("config"), manifest.get("data")
-    if not isinstance(config, dict) or not isinstance(data, dict):
+    data = manifest.get("data")
+    if not isinstance(data, dict):
         return None
-    typed = from_dict(config, registry)
+    try:
+        typed = manifest_config(manifest, registry)
+    except FewShotGaitError:
+        return None
     return (identity(typed, "run", data=data.get("fingerprint")), identity(typed, "records", data=data.get("fingerprint")))
 
 
@@ -155,9 +158,8 @@ class RunFolder:
             raise FewShotGaitError(f"{self.path}: cannot write the results folder ({exc.strerror})") from None
         if not report_only:
             return []
-        old = upgrade(existing)["config"].get("report", {})
-        new = manifest["config"].get("report", {})
-        return sorted(f"report.{key}" for key in set(old) | set(new) if old.get(key) != new.get(key))
+        old, new = (manifest_config(m).report for m in (existing, manifest))
+        return sorted(f"report.{f.name}" for f in dataclasses.fields(old) if getattr(old, f.name) != getattr(new, f.name))
 
     def read_manifest(self) -> dict | None:
         path = self.path / MANIFEST
@@ -175,7 +177,10 @@ class RunFolder:
     def config(self) -> Config:
         """The run's configuration, typed: its core sections (what reports read), each method's table as
         its manifest holds it; a folder of an older schema read as the configuration it ran."""
-        return from_dict(upgrade(self.run_manifest())["config"])
+        try:
+            return manifest_config(self.run_manifest())
+        except FewShotGaitError as exc:
+            raise FewShotGaitError(f"{self.path}: {exc}") from None
 
     def run_manifest(self) -> dict:
         """The manifest of a run folder; a folder without one is refused as bad input."""

@@ -148,15 +148,15 @@ def resolve_lrs(config: Config, registry: dict, fingerprint: str, pinned: Collec
     return config, block, ("; ".join(parts) if parts else None)
 
 
-def lr_item(config: Config, name: str, entry, pinned: Collection[str], settings: dict) -> dict:
+def lr_item(config: Config, name: str, entry, pinned: Collection[str], applied: dict) -> dict:
     """Where method `name`'s lr comes from before any registered lr: a --set, a tuned alpha it follows,
     the key it follows, its default, or the suite."""
     value, follows = config.lr_of(name), config.lr_follows(name)
     if name in pinned:
         return {"value": value, "source": "set", "file": None}
-    if follows in settings:  # the lr is a tuned alpha
-        return {"value": value, "source": "tuned", "file": settings[follows]["file"],
-                "objective": settings[follows]["objective"]}
+    if follows in applied:  # the lr is a tuned alpha
+        return {"value": value, "source": "tuned", "file": applied[follows]["file"],
+                "objective": applied[follows]["objective"]}
     if follows:  # it is the inner step size (MAML), itself from the defaults or the suite
         return {"value": value, "source": f"follows {follows}", "file": None}
     return {"value": value, "source": "default" if value == float(entry.method.default_lr) else "suite", "file": None}

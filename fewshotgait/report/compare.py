@@ -21,8 +21,8 @@ import functools
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from fewshotgait.config.tree import Config, from_dict
-from fewshotgait.config.upgrade import upgrade
+from fewshotgait.config.tree import Config
+from fewshotgait.config.upgrade import manifest_config
 from fewshotgait.errors import FewShotGaitError
 from fewshotgait.harness.metrics import METRICS
 from fewshotgait.harness.run_folder import RunFolder
@@ -47,7 +47,7 @@ class ComparedRun:
     @functools.cached_property
     def config(self) -> Config:
         """The run's configuration, typed (an older folder's as the configuration it ran)."""
-        return from_dict(upgrade(self.manifest)["config"])
+        return manifest_config(self.manifest)
 
     @property
     def point(self) -> tuple[float, int]:
@@ -95,8 +95,8 @@ def load_compared_run(path: str | Path) -> ComparedRun:
     if manifest is not None and manifest.get("kind") == "tune-lr":
         raise FewShotGaitError(f"{folder.path}: a tune-lr folder, not a run folder"
                                " (compare reads `fewshotgait run` output)")
-    if manifest is not None and not isinstance((manifest.get("config") or {}).get("report"), dict):
-        raise FewShotGaitError(f"{folder.path}: manifest.json is not a fewshotgait run manifest (no config.report)")
+    if manifest is not None:
+        folder.config()  # refuses a manifest that is not a run's, in one line
     return ComparedRun(folder.path, manifest, rebuild(folder))  # rebuild refuses a folder without a manifest or records
 
 

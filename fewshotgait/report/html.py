@@ -13,8 +13,7 @@ import html
 import tempfile
 from pathlib import Path
 
-from fewshotgait.config.tree import from_dict
-from fewshotgait.config.upgrade import upgrade
+from fewshotgait.config.upgrade import manifest_config
 from fewshotgait.data.schema import PHASES
 from fewshotgait.harness.metrics import METRIC_TITLES
 from fewshotgait.report import deployment
@@ -44,7 +43,7 @@ def esc(value) -> str:
 
 
 def manifest_items(manifest: dict, bundle: ReportBundle) -> list[tuple[str, str]]:
-    config = from_dict(upgrade(manifest).get("config") or {})  # typed; an older folder's as it ran
+    config = manifest_config(manifest)  # typed; an older folder's as it ran
     run, data, git, machine = config.run, manifest.get("data", {}), manifest.get("git", {}), manifest.get("machine", {})
     methods = manifest.get("methods", {})
     failed = [r for r in bundle.failed if r.get("status") == "failed"]
@@ -159,7 +158,7 @@ def figure(key: str, caption: str, png: bytes) -> str:
 
 def render(manifest: dict, bundle: ReportBundle) -> str:
     """The whole page as one string."""
-    title = f"fewshotgait report: {from_dict(upgrade(manifest).get('config') or {}).suite.name or 'run'}"
+    title = f"fewshotgait report: {manifest_config(manifest).suite.name or 'run'}"
     parts = [f"<h1>{esc(title)}</h1>", "<h2>Run</h2>", '<dl class="manifest">']
     parts += [f"<dt>{esc(k)}</dt><dd>{esc(v)}</dd>" for k, v in manifest_items(manifest, bundle)]
     parts.append("</dl>")
@@ -170,10 +169,10 @@ def render(manifest: dict, bundle: ReportBundle) -> str:
         if key in pictures:
             parts.append(figure(key, *pictures[key]))
     if bundle.summary:
-        s = bundle.summary
-        parts.append(f"<h2>Summary at {s['calibration_seconds']:g} s, {s['steps']} steps: Wilcoxon signed-rank"
-                     " against the best</h2>")
-        parts.append(summary_table(s))
+        summary = bundle.summary
+        parts.append(f"<h2>Summary at {summary['calibration_seconds']:g} s, {summary['steps']} steps: Wilcoxon"
+                     " signed-rank against the best</h2>")
+        parts.append(summary_table(summary))
     if bundle.deployment:
         parts.append("<h2>Deployment cost per method</h2>")
         parts.append(deployment_table(bundle.deployment))

@@ -108,7 +108,7 @@ def settings_for_pretraining(settings: Settings, finetune) -> Settings:
     """What pre-training reads of a settings section (its `for_pretraining`); a dict-declared section
     (a plugin's older settings_defaults) with an inner_step resolves it as MetaSettings does."""
     if isinstance(settings, DictSettings) and "inner_step" in settings:
-        rule, batch = resolved_inner_step(settings["inner_step"], settings.get("n_support", 0), finetune)
+        rule, batch = resolved_inner_step(settings.inner_step, getattr(settings, "n_support", 0), finetune)
         values = {**dict(settings.values), "inner_step": rule, **({"inner_batch_size": batch} if batch else {})}
         return DictSettings(tuple(values.items()), settings.defaults)
     return settings.for_pretraining(finetune)

@@ -85,7 +85,7 @@ def reptile_pretrain(ctx: PretrainContext, weights: LossWeights | None = None) -
             epsilon = reptile_epsilon(s, epoch * chunks + b, total)
             moved.append(float(torch.stack([_norm(a, theta) for a in adapted]).mean()))
             theta = reptile_update(theta, adapted, epsilon)
-            ctx.progress(f"meta-batch (epoch {epoch + 1}/{s['meta_epochs']})", epoch * chunks + b + 1, total)
+            ctx.progress(f"meta-batch (epoch {epoch + 1}/{s.meta_epochs})", epoch * chunks + b + 1, total)
         history.append(float(np.mean(moved)))
     buffers = population_stats(theta, ctx.buffers, data, ctx.tasks, s.bn_stat_windows, rng)
     # inner_distance: mean |theta'_i - theta| (all parameters, L2) per epoch, how far the inner loop moves.

@@ -27,8 +27,8 @@ from fewshotgait.engine import device
 from fewshotgait.errors import ConfigError, FewShotGaitError
 from fewshotgait.config.identity import identity
 from fewshotgait.config.sections import TUNED_PARAMETERS
-from fewshotgait.config.tree import Config, from_dict
-from fewshotgait.config.upgrade import SCHEMA_VERSION, schema_of, upgrade
+from fewshotgait.config.tree import Config
+from fewshotgait.config.upgrade import SCHEMA_VERSION, manifest_config, schema_of
 from fewshotgait.harness.cells import Harness
 from fewshotgait.harness.seeds import derive_seed
 from fewshotgait.harness.run_folder import RunFolder, provenance, utc_now
@@ -85,7 +85,7 @@ def upgraded_probe_key(previous: dict | None, harness: Harness, registry: dict, 
     log holds that key on every line, and the older scheme cannot be recomputed from the new one."""
     if not previous or schema_of(previous) == SCHEMA_VERSION or previous.get("kind") != "tune-lr":
         return None
-    old = from_dict(upgrade(previous)["config"], registry)
+    old = manifest_config(previous, registry)
     fingerprint = (previous.get("data") or {}).get("fingerprint")
     if probe_key(old, fingerprint, name, entry) != key:
         return None

@@ -77,7 +77,7 @@ def as_module(predictor) -> torch.nn.Module:
 
 def adapted(run_dir: str | Path, method_name: str, subject: str, steps: int | None = None, data=None):
     """(predictor, harness, fold, calibration, info) of one held-out subject's adapted model."""
-    from fewshotgait.config import from_dict, upgrade
+    from fewshotgait.config.upgrade import manifest_config, upgrade
     from fewshotgait.data.datasets import dataset_for, load_data
     from fewshotgait.data.schema import Dataset
     from fewshotgait.harness.cells import Harness, MethodFailure
@@ -89,7 +89,7 @@ def adapted(run_dir: str | Path, method_name: str, subject: str, steps: int | No
     folder = RunFolder(run_dir)
     manifest = upgrade(folder.run_manifest())  # an older folder read as the configuration it ran
     registry = discover()
-    config = from_dict(manifest["config"], registry)
+    config = manifest_config(manifest, registry)
     if method_name not in config.run.methods:
         raise FewShotGaitError(f"--method {method_name!r}: not in this run (its methods: {', '.join(config.run.methods)})")
     if subject not in manifest["folds"]:
