@@ -158,34 +158,94 @@ def test_a_run_on_data_in_memory_needs_the_data_again(api_example_run, tmp_path)
 
 
 def test_onnx_is_written_and_agrees_with_torchscript(subject_run, tmp_path):
-    # onnx is optional for users but in the test extra, so this runs wherever the tests do.
+    # onnx and onnxscript are optional for users but in the test extra, so this runs wherever the tests do.
     import onnx
     from onnx.reference import ReferenceEvaluator
 
     where, run = subject_run
     written = export(run.path, "tl", "S02", tmp_path / "tl.pt")
-    onnx.checker.check_model(onnx.load(str(written["onnx"])))
+    assert written["onnx"] == tmp_path / "tl.onnx" and written["onnx_note"] is None
+    model = onnx.load(str(written["onnx"]))
+    onnx.checker.check_model(model, full_check=True)
+    # The file as the TorchScript-based exporter wrote it: opset 20, IR 9, one file, `x` in and the
+    # three outputs by name, each with the dynamic first dimension "batch".
+    assert [(o.domain, o.version) for o in model.opset_import] == [("", 20)] and model.ir_version == 9
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["tl.onnx", "tl.pt"]
+    dims = {v.name: [d.dim_param or d.dim_value for d in v.type.tensor_type.shape.dim]
+            for v in (*model.graph.input, *model.graph.output)}
+    assert dims == {"x": ["batch", 4, 50], "mode_logits": ["batch", 5], "phase_logits": ["batch", 4],
+                    "incline_deg": ["batch"]}
+    assert not any(n.metadata_props for n in model.graph.node)  # no source paths of this machine
     module, _ = load(written["torchscript"])
-    x = torch.randn(64, 4, 50, generator=torch.Generator().manual_seed(0))
-    outputs = ReferenceEvaluator(str(written["onnx"])).run(None, {"x": x.numpy()})
-    # float32 outputs up to ~4 in size: 1.5e-6 (3 ulp) is the largest difference measured with
-    # onnx 1.23.2; 1e-5 leaves room for another numpy's summation order.
-    for a, b in zip(module(x), outputs):
-        np.testing.assert_allclose(a.detach().numpy(), b, rtol=0, atol=1e-5)
+    evaluator = ReferenceEvaluator(str(written["onnx"]))
+    for n in (1, 64):  # the model was exported from a batch of 2
+        x = torch.randn(n, 4, 50, generator=torch.Generator().manual_seed(0))
+        outputs = evaluator.run(None, {"x": x.numpy()})
+        # float32 outputs up to ~4 in size: 1.3e-6 (3 ulp) is the largest difference measured with
+        # torch 2.13.0's torch.export-based exporter, onnxscript 0.7.2 and onnx 1.24.0 (the same as the
+        # TorchScript-based exporter's file); 1e-5 leaves room for another numpy's summation order.
+        for a, b in zip(module(x), outputs):
+            assert a.shape == b.shape
+            np.testing.assert_allclose(a.detach().numpy(), b, rtol=0, atol=1e-5)
 
 
-def test_without_onnx_export_says_why(subject_run, tmp_path, monkeypatch):
+@pytest.mark.parametrize("absent", ["onnx", "onnxscript"])
+def test_without_onnx_export_says_why(subject_run, tmp_path, monkeypatch, absent):
     import builtins
 
     real = builtins.__import__
 
-    def no_onnx(name, *args, **kwargs):
-        if name == "onnx" or name.startswith("onnx."):
-            raise ImportError("no onnx here")
+    def without(name, *args, **kwargs):
+        if name == absent or name.startswith(absent + "."):
+            raise ImportError(f"no {absent} here")
         return real(name, *args, **kwargs)
 
-    monkeypatch.setattr(builtins, "__import__", no_onnx)
+    monkeypatch.setattr(builtins, "__import__", without)
     where, run = subject_run
     written = export(run.path, "tl", "S02", tmp_path / "tl.pt")
-    assert written["onnx"] is None and "need the 'onnx' package" in written["onnx_note"]
+    assert written["onnx"] is None
+    assert "needs the 'onnx' and 'onnxscript' packages" in written["onnx_note"]
+    assert f"'{absent}' is not installed" in written["onnx_note"]
     assert not (tmp_path / "tl.onnx").exists() and written["torchscript"].is_file()
+
+
+class FixedBatch(torch.nn.Module):
+    """A predictor whose code branches on the batch size."""
+
+    def __init__(self, inner):
+        super().__init__()
+        self.inner = inner
+
+    def forward(self, x):
+        return self.inner(x) if x.shape[0] == 2 else self.inner(x[:1])
+
+
+class ValueBranch(FixedBatch):
+    """A predictor whose code branches on a value of its input."""
+
+    def forward(self, x):
+        return self.inner(x) if x.sum() > 0 else self.inner(-x)
+
+
+# Tracing takes each branch below as a constant and says so: the point of the test.
+@pytest.mark.filterwarnings("ignore::torch.jit.TracerWarning")
+@pytest.mark.parametrize("wrapper, why", [
+    # torch's ONNX exporter would export the example's batch size (torch.export's suggested fix)
+    # without a word: export refuses that file.
+    (FixedBatch, "torch.export fixed the batch dimension (first dimension of x: 2, mode_logits: 2,"),
+    (ValueBranch, "torch's ONNX exporter failed (GuardOnDataDependentSymNode: Could not guard on data-dependent"),
+])
+def test_a_predictor_torch_export_cannot_follow_still_gives_torchscript(subject_run, tmp_path, monkeypatch, wrapper,
+                                                                        why):
+    """Tracing bakes such a branch in; torch.export cannot (the batch is dynamic, the value unknown):
+    export writes the TorchScript file and says in one line why ONNX was skipped."""
+    import fewshotgait.workflows.export as export_module
+
+    real = export_module.as_module
+    monkeypatch.setattr(export_module, "as_module", lambda predictor: wrapper(real(predictor)).eval())
+    where, run = subject_run
+    written = export(run.path, "tl", "S02", tmp_path / "tl.pt")
+    assert written["torchscript"].is_file() and written["onnx"] is None
+    assert written["onnx_note"].startswith(f"ONNX skipped: method 'tl': {why}")
+    assert "\n" not in written["onnx_note"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["tl.pt"]  # no ONNX, no temporary file left

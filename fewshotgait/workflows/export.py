@@ -12,13 +12,17 @@ The TorchScript module maps windows x (N, C, k), channels in the run's order, to
 (mode_logits (N, 5), phase_logits (N, 4), incline_deg (N,)), the computation of
 model.forward at the adapted parameters, BatchNorm statistics and input normalisation, all held
 as buffers. The file carries `fewshotgait.json` (channels, window, fs, label names, method,
-subject, steps, run) as an extra file. ONNX is written too when the `onnx` package is installed
-(torch's exporters need it; it is not a dependency).
+subject, steps, run) as an extra file. ONNX is written too, by torch's torch.export-based
+exporter, when the `onnx` and `onnxscript` packages are installed (that exporter needs both; they
+are not dependencies): the same computation, input `x`, the three outputs by name, the batch
+dimension dynamic, opset 20 and IR version 9, the weights inside the one file.
 """
 from __future__ import annotations
 
+import contextlib
 import copy
 import json
+import logging
 import warnings
 from pathlib import Path
 
@@ -33,6 +37,15 @@ from fewshotgait.util.atomic import atomic_path
 
 OUTPUTS = ("mode_logits", "phase_logits", "incline_deg")
 METADATA = "fewshotgait.json"
+ONNX_PACKAGES = ("onnx", "onnxscript")  # torch.onnx.export(dynamo=True) imports both (and onnxscript's onnx-ir)
+ONNX_OPSET = 20
+ONNX_IR_VERSION = 9
+ONNX_REGISTRY_LOGGER = "torch.onnx._internal.exporter._registration"
+
+
+class OnnxRefused(Exception):
+    """torch's ONNX exporter did not write this predictor, or not as it must be (export then writes
+    TorchScript only and says why)."""
 
 
 class AdaptedModel(torch.nn.Module):
@@ -159,11 +172,88 @@ def adapted(run_dir: str | Path, method_name: str, subject: str, steps: int | No
 
 def onnx_problem() -> str | None:
     """Why ONNX cannot be written here, or None."""
-    try:
-        import onnx  # noqa: F401
-    except ImportError:
-        return "ONNX skipped: torch's ONNX exporters need the 'onnx' package, which is not installed (pip install onnx)"
+    missing = []
+    for package in ONNX_PACKAGES:
+        try:
+            __import__(package)
+        except ImportError:
+            missing.append(package)
+    if missing:
+        return (f"ONNX skipped: torch's ONNX exporter needs the {' and '.join(map(repr, ONNX_PACKAGES))} packages,"
+                f" and {' and '.join(map(repr, missing))} {'is' if len(missing) == 1 else 'are'} not installed"
+                f" (pip install {' '.join(ONNX_PACKAGES)})")
     return None
+
+
+def write_onnx(module: torch.nn.Module, example: torch.Tensor, path: Path) -> None:
+    """`module` as ONNX at `path`, through torch.export (the exporter torch 2.9 made the default; the
+    TorchScript-based one, dynamo=False, is deprecated and to be removed). Each option keeps what the
+    file was under the TorchScript-based exporter."""
+    import onnx
+
+    with torch.no_grad(), warnings.catch_warnings(), _quiet(ONNX_REGISTRY_LOGGER):
+        # torch.export deep-copies its own pytree specs, and torch 2.13's LeafSpec warns on that copy
+        # (attributed to copyreg): torch's code, nothing this call can change.
+        warnings.filterwarnings("ignore", message=r"`isinstance\(treespec, LeafSpec\)` is deprecated",
+                                category=FutureWarning)
+        try:
+            program = torch.onnx.export(
+                module, (example,), dynamo=True,
+                # The names a runtime feeds and fetches by.
+                input_names=["x"], output_names=list(OUTPUTS),
+                # Any number of windows: the graph's first dimension is the symbol "batch", in `x`
+                # and in every output (torch.export carries it through).
+                dynamic_shapes={"x": {0: torch.export.Dim("batch")}},
+                # Opset 20, the TorchScript exporter's default in torch 2.13, pinned so that the file
+                # does not change with torch's default (and runs where it ran).
+                opset_version=ONNX_OPSET,
+                # The exporter's progress lines would go to stdout, which the CLI uses for its report.
+                verbose=False,
+                # Constant folding and dead-code removal, as the TorchScript exporter always did.
+                optimize=True)
+        except torch.onnx.errors.OnnxExporterError as exc:  # e.g. torch.export cannot follow a branch on a value
+            raise OnnxRefused(f"torch's ONNX exporter failed ({describe(_root_cause(exc), limit=300)})") from exc
+    proto = program.model_proto
+    # When the code fixes the batch size (a branch on it), the exporter takes torch.export's suggested
+    # fix and exports that size, silently: a file that takes only the example's 2 windows is refused.
+    first = {v.name: v.type.tensor_type.shape.dim[0] for v in (*proto.graph.input, *proto.graph.output)}
+    if any(d.dim_param != "batch" for d in first.values()):
+        raise OnnxRefused("torch.export fixed the batch dimension (first dimension of "
+                          + ", ".join(f"{n}: {d.dim_param or d.dim_value}" for n, d in first.items())
+                          + "): the predictor's code depends on the number of windows")
+    # The exporter records each node's torch source (file paths of this machine included) in
+    # metadata_props, the one IR-10 feature in the file: dropping it keeps the file free of local
+    # paths and at IR version 9, as before, so runtimes that read IR 9 still load it.
+    for owner in (proto.graph, *proto.graph.node, *proto.graph.input, *proto.graph.output,
+                  *proto.graph.value_info, *proto.graph.initializer):
+        del owner.metadata_props[:]
+    proto.ir_version = ONNX_IR_VERSION
+    # One file with the weights inside (these models are kilobytes, the limit is 2 GB), as before;
+    # torch.onnx.export(f=...) would write them to a second file (its external_data=True).
+    onnx.save_model(proto, str(path), save_as_external_data=False)
+
+
+def _root_cause(exc: BaseException) -> BaseException:
+    """The first error of a chain: torch's exporter wraps the one that says what failed in a few that
+    say which step of the export it was."""
+    seen = {id(exc)}
+    while (cause := exc.__cause__ or exc.__context__) is not None and id(cause) not in seen:
+        exc = cause
+        seen.add(id(exc))
+    return exc
+
+
+@contextlib.contextmanager
+def _quiet(name: str):
+    """The logger `name` at ERROR for a while: torch's ONNX registry logs a warning for each
+    torchvision operator when torchvision is absent, as it is here (the model uses none of them)."""
+    logger = logging.getLogger(name)
+    level = logger.level
+    logger.setLevel(logging.ERROR)
+    try:
+        yield
+    finally:
+        logger.setLevel(level)
 
 
 def export(run_dir: str | Path, method_name: str, subject: str, out: str | Path, steps: int | None = None,
@@ -192,10 +282,13 @@ def export(run_dir: str | Path, method_name: str, subject: str, out: str | Path,
     written = {"torchscript": out, "info": info, "onnx": None, "onnx_note": onnx_problem()}
     if written["onnx_note"] is None:
         onnx_path = out.with_suffix(".onnx")
-        with atomic_path(onnx_path) as tmp, torch.no_grad():
-            torch.onnx.export(module, (example,), str(tmp), input_names=["x"], output_names=list(OUTPUTS),
-                              dynamic_axes={"x": {0: "batch"}, **{o: {0: "batch"} for o in OUTPUTS}}, dynamo=False)
-        written["onnx"] = onnx_path
+        try:
+            with atomic_path(onnx_path) as tmp:
+                write_onnx(module, example, tmp)
+        except OnnxRefused as exc:
+            written["onnx_note"] = f"ONNX skipped: method {method_name!r}: {exc}"
+        else:
+            written["onnx"] = onnx_path
     return written
 
 
