@@ -9,6 +9,7 @@ the stack.
 """
 from __future__ import annotations
 
+import sys
 import warnings
 
 import pytest
@@ -18,8 +19,10 @@ CATEGORIES = [DeprecationWarning, PendingDeprecationWarning, FutureWarning]
 
 @pytest.fixture(autouse=True)
 def _configured_filters_only(request):
-    if request.config.getoption("pythonwarnings"):
-        pytest.skip("-W on the command line takes precedence over the configured filters")
+    # pytest puts -W after the configured filters, and with PYTHONWARNINGS (or python -W) set it no longer
+    # shows every DeprecationWarning: either way these tests would check other filters than the gate.
+    if request.config.getoption("pythonwarnings") or sys.warnoptions:
+        pytest.skip("-W or PYTHONWARNINGS changes the configured filters")
 
 
 def function_of(module: str, source: str):
