@@ -4,10 +4,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from fewshotgait.config.sections import ReportSettings
+from fewshotgait.config.upgrade import manifest_config
 from fewshotgait.report.tables import aggregate, build
 
-REPORT = {"s1_steps": 4, "s2_calibration_seconds": 3.5, "s3_calibration_seconds": 3.5, "s3_steps": 4,
-          "confusion_steps": 2}
+# The report settings these tests read, with the readings of a manifest from before the keys
+# (config.upgrade: aggregate "pooled", interval "bootstrap", confusion "windows").
+REPORT = ReportSettings(s1_steps=4, s2_calibration_seconds=3.5, s3_calibration_seconds=3.5, s3_steps=4,
+                        confusion_steps=2, aggregate="pooled", interval="bootstrap", confusion="windows")
 
 
 def windows_to_records(rng, subject, method, trials):
@@ -48,7 +52,7 @@ def dataset():
 
 def test_pooled_equals_correct_over_total_and_pooled_rmse(dataset):
     records, raws = dataset
-    bundle = build(records, {**REPORT, "aggregate": "pooled"})
+    bundle = build(records, REPORT.replace(aggregate="pooled"))
     table = bundle.tables["s3_subjects"]
     for (method, subject), raw in raws.items():
         cells = {m: table.cells[m][method][subject]["mean"] for m in table.cells}
@@ -71,8 +75,8 @@ def test_pooled_equals_correct_over_total_and_pooled_rmse(dataset):
 
 def test_per_task_is_the_plain_mean_and_differs_from_pooled(dataset):
     records, _ = dataset
-    pooled = build(records, {**REPORT, "aggregate": "pooled"}).tables["s3_subjects"]
-    per_task = build(records, {**REPORT, "aggregate": "per_task"}).tables["s3_subjects"]
+    pooled = build(records, REPORT.replace(aggregate="pooled")).tables["s3_subjects"]
+    per_task = build(records, REPORT.replace(aggregate="per_task")).tables["s3_subjects"]
     chosen = [r for r in records if r["method"] == "de" and r["subject"] == "S00"]
     assert per_task.cells["phase_accuracy"]["de"]["S00"]["mean"] == pytest.approx(
         np.mean([r["metrics"]["phase_accuracy"] for r in chosen]), abs=1e-12)
@@ -84,8 +88,8 @@ def test_per_task_is_the_plain_mean_and_differs_from_pooled(dataset):
     assert per_task.cells["incline_rmse"]["de"]["S00"]["mean"] == pytest.approx(rmse.mean(), abs=1e-12)
     # Weighted by windows, a mean of per-trial RMSEs never exceeds the pooled RMSE (Jensen).
     assert (n * rmse).sum() / n.sum() <= pooled.cells["incline_rmse"]["de"]["S00"]["mean"] + 1e-12
-    # Manifests written before report.aggregate existed get the paper's definition.
-    assert build(records, REPORT).aggregate == "pooled"
+    # Manifests written before report.aggregate existed get the paper's definition (config.upgrade).
+    assert manifest_config({"schema_version": 1, "config": {"report": {}}}).report.aggregate == "pooled"
 
 
 def test_unknown_aggregation_is_refused():
@@ -102,7 +106,7 @@ def test_unknown_aggregation_is_refused():
 def test_mode_mean_weighs_every_mode_the_same(dataset):
     """The default: pooled within each mode from the raw windows, then the plain mean over modes."""
     records, raws = dataset
-    bundle = build(records, {**REPORT, "aggregate": "mode_mean"})
+    bundle = build(records, REPORT.replace(aggregate="mode_mean"))
     table = bundle.tables["s3_subjects"]
     for (method, subject), raw in raws.items():
         modes = np.unique(raw["trial_mode"])
@@ -113,10 +117,10 @@ def test_mode_mean_weighs_every_mode_the_same(dataset):
         assert cell["lo"] <= cell["mean"] <= cell["hi"]
         assert table.cells["incline_rmse"][method][subject]["mean"] == pytest.approx(rmse, abs=1e-9)
     # the short, bad stair trials now weigh half: far below the window-pooled value
-    pooled = build(records, {**REPORT, "aggregate": "pooled"}).tables["s3_subjects"]
+    pooled = build(records, REPORT.replace(aggregate="pooled")).tables["s3_subjects"]
     assert pooled.cells["phase_accuracy"]["de"]["S00"]["mean"] - table.cells["phase_accuracy"]["de"]["S00"]["mean"] > 0.2
     # within one mode, mode_mean is pooled: the per-mode columns agree
-    other = build(records, {**REPORT, "aggregate": "pooled"}).tables["s3_modes"]
+    other = build(records, REPORT.replace(aggregate="pooled")).tables["s3_modes"]
     for mode in ("LW", "SA"):
         assert other.cells["incline_rmse"]["tl"][mode]["mean"] == pytest.approx(
             bundle.tables["s3_modes"].cells["incline_rmse"]["tl"][mode]["mean"], abs=1e-12)

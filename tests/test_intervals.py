@@ -7,11 +7,14 @@ import numpy as np
 import pytest
 from scipy import stats
 
+from fewshotgait.config.sections import ReportSettings
 from fewshotgait.report.statistics import bootstrap_interval, holm, t_interval, wilcoxon_min_p
 from fewshotgait.report.tables import build
 
-REPORT = {"s1_steps": 4, "s2_calibration_seconds": 3.5, "s3_calibration_seconds": 3.5, "s3_steps": 4,
-          "confusion_steps": 2}
+# The report settings these tests read, with the readings of a manifest from before the keys
+# (config.upgrade: aggregate "pooled", interval "bootstrap", confusion "windows").
+REPORT = ReportSettings(s1_steps=4, s2_calibration_seconds=3.5, s3_calibration_seconds=3.5, s3_steps=4,
+                        confusion_steps=2, aggregate="pooled", interval="bootstrap", confusion="windows")
 
 
 def test_bootstrap_stays_in_the_values_range_where_t_leaves_0_1():
@@ -96,7 +99,7 @@ def test_tables_keep_accuracy_in_0_1_and_name_the_interval():
             for cells in table.cells[metric].values():
                 for cell in cells.values():
                     assert 0.0 <= cell["lo"] <= cell["hi"] <= 1.0
-    t_bundle = build(records, {**REPORT, "interval": "t"})
+    t_bundle = build(records, REPORT.replace(interval="t"))
     assert t_bundle.tables["s3_subjects"].cells["mode_accuracy"]["maml"]["Average"]["lo"] < 0  # the old way
     assert any("Student-t" in note for note in t_bundle.tables["s3_modes"].notes)
 

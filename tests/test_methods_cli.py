@@ -81,21 +81,28 @@ def test_methods_lists_source_and_settings_section(cli):
     assert "[maml_lslr]" in table and "Raghu" in table
 
 
-def test_the_new_sections_leave_older_hashes_alone():
-    """Run folders and tuned files from before the four methods hash as they did: their sections
-    count only where run.methods lists them (or tune-lr tunes them)."""
-    from fewshotgait.config import LATER_METHODS, for_hashing, resolve
+def test_a_method_table_counts_only_where_the_method_runs():
+    """A run's identity holds the tables of the methods it runs only: another method's settings (a
+    newer built-in's, or an installed plugin's) change nothing of it; tune-lr keys its probes by the
+    tuned method's settings even where run.methods omits it."""
+    from conftest import stored_manifest
+
+    from fewshotgait.config import resolve
+    from fewshotgait.harness.run_folder import identities
     from fewshotgait.tuning.job import probe_key
 
     registry = discover()
     config = resolve({}, ["run.methods=['maml','tl']"], registry)
-    before = for_hashing({k: v for k, v in config.items() if k not in LATER_METHODS})
-    assert for_hashing(config) == before
+    before = identities(stored_manifest(config), registry)
     changed = resolve({}, ["run.methods=['maml','tl']", "anil.meta_epochs=7"], registry)
-    assert for_hashing(changed) == before  # anil is not run: its settings change no record
+    assert identities(stored_manifest(changed), registry) == before  # anil is not run: its settings change no record
     running = resolve({}, ["run.methods=['maml','anil']", "anil.meta_epochs=7"], registry)
-    assert for_hashing(running)["anil"]["meta_epochs"] == 7
-    # tune-lr --method anil keys its probes by anil's settings even where run.methods omits anil.
+    assert running.sections["anil"].meta_epochs == 7
+    assert identities(stored_manifest(running), registry) != identities(
+        stored_manifest(resolve({}, ["run.methods=['maml','anil']"], registry)), registry)
+    # A schema-1 folder from before the four methods, without their tables, is the same configuration.
+    old = stored_manifest(config, schema=1, drop=[(m,) for m in ("anil", "metasgd", "reptile", "maml_lslr")])
+    assert identities(old, registry) == before
     assert probe_key(config, "f", "anil", registry["anil"]) != probe_key(changed, "f", "anil", registry["anil"])
     assert probe_key(config, "f", "tl", registry["tl"]) == probe_key(changed, "f", "tl", registry["tl"])
 

@@ -8,11 +8,14 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from fewshotgait.config import LATER_KEYS, core_defaults, for_hashing
+from fewshotgait.config.sections import ReportSettings
+from fewshotgait.config.upgrade import manifest_config
 from fewshotgait.report.tables import DIVERGED_SCORE, build, condition_unit
 
-REPORT = {"s1_steps": 4, "s2_calibration_seconds": 3.5, "s3_calibration_seconds": 3.5, "s3_steps": 4,
-          "confusion_steps": 4}
+# The report settings these tests read, with the readings of a manifest from before the keys
+# (config.upgrade: aggregate "pooled", interval "bootstrap", confusion "windows").
+REPORT = ReportSettings(s1_steps=4, s2_calibration_seconds=3.5, s3_calibration_seconds=3.5, s3_steps=4,
+                        confusion_steps=4, aggregate="pooled", interval="bootstrap", confusion="windows")
 
 
 def record(subject, task, mode, phase, n, method="de", status="ok", confusion=None):
@@ -42,7 +45,7 @@ def subject_records(subject, method="de"):
 
 def test_per_condition_is_the_mean_over_units_of_the_pooled_unit_values():
     records = subject_records("S01") + subject_records("S02")
-    built = build(records, {**REPORT, "aggregate": "per_condition"})
+    built = build(records, REPORT.replace(aggregate="per_condition"))
     cell = built.tables["s3_subjects"].cells["phase_accuracy"]["de"]["S01"]
     assert cell["mean"] == pytest.approx((0.75 + 0.5) / 2)
 
@@ -50,7 +53,7 @@ def test_per_condition_is_the_mean_over_units_of_the_pooled_unit_values():
 def test_a_diverged_point_counts_as_tune_lr_scores_it_and_is_counted():
     diverged = record("S02", "SA_33deg_1", "SA", None, None, status="diverged")
     records = subject_records("S01") + subject_records("S02")[:2] + [diverged]
-    built = build(records, {**REPORT, "aggregate": "per_condition"})
+    built = build(records, REPORT.replace(aggregate="per_condition"))
     table = built.tables["s3_subjects"]
     # S02's stair unit scores accuracy 0 (it weighs as one unit): (0.75 + 0) / 2
     assert table.cells["phase_accuracy"]["de"]["S02"]["mean"] == pytest.approx(0.375)
@@ -72,7 +75,7 @@ def test_the_papers_interval_is_a_t_interval_over_subject_x_unit_values():
             value = float(rng.uniform(0.6, 0.9))
             records.append(record(f"S0{s}", f"LW_0deg_{u}mps_1", "LW", value, 100))
             units.append(value)
-    built = build(records, {**REPORT, "aggregate": "per_condition", "interval": "paper"})
+    built = build(records, REPORT.replace(aggregate="per_condition", interval="paper"))
     cell = built.tables["s3_subjects"].cells["phase_accuracy"]["de"]["Average"]
     half = stats.t.ppf(0.975, len(units) - 1) * np.std(units, ddof=1) / math.sqrt(len(units))
     assert cell["n"] == 12 and cell["half_width"] == pytest.approx(half)
@@ -88,20 +91,22 @@ def test_confusion_per_condition_normalises_each_unit_then_averages():
     small = [[5, 5, 0, 0], [0, 0, 0, 0], [0, 0, 0, 0], [0, 0, 0, 0]]  # a 10-window stair unit: 0.5 right
     records = [record("S01", "LW_0deg_0.9mps_1", "LW", 0.9, 1000, confusion=big),
                record("S01", "SA_33deg_1", "SA", 0.5, 10, confusion=small)]
-    weighted = build(records, {**REPORT, "confusion": "per_condition"}).confusion["de"]
+    weighted = build(records, REPORT.replace(confusion="per_condition")).confusion["de"]
     assert weighted[0][:2] == pytest.approx([(0.9 + 0.5) / 2, (0.1 + 0.5) / 2])
-    summed = build(records, {**REPORT, "confusion": "windows"}).confusion["de"]
+    summed = build(records, REPORT.replace(confusion="windows")).confusion["de"]
     assert summed[0][:2] == [905, 105]
-    assert build(records, REPORT).confusion["de"] == summed  # a manifest without the key: as before
+    assert build(records, REPORT).confusion["de"] == summed  # REPORT reads as a manifest without the key
 
 
 def test_new_defaults_and_what_a_missing_key_means():
-    report = core_defaults()["report"]
-    assert (report["aggregate"], report["interval"], report["confusion"]) == ("per_condition", "bootstrap",
-                                                                              "per_condition")
-    assert LATER_KEYS[("report", "aggregate")] == "pooled" and LATER_KEYS[("report", "confusion")] == "windows"
-    old = {"report": {"aggregate": "mode_mean", "interval": "bootstrap", "confusion": "windows"}}
-    assert for_hashing(old) == {"report": {"aggregate": "mode_mean"}}  # hashes as a folder written before
+    report = ReportSettings()
+    assert (report.aggregate, report.interval, report.confusion) == ("per_condition", "bootstrap", "per_condition")
+    # A schema-1 manifest without the keys reads as the reports of before read it (config.upgrade).
+    old = {"schema_version": 1, "config": {"report": {"s1_steps": 4}}}
+    upgraded = manifest_config(old).report
+    assert (upgraded.aggregate, upgraded.interval, upgraded.confusion) == ("pooled", "bootstrap", "windows")
+    kept = manifest_config({"schema_version": 1, "config": {"report": {"aggregate": "mode_mean"}}}).report
+    assert kept.aggregate == "mode_mean" and kept.confusion == "windows"  # what it holds, it keeps
 
 
 def test_every_interval_kind_is_named_and_an_html_report_under_paper_renders(cli, tmp_path):

@@ -17,7 +17,6 @@ from fewshotgait.data.simulator import (
     CHANNELS,
     DATASET_NAME,
     PRESETS,
-    REALISM_FIELDS,
     SimulatorConfig,
     play_operators,
     preset_values,
@@ -610,25 +609,31 @@ def test_stair_style_changes_stair_kinematics_only():
     assert 3.0 < np.median(moved) < 12.0
 
 
-def test_a_clean_configuration_hashes_as_before_the_realism_fields():
-    """config.for_hashing drops the new fields of a clean configuration (run folders and tuned lrs
-    made before them still match) and keeps any that was set away from the clean value."""
-    from fewshotgait.config import for_hashing, read_suite, resolve
-    from fewshotgait.harness.registry import discover
+def test_a_folder_from_before_the_realism_fields_reads_as_the_clean_simulator():
+    """A schema-1 manifest from before presets holds the simulator's fields of then only: it reads as
+    the clean preset (config.upgrade), the same identity as a run of the clean preset, and the same data."""
+    from conftest import stored_manifest
 
+    from fewshotgait.config import read_suite, resolve
+    from fewshotgait.config.upgrade import V1_REALISM_EXTRA, V1_REALISM_FROM, manifest_config
+    from fewshotgait.harness.registry import discover
+    from fewshotgait.harness.run_folder import identities
+
+    names = [f.name for f in dataclasses.fields(SimulatorConfig)]
+    realism = set(V1_REALISM_EXTRA) | set(names[names.index(V1_REALISM_FROM):])
     before = {"subjects", "treadmill_seconds", "treadmill_trials_per_condition", "stair_trials", "stair_seconds",
               "stair_seconds_sd", "fs_hz", "lw_speeds_mps", "ramp_speeds_mps", "ramp_angles_deg", "stair_rise_m",
-              "stair_run_m", "stair_speed_range_mps"} | (set(PRESETS["clean"]) - set(REALISM_FIELDS))
+              "stair_run_m", "stair_speed_range_mps"} | (set(PRESETS["clean"]) - realism)
     # Every field is one of the simulator's before presets or a realism field (65 before: commit 72dcde4).
-    assert before == {f.name for f in dataclasses.fields(SimulatorConfig)} - set(REALISM_FIELDS)
+    assert before == set(names) - realism and len(before) == 65
     registry = discover()
     suite, _ = read_suite("quick")
     clean = resolve(suite, ["data.simulator.preset='clean'"], registry)
-    assert set(for_hashing(clean)["data"]["simulator"]) == before
-    raw = resolve(suite, ["data.simulator.preset='clean'", "data.simulator.raw_capacitance=true"], registry)
-    assert set(for_hashing(raw)["data"]["simulator"]) == before | {"raw_capacitance"}
+    old = stored_manifest(clean, schema=1, drop=[("data", "simulator", k) for k in sorted(realism)])
+    assert manifest_config(old).data.simulator == clean.data.simulator
+    assert identities(old, registry) == identities(stored_manifest(clean), registry)
     calibrated = resolve(suite, [], registry)
-    assert for_hashing(calibrated)["data"]["simulator"] == calibrated["data"]["simulator"]
+    assert identities(old, registry) != identities(stored_manifest(calibrated), registry)
 
 
 def test_event_lag_moves_the_joint_curves_against_the_events_by_the_drawn_shift():

@@ -11,8 +11,9 @@ import math
 import numpy as np
 import pytest
 
-from fewshotgait.data.simulator import PRESETS, SimulatorConfig, for_hashing, preset_values, simulate, simulate_with_truth
-from fewshotgait.data.simulator.config import WITHIN_SUBJECT_FIELDS
+from fewshotgait.config.upgrade import V1_WITHIN_SUBJECT as WITHIN_SUBJECT_FIELDS
+from fewshotgait.config.upgrade import manifest_config
+from fewshotgait.data.simulator import PRESETS, SimulatorConfig, simulate, simulate_with_truth
 from fewshotgait.data.simulator.population import _subject_params
 from test_simulator import BEFORE_REALISM, _fingerprint, _matches, _onset_errors
 
@@ -55,15 +56,17 @@ def test_clean_preset_and_calibrated_without_issue_25_are_bit_identical_to_befor
                             BEFORE_ISSUE_25["small"]), name
 
 
-def test_new_fields_at_zero_hash_as_absent_in_any_preset():
-    values = dataclasses.asdict(SimulatorConfig(**OFF))
-    hashed = for_hashing(values)
-    assert not set(WITHIN_SUBJECT_FIELDS) & set(hashed)
-    assert set(values) - set(hashed) == set(WITHIN_SUBJECT_FIELDS)
-    default = dataclasses.asdict(SimulatorConfig())
-    assert for_hashing(default) == default  # on (non-zero), they are part of the configuration
-    clean = preset_values("clean")
-    assert not set(WITHIN_SUBJECT_FIELDS) & set(for_hashing(clean))
+def test_a_folder_from_before_issue_25_reads_with_the_new_fields_off():
+    """A schema-1 manifest without the issue-25 fields ran the simulator without them: it reads as 0
+    (off) in any preset, and a manifest that holds them keeps its values."""
+    for preset in ("calibrated", "clean"):
+        values = {k: list(v) if isinstance(v, tuple) else v
+                  for k, v in dataclasses.asdict(SimulatorConfig(preset=preset)).items() if k not in WITHIN_SUBJECT_FIELDS}
+        old = manifest_config({"schema_version": 1, "config": {"report": {}, "data": {"simulator": values}}})
+        assert old.data.simulator == SimulatorConfig(preset=preset, **dict.fromkeys(WITHIN_SUBJECT_FIELDS, 0.0)), preset
+    kept = dict(dataclasses.asdict(SimulatorConfig()))
+    read = manifest_config({"schema_version": 1, "config": {"report": {}, "data": {"simulator": kept}}}).data.simulator
+    assert read == SimulatorConfig() and read.double_support_cv == 0.22  # on, as written
 
 
 def _knee_swing_peaks(tt, fs, stride_range=(0.5, 0.95)):

@@ -73,8 +73,9 @@ def identity_document(config: Config, kind: str) -> dict:
 
 
 def identity(config: Config, kind: str, **extra) -> str:
-    """The `kind` identity of a configuration; `extra` (the data fingerprint, a method's version) joins it."""
-    return stable_hash({**identity_document(config, kind), **extra})
+    """The `kind` identity of a configuration; `extra` (the data fingerprint, a method's version) joins it,
+    apart from the configuration's own sections."""
+    return stable_hash({"configuration": identity_document(config, kind), "with": extra})
 
 
 def artifact_identity(*, pretraining: str, settings: Settings, config: Config, train: tuple[str, ...] | list[str],
