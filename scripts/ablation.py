@@ -23,7 +23,7 @@ import sys
 import time
 from pathlib import Path
 
-from fewshotgait.harness.config import resolve_run
+from fewshotgait.config import resolve_run
 from fewshotgait.harness.metrics import METRICS
 from fewshotgait.harness.registry import discover
 from fewshotgait.harness.tuned_lrs import pinned_methods

@@ -13,11 +13,13 @@ import math
 
 import pytest
 
+from fewshotgait.config.sections import ReportSettings, RunSettings
+from fewshotgait.config.tree import Config
 from fewshotgait.report import claims, paper
 from fewshotgait.report.claims import FAIL, NOT_DISTINGUISHABLE, NOT_TESTABLE, PASS
 from fewshotgait.report.tables import Table
 
-TASK = {"run": {"protocol": "task"}, "report": {"s2_calibration_seconds": 3.5}}
+TASK = Config(run=RunSettings(protocol="task"), report=ReportSettings(s2_calibration_seconds=3.5))
 SUBJECTS = ("S01", "S02", "S03")
 
 
@@ -207,7 +209,7 @@ def test_claim_3_ri_profile_under_the_task_protocol():
     assert verdict(3, s3(changed("mode_accuracy", "ri", 0.94))).status == FAIL  # below 0.95
     assert verdict(3, s3(changed("phase_accuracy", "ri", 0.55))).status == FAIL  # not < 0.5
     assert verdict(3, s3(changed("phase_accuracy", "de", 0.30))).status == FAIL  # RI above DE
-    subject = {"run": {"protocol": "subject"}, "report": TASK["report"]}
+    subject = TASK.replace(run=RunSettings(protocol="subject"))
     result = verdict(3, s3(), config=subject)
     assert result.status == NOT_TESTABLE and "task protocol" in result.reason
 

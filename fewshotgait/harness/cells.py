@@ -114,9 +114,9 @@ def labelled_frames(seconds: float, fs_hz: float, window: int, reading: str = "r
     return frames - (window - 1)
 
 
-def evaluation_frames(run, fs_hz: float) -> int:
+def evaluation_frames(min_evaluation_seconds: float, fs_hz: float) -> int:
     """run.min_evaluation_seconds in frames (at least one evaluation window)."""
-    return max(1, round(run.min_evaluation_seconds * fs_hz))
+    return max(1, round(min_evaluation_seconds * fs_hz))
 
 
 class Harness:
@@ -143,7 +143,7 @@ class Harness:
     # ---------------------------------------------------------------------------------- planning
     def points(self, fold: Fold, repeat: int) -> tuple[list[Point], list[dict]]:
         run, fs = self.config.run, self.dataset.fs_hz
-        min_eval = evaluation_frames(run, fs)
+        min_eval = evaluation_frames(run.min_evaluation_seconds, fs)
         points, excluded = [], []
         for task in self.data.tasks_of([fold.held_out]):
             u = np.random.default_rng(derive_seed(self.seed, "calibration", task.subject, task.trial, repeat)).random()

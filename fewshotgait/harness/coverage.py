@@ -14,7 +14,7 @@ DEFAULT_WINDOW = 100
 def calibration_coverage(dataset: Dataset, window: int, lengths, min_evaluation_seconds: float,
                          reading: str = "reach_back") -> list[dict]:
     """Per calibration length: the subjects and trials that can serve it (the rule of Harness.points)."""
-    min_eval = evaluation_frames({"min_evaluation_seconds": min_evaluation_seconds}, dataset.fs_hz)
+    min_eval = evaluation_frames(min_evaluation_seconds, dataset.fs_hz)
     tasks = [Task(i, t.subject, t.trial, t.main_mode, 0, t.frames) for i, t in enumerate(dataset.trials)]
     out = []
     for seconds in sorted(lengths):
