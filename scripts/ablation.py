@@ -24,7 +24,7 @@ import time
 from pathlib import Path
 
 from fewshotgait.config import resolve_run
-from fewshotgait.harness.metrics import METRICS
+from fewshotgait.results.metrics import METRICS
 from fewshotgait.harness.registry import discover
 from fewshotgait.harness.tuned_lrs import pinned_methods
 from fewshotgait.report.bundle import rebuild

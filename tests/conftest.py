@@ -131,7 +131,7 @@ def api_example_run(tmp_path_factory):
 def stored_manifest(config, schema: int = 2, drop=(), fingerprint: str = "0123456789abcdef") -> dict:
     """The manifest a run folder written under `schema` would hold for `config` (a config.Config), less
     the keys in `drop` (paths such as ("run", "device")): what a folder written before a key existed
-    holds. fewshotgait.harness.run_folder.identities reads it as `run` does."""
+    holds. fewshotgait.results.run_folder.identities reads it as `run` does."""
     import copy
 
     tables = copy.deepcopy(config.to_dict())

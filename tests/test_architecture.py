@@ -106,6 +106,7 @@ LEVELS: list[tuple[str, ...]] = [
     ("training",),  # the Method interface and the procedures methods are made of
     ("method", "learners"),  # the interface under its first name; where the old learners module went
     ("config",),  # the typed configuration: sections, resolver, identities, upgrades
+    ("results",),  # records, metrics, divergence and the run folder: below the harness and the reports
     ("harness",),
     ("report",),
     ("tuning",),
@@ -224,7 +225,7 @@ def test_the_length_finder_counts_methods_and_nested_functions(tmp_path):
 # ----------------------------------------------------------------------------- the package
 def test_no_import_cycle_among_the_package_modules():
     graph = import_graph()
-    assert "fewshotgait.harness.cells" in graph and "fewshotgait.harness.run_folder" in graph["fewshotgait.harness.cells"]
+    assert "fewshotgait.harness.cells" in graph and "fewshotgait.results.run_folder" in graph["fewshotgait.harness.cells"]
     cycle = find_cycle(graph)
     assert cycle is None, "import cycle: " + " -> ".join(cycle)
 
@@ -376,7 +377,7 @@ def test_the_checker_sees_pointers_of_every_kind(tmp_path):
     readme = [w for w, _ in pointers(REPO / "README.md")]
     assert "docs/img/quick_s2_2026-12-20.png" in readme and "docs/USAGE.md" in readme  # an image, a page
     usage = [w for w, _ in pointers(REPO / "docs" / "USAGE.md")]
-    assert "fewshotgait/harness/records.py" in usage  # a repository path in a page
+    assert "fewshotgait/results/records.py" in usage  # a repository path in a page
     measured = [w for w, _ in pointers(REPO / "docs" / "results" / "2026-12-17-quick-suite.md")]
     assert "../img/quick_s2.png" in measured  # an image, relative to a results page
     assert REPO / "docs" / "results" / "2026-12-17-quick-suite.md" in cited_files()
@@ -447,7 +448,7 @@ def missing_names(text: str) -> list[str]:
 
 
 def test_the_name_checker_sees_a_renamed_module_and_a_lost_function():
-    assert missing_names("fewshotgait.workflows.run.run_suite, fewshotgait.simulate, fewshotgait.json") == []
+    assert missing_names("fewshotgait.workflows.run.run_config, fewshotgait.simulate, fewshotgait.json") == []
     assert missing_names("fewshotgait.run.run_suite and fewshotgait.report.bundle.nothing_here") == [
         "fewshotgait.run.run_suite", "fewshotgait.report.bundle.nothing_here"]
     # a module moved into a subpackage is found there, and only there

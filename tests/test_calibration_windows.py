@@ -15,7 +15,7 @@ from fewshotgait.errors import ConfigError
 from fewshotgait.harness.cells import Harness
 from fewshotgait.config import read_suite, resolve
 from fewshotgait.harness.registry import discover
-from fewshotgait.harness.run_folder import RunFolder
+from fewshotgait.results.run_folder import RunFolder
 from pathlib import Path
 
 TINY = Path(__file__).parent / "suites" / "tiny.toml"

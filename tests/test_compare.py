@@ -15,7 +15,7 @@ from scipy import stats
 
 from fewshotgait.config import read_suite, resolve
 from fewshotgait.harness.registry import discover
-from fewshotgait.harness.run_folder import RunFolder
+from fewshotgait.results.run_folder import RunFolder
 from fewshotgait.report import paper
 
 TINY = Path(__file__).parent / "suites" / "tiny.toml"

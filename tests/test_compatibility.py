@@ -148,7 +148,7 @@ def test_the_configuration_hash_and_a_tuned_lr_from_before_still_match(tmp_path)
     from fewshotgait.harness.cells import data_fingerprint
     from fewshotgait.config import for_hashing, resolve_run
     from fewshotgait.harness.registry import discover
-    from fewshotgait.harness.run_folder import stable_hash
+    from fewshotgait.results.run_folder import stable_hash
     from fewshotgait.harness.tuned_lrs import resolve_lrs
 
     manifest = json.loads((OLD_RUN / "manifest.json").read_text(encoding="utf-8"))

@@ -25,7 +25,7 @@ from fewshotgait import model
 from fewshotgait.bench.naive import grad_diff, loop_meta_grad
 from fewshotgait.bench.micro import random_labels, random_windows
 from fewshotgait.engine import metagrad as engine
-from fewshotgait.harness.run_folder import RunFolder
+from fewshotgait.results.run_folder import RunFolder
 from fewshotgait.model import ModelConfig
 
 pytestmark = pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA GPU (torch.cuda.is_available())")

@@ -25,9 +25,9 @@ from fewshotgait.engine import metagrad as engine
 from fewshotgait.errors import ConfigError
 from conftest import stored_manifest
 from fewshotgait.config import read_suite, resolve
-from fewshotgait.harness.run_folder import identities
+from fewshotgait.results.run_folder import identities
 from fewshotgait.harness.registry import discover
-from fewshotgait.harness.run_folder import RunFolder
+from fewshotgait.results.run_folder import RunFolder
 from fewshotgait.training import PretrainContext
 from fewshotgait.model import Labels, ModelConfig
 from fewshotgait.training import random_init

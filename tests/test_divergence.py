@@ -13,10 +13,10 @@ import torch
 from fewshotgait.errors import ConfigError
 from fewshotgait.harness.cells import Harness
 from fewshotgait.config import read_suite, resolve
-from fewshotgait.harness.divergence import Bounds, calibration_loss, divergence
-from fewshotgait.harness.metrics import incline_rmse
+from fewshotgait.results.divergence import Bounds, calibration_loss, divergence
+from fewshotgait.results.metrics import incline_rmse
 from fewshotgait.harness.registry import MethodEntry, discover
-from fewshotgait.harness.run_folder import RunFolder
+from fewshotgait.results.run_folder import RunFolder
 from fewshotgait.training import Predictor
 from fewshotgait.model import Labels, LossWeights, Outputs
 

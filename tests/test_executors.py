@@ -16,7 +16,7 @@ import pytest
 from conftest import fake_distribution
 from test_harness import metric_view
 
-from fewshotgait.harness.run_folder import RunFolder
+from fewshotgait.results.run_folder import RunFolder
 
 TINY = Path(__file__).resolve().parent / "suites" / "tiny.toml"
 METHODS = ["maml", "fomaml", "ri", "de", "tl", "sft", "anil", "metasgd", "reptile", "maml_lslr"]

@@ -13,7 +13,7 @@ import torch
 import fewshotgait
 from fewshotgait.data.recordings import write_recordings
 from fewshotgait.errors import FewShotGaitError
-from fewshotgait.harness.metrics import point_metrics
+from fewshotgait.results.metrics import point_metrics
 from fewshotgait.model import Labels, Outputs
 from fewshotgait.workflows.export import adapted, export, load, windows
 

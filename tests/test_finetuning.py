@@ -217,7 +217,7 @@ def test_bad_protocol_values_are_refused():
 
 
 def test_loss_weights_reach_meta_training(tmp_path):
-    from fewshotgait.harness.run_folder import RunFolder
+    from fewshotgait.results.run_folder import RunFolder
 
     def meta_trained(name, *extra):
         run_tiny(tmp_path, "run.methods=['maml']", "maml.meta_epochs=2", "grid.steps=[0]", *extra, name=name)

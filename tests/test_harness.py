@@ -17,7 +17,7 @@ from fewshotgait.errors import ConfigError
 from fewshotgait.harness.cells import Harness
 from fewshotgait.config import resolve
 from fewshotgait.harness.registry import discover
-from fewshotgait.harness.run_folder import RunFolder
+from fewshotgait.results.run_folder import RunFolder
 from fewshotgait.report.statistics import t_interval
 
 TINY = Path(__file__).parent / "suites" / "tiny.toml"

@@ -12,7 +12,7 @@ from html.parser import HTMLParser
 import numpy as np
 import pytest
 
-from fewshotgait.harness.run_folder import RunFolder
+from fewshotgait.results.run_folder import RunFolder
 from fewshotgait.report.bundle import rebuild
 
 BROWSERS = ("chromium", "chromium-browser", "google-chrome")

@@ -17,7 +17,7 @@ from fewshotgait.engine.metagrad import MetaConfig, TaskBatch
 from fewshotgait.errors import ConfigError
 from conftest import stored_manifest
 from fewshotgait.config import resolve
-from fewshotgait.harness.run_folder import identities
+from fewshotgait.results.run_folder import identities
 from fewshotgait.training import settings_for_pretraining
 from fewshotgait.harness.registry import discover
 from fewshotgait.model import Labels, ModelConfig

@@ -88,7 +88,7 @@ def test_a_method_table_counts_only_where_the_method_runs():
     from conftest import stored_manifest
 
     from fewshotgait.config import resolve
-    from fewshotgait.harness.run_folder import identities
+    from fewshotgait.results.run_folder import identities
     from fewshotgait.tuning.job import probe_key
 
     registry = discover()

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from fewshotgait.harness.metrics import point_metrics
+from fewshotgait.results.metrics import point_metrics
 from fewshotgait.report.statistics import bootstrap_interval
 from fewshotgait.model import Labels, Outputs
 

@@ -1,4 +1,4 @@
-"""records.jsonl has one schema (fewshotgait/harness/records.py): the writer writes its fields, the table
+"""records.jsonl has one schema (fewshotgait/results/records.py): the writer writes its fields, the table
 of record fields in docs/USAGE.md lists exactly them, and every field has a meaning."""
 from __future__ import annotations
 
@@ -7,9 +7,9 @@ from pathlib import Path
 
 from fewshotgait.harness.cells import Harness, MethodFailure
 from fewshotgait.config import read_suite, resolve
-from fewshotgait.harness.records import FIELDS, Record
+from fewshotgait.results.records import FIELDS, Record
 from fewshotgait.harness.registry import discover
-from fewshotgait.harness.run_folder import RunFolder
+from fewshotgait.results.run_folder import RunFolder
 
 ROOT = Path(__file__).resolve().parent.parent
 TINY = Path(__file__).parent / "suites" / "tiny.toml"

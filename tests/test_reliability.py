@@ -12,7 +12,7 @@ import pytest
 from conftest import fake_distribution
 
 from fewshotgait.data.recordings import write_recordings
-from fewshotgait.harness.run_folder import RunFolder
+from fewshotgait.results.run_folder import RunFolder
 
 ROOT = Path(__file__).resolve().parent.parent
 TINY = ROOT / "tests" / "suites" / "tiny.toml"
@@ -205,7 +205,7 @@ def test_interrupt_then_resume_equals_uninterrupted(tmp_path, harness_dataset, s
                                      text=True)
     os.killpg(proc.pid, sig)
     _, err = proc.communicate()
-    from fewshotgait.harness.run_folder import LOCK
+    from fewshotgait.results.run_folder import LOCK
 
     assert (out / LOCK).exists()  # a killed run leaves its lock file: the resume below is not blocked by it
     total = RunFolder(tmp_path / "ref").completed_cells()
@@ -235,7 +235,7 @@ time.sleep(600)
 
 
 def test_a_folder_in_use_is_refused_and_a_killed_holder_blocks_nothing(tmp_path):
-    from fewshotgait.harness.run_folder import LOCK
+    from fewshotgait.results.run_folder import LOCK
 
     out = tmp_path / "out"
     out.mkdir()

@@ -17,7 +17,7 @@ from fewshotgait.harness import cells as harness_module
 from fewshotgait.harness import tuned_lrs as tuned
 from fewshotgait.config import read_suite, resolve
 from fewshotgait.harness.registry import discover
-from fewshotgait.harness.run_folder import RunFolder
+from fewshotgait.results.run_folder import RunFolder
 from fewshotgait.tuning import objective as tuning
 from fewshotgait.workflows.reproduce import tuning_stages, unpinned_methods
 

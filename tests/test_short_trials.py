@@ -17,7 +17,7 @@ import pytest
 
 from fewshotgait.data.recordings import write_recordings
 from fewshotgait.data.schema import Dataset
-from fewshotgait.harness.run_folder import RunFolder
+from fewshotgait.results.run_folder import RunFolder
 
 # Frames of each subject's three trials (100 Hz): S01-S03 about 5 s, S04-S06 6 s, S07-S09 7 s.
 LENGTHS = {**{f"S0{i}": [500, 520, 540] for i in (1, 2, 3)}, **{f"S0{i}": [600, 600, 620] for i in (4, 5, 6)},

@@ -617,7 +617,7 @@ def test_a_folder_from_before_the_realism_fields_reads_as_the_clean_simulator():
     from fewshotgait.config import read_suite, resolve
     from fewshotgait.config.upgrade import V1_REALISM_EXTRA, V1_REALISM_FROM, manifest_config
     from fewshotgait.harness.registry import discover
-    from fewshotgait.harness.run_folder import identities
+    from fewshotgait.results.run_folder import identities
 
     names = [f.name for f in dataclasses.fields(SimulatorConfig)]
     realism = set(V1_REALISM_EXTRA) | set(names[names.index(V1_REALISM_FROM):])

@@ -22,7 +22,7 @@ def paper_counts() -> dict:
     from fewshotgait.harness.cells import Harness
     from fewshotgait.config import resolve_run
     from fewshotgait.harness.registry import discover
-    from fewshotgait.harness.run_folder import RunFolder
+    from fewshotgait.results.run_folder import RunFolder
 
     registry = discover()
     config = resolve_run("paper", [], None, None, registry)
@@ -59,7 +59,7 @@ def tuning_counts(config, registry: dict, dataset, tmp: str) -> dict:
     """`reproduce`'s tuning stage at the suite's tune settings: its inner folds (each pre-trains MAML,
     FOMAML and the supervised model once) and, per probe and method, the S3 point's adaptation."""
     from fewshotgait.harness.cells import Harness
-    from fewshotgait.harness.run_folder import RunFolder
+    from fewshotgait.results.run_folder import RunFolder
     from fewshotgait.tuning.objective import inner_folds, tuning_config
 
     tuned = tuning_config(config)

@@ -21,7 +21,7 @@ from fewshotgait import model
 from fewshotgait.bench.naive import grad_diff, loop_meta_grad, max_metric_diff, naive_meta_test
 from fewshotgait.engine import fused, precision
 from fewshotgait.engine import metagrad as engine
-from fewshotgait.harness.metrics import point_metrics
+from fewshotgait.results.metrics import point_metrics
 from fewshotgait.training import Calibration, Pretrained, predict_many
 from fewshotgait.model import FEATURE_EXTRACTOR_FROZEN, Labels, LossWeights, ModelConfig
 from fewshotgait.training import finetune_many

@@ -15,7 +15,7 @@ import torch
 
 from fewshotgait import model
 from fewshotgait.engine import metagrad as engine
-from fewshotgait.harness.metrics import METRICS, point_metrics
+from fewshotgait.results.metrics import metric_names, point_metrics
 from fewshotgait.training import Pretrained
 from fewshotgait.model import Labels, LossWeights
 from fewshotgait.training import finetune_reference
@@ -56,7 +56,7 @@ def naive_meta_test(pretrained: Pretrained, calibrations, evaluations, steps, lr
 
 def max_metric_diff(a, b) -> float:
     """Largest difference of accuracy or RMSE between two metrics[set][step] results."""
-    return max(abs(ra[k][m] - rb[k][m]) for ra, rb in zip(a, b) for k in ra for m in METRICS)
+    return max(abs(ra[k][m] - rb[k][m]) for ra, rb in zip(a, b) for k in ra for m in metric_names())
 
 
 def grad_diff(got, want) -> float:

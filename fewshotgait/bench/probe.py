@@ -35,7 +35,7 @@ def run_probe(out: str, device: str = "auto") -> dict:
     from fewshotgait.harness.cells import Harness
     from fewshotgait.config import resolve_run
     from fewshotgait.harness.registry import discover
-    from fewshotgait.harness.run_folder import RunFolder
+    from fewshotgait.results.run_folder import RunFolder
 
     started = time.perf_counter()
     registry = discover()

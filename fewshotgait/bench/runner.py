@@ -28,7 +28,7 @@ from fewshotgait.bench.probe import bench_rss_probe, peak_rss_mb
 from fewshotgait.bench.suites import bench_suites
 from fewshotgait.bench.targets import targets
 from fewshotgait.engine import device as devices
-from fewshotgait.harness.run_folder import machine
+from fewshotgait.results.run_folder import machine
 from fewshotgait.model import ModelConfig
 from fewshotgait.util.atomic import atomic_write_text
 

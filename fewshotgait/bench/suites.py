@@ -11,8 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
-from fewshotgait.harness.metrics import METRICS
-from fewshotgait.harness.records import Record
+from fewshotgait.results.metrics import metric_names
+from fewshotgait.results.records import Record
 from fewshotgait.report.tables import across_subjects, ok
 from fewshotgait.util.atomic import atomic_write_text
 
@@ -67,7 +67,7 @@ def suite_summary(records: list[Record]) -> dict:
         points.setdefault((r["calibration_seconds"], r["steps"]), []).append(r)
     out: dict = {}
     for (seconds, steps), chosen in points.items():
-        for metric in METRICS:
+        for metric in metric_names():
             for method, interval in across_subjects(chosen, metric).items():
                 out.setdefault((method, seconds, steps), {})[metric] = interval["mean"]
     return out
@@ -87,7 +87,7 @@ def summary_change(a: dict, b: dict) -> dict:
 def bench_suites(smoke: bool, workdir: Path, timeout: float, device: str = "auto") -> dict:
     """The quick suite end to end (timed), then its adaptation and evaluation again at stride 1 and
     5 with the pre-training cached: the metric change of the stride and the time it saves."""
-    from fewshotgait.harness.run_folder import RunFolder
+    from fewshotgait.results.run_folder import RunFolder
 
     if smoke:
         suite = workdir / "smoke.toml"

@@ -1,11 +1,14 @@
 """`fewshotgait run`, `report`, `compare`, `reproduce` and `export`: a suite's run and what is made of it."""
 from __future__ import annotations
 
-import json
 import sys
 
 import click
 
+from fewshotgait.report.formats import RUN_FORMATS
+
+# compare's formats (report.compare_render.COMPARE_FORMATS, which imports the reports: named here for --help).
+COMPARE_FORMAT_NAMES = ["rich", "markdown", "csv", "json"]
 from fewshotgait.cli.common import (
     budget_option,
     data_dir_option,
@@ -61,44 +64,31 @@ def run(suite, overrides, data_dir, seed, out_dir, force, tuned_dir, executor, w
 
     result = run_suite(suite, data=data_dir, out=out_dir, overrides=with_precision(overrides, precision, device), seed=seed,
                        force=force, executor=executor, workers=workers, address=address, tuned_dir=tuned_dir)
-    print_result_tables(stdout, result.bundle(), result.config.run.protocol)
+    print_result_tables(stdout, result.bundle, result.config.run.protocol)
     stdout.print(f"results in {result.path}")
     report_failures(result.failures, f"failed; the others are complete in {result.path}")
 
 
 @click.command("report")
 @click.argument("run_dir", type=click.Path(file_okay=False))
-@click.option("--format", "fmt", type=click.Choice(["rich", "markdown", "latex", "csv", "json", "html"]), default="rich",
-              show_default=True, help="html: one self-contained file (tables and figures embedded), RUN/report.html.")
+@click.option("--format", "fmt", type=click.Choice(list(RUN_FORMATS)), default="rich", show_default=True,
+              help="; ".join(f"{f.name}: {f.description}" for f in RUN_FORMATS.values()) + ".")
 @click.option("--out", "out_file", type=click.Path(dir_okay=False), default=None,
-              help="With --format html: where to write the page (default RUN/report.html).")
+              help="With a format that writes a file (html): where to write it (default RUN/report.html).")
 @click.option("--no-files", is_flag=True, help="Only print; do not rewrite the run folder's tables and figures.")
 def report_command(run_dir: str, fmt: str, out_file: str | None, no_files: bool) -> None:
     """Rebuild every table and figure of a run from its records.jsonl."""
-    from fewshotgait.harness.run_folder import RunFolder
-    from fewshotgait.report.bundle import as_json, rebuild, write_outputs
-    from fewshotgait.report.console import print_result_tables
-    from fewshotgait.report.text import deployment_markdown, export_table
+    from fewshotgait.report.bundle import write_outputs
+    from fewshotgait.report.run import Run
 
-    if out_file and fmt != "html":
-        raise click.UsageError("--out is for --format html")
-    folder = RunFolder(run_dir)
-    bundle = rebuild(folder)
+    if out_file and not RUN_FORMATS[fmt].writes_file:
+        raise click.UsageError(f"--out is for --format {' or '.join(n for n, f in RUN_FORMATS.items() if f.writes_file)}")
+    run = Run(run_dir)
     if not no_files:
-        write_outputs(folder, bundle)
-    if fmt == "rich":
-        print_result_tables(stdout, bundle, folder.config().run.protocol)
-    elif fmt == "json":
-        click.echo(json.dumps(as_json(bundle), indent=2))
-    elif fmt == "html":
-        from fewshotgait.report.html import write
-
-        click.echo(f"wrote {write(folder, bundle, out_file)}")
-    else:
-        for table in bundle.tables.values():
-            click.echo(export_table(table, fmt))
-        if fmt == "markdown" and bundle.deployment:
-            click.echo(deployment_markdown(bundle.deployment))
+        write_outputs(run.folder, run.bundle)
+    text = run.render(fmt, stdout, out_file)
+    if text is not None:
+        click.echo(text, nl=False)
 
 
 @click.command("export")
@@ -128,13 +118,13 @@ def export_command(run_dir, method, subject, steps, out_file, data_dir) -> None:
 @click.argument("runs", nargs=-1, required=True, type=click.Path(file_okay=False))
 @click.option("--paper", is_flag=True, help="Compare one run with the paper's Tables I and II, and check the"
               " paper's claims.")
-@click.option("--format", "fmt", type=click.Choice(["rich", "markdown", "csv", "json"]), default="rich",
-              show_default=True, help="csv holds the comparison rows; the claims are in the other formats.")
+@click.option("--format", "fmt", type=click.Choice(COMPARE_FORMAT_NAMES), default="rich", show_default=True,
+              help="rich and markdown hold the rows and the claims, csv the rows only, json both and the notes.")
 def compare_command(runs: tuple[str, ...], paper: bool, fmt: str) -> None:
     """Compare RUN with the paper (--paper), or RUN_A with RUN_B (paired tests across subjects)."""
     from fewshotgait.errors import ConfigError
     from fewshotgait.report.compare import against_paper, between_runs, load_compared_run
-    from fewshotgait.report.compare_render import render
+    from fewshotgait.report.compare_render import render_comparison
 
     if paper and len(runs) != 1:
         raise ConfigError(f"compare --paper takes one run folder, got {len(runs)}")
@@ -146,7 +136,7 @@ def compare_command(runs: tuple[str, ...], paper: bool, fmt: str) -> None:
         comparison = against_paper(load_compared_run(runs[0]), load())
     else:
         comparison = between_runs(load_compared_run(runs[0]), load_compared_run(runs[1]))
-    text = render(comparison, fmt, stdout)
+    text = render_comparison(comparison, fmt, stdout)
     if text is not None:
         click.echo(text, nl=False)
 
@@ -163,7 +153,7 @@ def compare_command(runs: tuple[str, ...], paper: bool, fmt: str) -> None:
     force_option("Reuse --out even if its stages hold another configuration."),
     executor_options("Where the run stage's cells run (tuning runs in this process).",
                      "Ray cluster address for --executor ray."),
-    click.option("--format", "fmt", type=click.Choice(["rich", "markdown", "json"]), default="rich",
+    click.option("--format", "fmt", type=click.Choice([n for n in COMPARE_FORMAT_NAMES if n != "csv"]), default="rich",
                  show_default=True, help="How the comparison with the paper is printed."),
     precision_option,
     device_option,
@@ -176,8 +166,8 @@ def reproduce_command(suite, overrides, budget, data_dir, seed, out_dir, force, 
     from fewshotgait.config import resolve_run
     from fewshotgait.harness.executors import make_executor
     from fewshotgait.harness.registry import discover
-    from fewshotgait.harness.run_folder import default_out
-    from fewshotgait.report.compare_render import render
+    from fewshotgait.results.run_folder import default_out
+    from fewshotgait.report.compare_render import render_comparison
     from fewshotgait.workflows.reproduce import reproduce
 
     registry = discover()
@@ -198,7 +188,7 @@ def reproduce_command(suite, overrides, budget, data_dir, seed, out_dir, force, 
                      f" {len(tuned.probes)} probes) in {tuned.files['json']}", markup=False, highlight=False)
     for name, why in result.not_tuned.items():
         stdout.print(f"not tuned {name}: {why}", markup=False, highlight=False)
-    text = render(result.comparison, fmt, stdout)
+    text = render_comparison(result.comparison, fmt, stdout)
     if text is not None:
         click.echo(text, nl=False)
     stdout.print(f"run in {result.folder.path}; comparison in {result.files['markdown']} and {result.files['json']}",

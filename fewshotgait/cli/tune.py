@@ -44,7 +44,7 @@ def tune_lr(method, suite, budget, overrides, data_dir, seed, out_dir, force, tu
 
     from fewshotgait.config import resolve_run
     from fewshotgait.harness.registry import discover
-    from fewshotgait.harness.run_folder import default_out
+    from fewshotgait.results.run_folder import default_out
     from fewshotgait.harness.tuned_lrs import pinned_methods
     from fewshotgait.tuning.job import tune
     from fewshotgait.tuning.tables import probe_table

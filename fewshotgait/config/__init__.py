@@ -14,7 +14,8 @@ from fewshotgait.config.sections import (
     TUNED_PARAMETERS,
 )
 from fewshotgait.config.suites import SUITES_DIR, list_suites, nest, parse_assignment, read_suite, suite_descriptions
-from fewshotgait.config.tree import Config, from_dict
+from fewshotgait.config.stored import from_dict
+from fewshotgait.config.tree import Config
 from fewshotgait.config.upgrade import SCHEMA_VERSION, upgrade
 from fewshotgait.util.hashing import stable_hash
 

@@ -6,8 +6,9 @@ model's and the loss's, and each method's own), what every layer below the comma
     config.adaptation_of("maml").bn_stats, config.lr_of("maml", method)
 
 `to_dict` gives the plain nested dict a manifest stores and `--print-config` prints (each method's
-table holds its settings and its lr and bn_stats, as a suite file writes them); `from_dict` reads
-one back (fewshotgait.config.upgrade brings an older manifest to the current schema first).
+table holds its settings and its lr and bn_stats, as a suite file writes them);
+fewshotgait.config.stored.from_dict reads one back (fewshotgait.config.upgrade brings an older
+manifest to the current schema first).
 """
 from __future__ import annotations
 
@@ -26,9 +27,8 @@ from fewshotgait.config.sections import (
     SuiteInfo,
     TuneSettings,
 )
-from fewshotgait.data.simulator import SimulatorConfig
 from fewshotgait.model import LossWeights, ModelSettings
-from fewshotgait.settings import DictSettings, Settings, coerce, type_hints
+from fewshotgait.settings import Settings
 
 # The core tables in the order a suite file, a manifest and --print-config write them.
 CORE = ("suite", "data", "run", "grid", "report", "model", "loss", "finetune", "tune", "meta")
@@ -171,49 +171,3 @@ class Config:
         for section, settings in self.sections.items():  # read back for a method not installed here
             out.setdefault(section, settings.to_dict())
         return out
-
-
-def core_from_dict(tables: Mapping) -> dict:
-    """The core sections of a plain configuration dict, typed (values as a manifest holds them; a
-    table absent takes its defaults). Not validated: a manifest was checked when it was written."""
-    out = {}
-    for name, cls in CORE_TYPES.items():
-        table = dict(tables.get(name) or {})
-        if name == "data":
-            simulator = table.pop("simulator", None)
-            section = cls().updated(table, name)
-            if simulator is not None:
-                section = section.replace(simulator=simulator_from_dict(simulator))
-            out[name] = section
-        else:
-            out[name] = cls().updated(table, name)
-    return out
-
-
-def simulator_from_dict(values: Mapping) -> SimulatorConfig:
-    """A [data.simulator] table as a SimulatorConfig: every field it names typed, the rest from the preset."""
-    hints = type_hints(SimulatorConfig)
-    typed = {}
-    for key, value in values.items():
-        if key not in hints:
-            from fewshotgait.errors import ConfigError
-
-            raise ConfigError(f"unknown key {f'data.simulator.{key}'!r} (known here: {', '.join(sorted(hints))})")
-        typed[key] = coerce(value, hints[key], f"data.simulator.{key}")
-    return SimulatorConfig(**typed)
-
-
-def from_dict(tables: Mapping, registry: Mapping | None = None) -> Config:
-    """A configuration dict (a manifest's) as the tree. With the registry each method's table is
-    typed by its class; without (a report, which reads only the core), the tables stay as they are."""
-    from fewshotgait.config.methods import method_sections
-
-    core = core_from_dict(tables)
-    sections, adaptation, method_tables = method_sections(tables, registry)
-    return Config(**core, sections=sections, adaptation=adaptation, tables=method_tables)
-
-
-def read_back(tables: Mapping) -> Sections:
-    """Every non-core table as DictSettings (what a report needs of a configuration it cannot type)."""
-    return Sections((k, DictSettings(tuple((kk, vv) for kk, vv in v.items()))) for k, v in tables.items()
-                    if k not in CORE and isinstance(v, Mapping))

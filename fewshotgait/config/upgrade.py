@@ -73,7 +73,7 @@ def manifest_config(manifest: dict, registry=None):
     """The typed configuration (config.tree.Config) a manifest holds, at the current schema (an older
     one upgraded first); each method's table typed by the registry's classes where one is given. The one
     place a stored manifest's configuration is read: every other reader gets the typed tree from here."""
-    from fewshotgait.config.tree import from_dict
+    from fewshotgait.config.stored import from_dict
 
     document = upgrade(manifest)
     tables = document.get("config")

@@ -27,10 +27,10 @@ from fewshotgait.harness import deployment
 from fewshotgait.config.identity import artifact_identity, identity
 from fewshotgait.config.tree import Config
 from fewshotgait.config.upgrade import v1_artifact_key
-from fewshotgait.harness.divergence import Bounds, calibration_loss, divergence, finite
-from fewshotgait.harness.metrics import incline_rmse, point_metrics
-from fewshotgait.harness.records import Record, failed_record, point_record
-from fewshotgait.harness.run_folder import RunFolder, provenance
+from fewshotgait.results.divergence import Bounds, calibration_loss, divergence, finite
+from fewshotgait.results.metrics import incline_rmse, point_metrics
+from fewshotgait.results.records import Record, failed_record, point_record
+from fewshotgait.results.run_folder import RunFolder, provenance
 from fewshotgait.harness.seeds import data_fingerprint, derive_seed
 from fewshotgait.training import (
     Calibration,
@@ -429,7 +429,7 @@ class Harness:
 
     def score_point(self, scored: PredictorSet, point: Point, steps: list[int], losses: dict[int, float]):
         """(step, status, metrics or None, divergence block or None) of each step count of one point:
-        every step count scored in one pass, with 0 steps for the divergence baseline (harness.divergence).
+        every step count scored in one pass, with 0 steps for the divergence baseline (results.divergence).
         `scored`: the adaptation's trajectory at steps sorted({0, *steps}), folded once for all its points."""
         x = self.data.inputs(point.evaluation)
         y = Labels(*self.data.labels(point.evaluation))

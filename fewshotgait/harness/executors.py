@@ -93,7 +93,7 @@ def _worker_harness(job: Job) -> Harness:
     apply_compute_environment(job.compute)
     if _WORKER.get("key") != job.key:
         from fewshotgait.harness.registry import discover
-        from fewshotgait.harness.run_folder import RunFolder
+        from fewshotgait.results.run_folder import RunFolder
         from fewshotgait.util.progress import Progress
 
         _WORKER.clear()

@@ -16,7 +16,7 @@ from fewshotgait.errors import FewShotGaitError, describe
 from fewshotgait.config.sections import TUNED_PARAMETERS
 from fewshotgait.config.suites import parse_assignment
 from fewshotgait.config.tree import Config
-from fewshotgait.harness.run_folder import RESULTS_DIR
+from fewshotgait.results.run_folder import RESULTS_DIR
 
 TUNED_ENV = "FEWSHOTGAIT_TUNED_DIR"
 DEFAULT_TUNED_DIR = RESULTS_DIR / "tuned"

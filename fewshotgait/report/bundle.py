@@ -6,7 +6,7 @@ import json
 from pathlib import Path
 
 from fewshotgait.errors import FewShotGaitError
-from fewshotgait.harness.run_folder import RunFolder
+from fewshotgait.results.run_folder import RunFolder
 from fewshotgait.report.tables import ReportBundle, build
 from fewshotgait.util.atomic import atomic_write_text
 

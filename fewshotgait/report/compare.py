@@ -17,87 +17,29 @@ The renderers (rich, markdown, csv, json) are fewshotgait.report.compare_render.
 """
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from fewshotgait.config.tree import Config
-from fewshotgait.config.upgrade import manifest_config
-from fewshotgait.errors import FewShotGaitError
-from fewshotgait.harness.metrics import METRICS
-from fewshotgait.harness.run_folder import RunFolder
 from fewshotgait.report import claims as claims_module
-from fewshotgait.report.bundle import rebuild
 from fewshotgait.report.paper import PaperResults
+from fewshotgait.report.run import S3_MODES, S3_SUBJECTS, Run
 from fewshotgait.report.statistics import t_interval, wilcoxon_p
-from fewshotgait.report.tables import INTERVAL_NAMES, ReportBundle, point_records, subject_aggregates, unit_interval
+from fewshotgait.report.tables import INTERVAL_NAMES, unit_interval
+from fewshotgait.results.metrics import metric_names
 
 AVERAGE, MODES_SECTION, SUBJECTS_SECTION = "S3 average", "per mode", "per subject"
 SECTIONS = (AVERAGE, MODES_SECTION, SUBJECTS_SECTION)
 
 
-@dataclass
-class ComparedRun:
-    """A run folder as compare reads it: its manifest and report bundle (not api.Run, the API's handle)."""
-
-    path: Path
-    manifest: dict
-    bundle: ReportBundle  # fewshotgait.report.bundle.rebuild(folder)
-
-    @functools.cached_property
-    def config(self) -> Config:
-        """The run's configuration, typed (an older folder's as the configuration it ran)."""
-        return manifest_config(self.manifest)
-
-    @property
-    def point(self) -> tuple[float, int]:
-        return float(self.config.report.s3_calibration_seconds), int(self.config.report.s3_steps)
-
-    @property
-    def aggregate(self) -> str:
-        return self.bundle.aggregate
-
-    def cell(self, section: str, metric: str, method: str, column: str) -> dict | None:
-        key = "s3_modes" if section == MODES_SECTION else "s3_subjects"
-        table = self.bundle.tables.get(key)
-        if table is None:
-            return None
-        cell = table.cells.get(metric, {}).get(method, {}).get(column)
-        return cell if cell and cell.get("mean") is not None else None
-
-    def columns(self, key: str) -> list[str]:
-        table = self.bundle.tables.get(key)
-        return [] if table is None else [c for c in table.columns if c != "Average"]
-
-    def methods(self) -> list[str]:
-        table = self.bundle.tables.get("s3_subjects")
-        return [] if table is None else list(table.methods)
-
-    @functools.cached_property
-    def point_records(self) -> list[dict]:
-        """The run's records at its S3 point that its tables average (read on first use)."""
-        return point_records(RunFolder(self.path).read_records(), *self.point)
-
-    def subject_values(self, metric: str, mode: str | None = None) -> dict[tuple[str, str], float]:
-        """(method, subject) -> the subject's aggregate at the S3 point (within `mode` if given)."""
-        records = self.point_records
-        if mode is not None:
-            records = [r for r in records if r["mode"] == mode]
-        return subject_aggregates(records, metric, self.aggregate)
+def load_compared_run(path: str | Path) -> Run:
+    """A run folder's handle for comparing (report.run.Run.open: anything else is one clear error)."""
+    return Run.open(path)
 
 
-def load_compared_run(path: str | Path) -> ComparedRun:
-    """A run folder's manifest and tables; anything else is one clear error."""
-    folder = RunFolder(path)
-    manifest = folder.read_manifest()
-    if manifest is None and (folder.path / "run" / "manifest.json").is_file():
-        raise FewShotGaitError(f"{folder.path}: a reproduce folder, not a run folder; its run is {folder.path / 'run'}")
-    if manifest is not None and manifest.get("kind") == "tune-lr":
-        raise FewShotGaitError(f"{folder.path}: a tune-lr folder, not a run folder"
-                               " (compare reads `fewshotgait run` output)")
-    if manifest is not None:
-        folder.config()  # refuses a manifest that is not a run's, in one line
-    return ComparedRun(folder.path, manifest, rebuild(folder))  # rebuild refuses a folder without a manifest or records
+def _key(section: str) -> str:
+    """The table behind a comparison section: the per-mode table, or the per-subject one (whose Average
+    column is the S3 average)."""
+    return S3_MODES if section == MODES_SECTION else S3_SUBJECTS
 
 
 @dataclass
@@ -153,7 +95,7 @@ def point_text(seconds: float, steps: int) -> str:
 
 
 # ------------------------------------------------------------------------------ against the paper
-def against_paper(run: ComparedRun, reference: PaperResults) -> Comparison:
+def against_paper(run: Run, reference: PaperResults) -> Comparison:
     seconds, steps = run.point
     comparison = Comparison("paper", ("paper", str(run.path)),
                             (point_text(reference.calibration_seconds, reference.steps), point_text(seconds, steps)))
@@ -207,11 +149,11 @@ def against_paper(run: ComparedRun, reference: PaperResults) -> Comparison:
         sections.append((SUBJECTS_SECTION, "subjects", subjects))
     for section, key, columns in sections:
         table = reference.tables[key]
-        for metric in METRICS:
+        for metric in metric_names():
             for method in reference.methods:
                 for column in columns:
                     paper_cell = table.cell(metric, method, column)
-                    run_cell = run.cell(section, metric, method, column)
+                    run_cell = run.cell(_key(section), metric, method, column)
                     inside = None if run_cell is None else run_cell["lo"] <= paper_cell["mean"] <= run_cell["hi"]
                     unit = None if run_cell is None else run_unit_interval(run, section, metric, method, column,
                                                                            run_cell["mean"])
@@ -227,7 +169,7 @@ def against_paper(run: ComparedRun, reference: PaperResults) -> Comparison:
     return comparison
 
 
-def run_unit_interval(run: ComparedRun, section: str, metric: str, method: str, column: str,
+def run_unit_interval(run: Run, section: str, metric: str, method: str, column: str,
                       centre: float) -> dict | None:
     """The paper's kind of interval for one run cell: over the subject x unit values of `method`'s
     records at the S3 point, within the cell's mode or subject, centred on the cell's mean."""
@@ -250,7 +192,7 @@ def paired(a_values: dict, b_values: dict, method: str) -> dict:
             "mean_difference": t_interval([y - x for x, y in zip(a, b)]), "wilcoxon_p": wilcoxon_p(b, a)}
 
 
-def between_runs(a: ComparedRun, b: ComparedRun) -> Comparison:
+def between_runs(a: Run, b: Run) -> Comparison:
     comparison = Comparison("runs", (str(a.path), str(b.path)), (point_text(*a.point), point_text(*b.point)))
     notes = comparison.notes
     if a.point != b.point:
@@ -280,15 +222,15 @@ def between_runs(a: ComparedRun, b: ComparedRun) -> Comparison:
         if run.bundle.failed:
             notes.append(f"Run {label}: {len(run.bundle.failed)} failed or diverged records are left out.")
 
-    for metric in METRICS:
+    for metric in metric_names():
         values = {None: (a.subject_values(metric), b.subject_values(metric))}
         for mode in modes:
             values[mode] = (a.subject_values(metric, mode), b.subject_values(metric, mode))
         for section, columns in ((AVERAGE, ["Average"]), (MODES_SECTION, modes), (SUBJECTS_SECTION, common)):
             for method in methods:
                 for column in columns:
-                    row = Row(section, metric, method, column, a.cell(section, metric, method, column),
-                              b.cell(section, metric, method, column))
+                    row = Row(section, metric, method, column, a.cell(_key(section), metric, method, column),
+                              b.cell(_key(section), metric, method, column))
                     if section != SUBJECTS_SECTION:
                         a_values, b_values = values[None if section == AVERAGE else column]
                         row.paired = paired(a_values, b_values, method)
@@ -299,4 +241,4 @@ def between_runs(a: ComparedRun, b: ComparedRun) -> Comparison:
     return comparison
 
 
-__all__ = ["ComparedRun", "Row", "Comparison", "load_compared_run", "against_paper", "between_runs"]
+__all__ = ["Row", "Comparison", "load_compared_run", "against_paper", "between_runs"]

@@ -6,7 +6,8 @@ import csv
 import io
 import json
 
-from fewshotgait.harness.metrics import METRIC_TITLES
+from fewshotgait.report.formats import ReportFormat, format_of, register
+from fewshotgait.results.metrics import metric as metric_entry
 from fewshotgait.report import claims as claims_module
 from fewshotgait.report.compare import AVERAGE, MODES_SECTION, SECTIONS, Comparison, Row
 from fewshotgait.report.text import fmt_interval
@@ -19,7 +20,7 @@ def value(cell: dict | None, metric: str) -> str:
 def signed(number: float | None, metric: str) -> str:
     if number is None:
         return "-"
-    return f"{number:+.2f}" if metric == "incline_rmse" else f"{number:+.3f}"
+    return metric_entry(metric).format(number, signed=True)
 
 
 def headers(comparison: Comparison, section: str) -> list[str]:
@@ -31,7 +32,7 @@ def headers(comparison: Comparison, section: str) -> list[str]:
 
 def cells(comparison: Comparison, row: Row) -> list[str]:
     first = [] if row.section == AVERAGE else [row.column]
-    out = [METRIC_TITLES[row.metric], row.method, *first, value(row.a, row.metric), value(row.b, row.metric)]
+    out = [metric_entry(row.metric).title, row.method, *first, value(row.a, row.metric), value(row.b, row.metric)]
     if comparison.kind == "paper":
         return out + [value(row.b_unit, row.metric), signed(row.difference, row.metric),
                       f"{yes_no(row.reference_in_ci)} / {yes_no(row.reference_in_unit_ci)}"]
@@ -181,12 +182,21 @@ def to_json(comparison: Comparison) -> str:
     return json.dumps(comparison.to_json(), indent=2) + "\n"
 
 
-def render(comparison: Comparison, fmt: str, console=None) -> str | None:
-    """Text in `fmt`; "rich" prints to `console` and returns None."""
-    if fmt == "rich":
-        print_rich(console, comparison)
-        return None
-    return {"markdown": to_markdown, "csv": to_csv, "json": to_json}[fmt](comparison)
+def _rich_comparison(comparison, console, out):
+    print_rich(console, comparison)
 
 
-__all__ = ["render", "to_markdown", "to_csv", "to_json", "print_rich"]
+COMPARE_FORMATS: dict[str, ReportFormat] = {}
+for _entry in (ReportFormat("rich", "the terminal's tables and the claims", _rich_comparison),
+               ReportFormat("markdown", "the rows and the claims", lambda c, console, out: to_markdown(c)),
+               ReportFormat("csv", "the comparison rows only", lambda c, console, out: to_csv(c)),
+               ReportFormat("json", "the rows, the claims and the notes", lambda c, console, out: to_json(c))):
+    register(COMPARE_FORMATS, _entry)
+
+
+def render_comparison(comparison: Comparison, fmt: str, console=None) -> str | None:
+    """A comparison in format `fmt` (COMPARE_FORMATS); "rich" prints to `console` and returns None."""
+    return format_of(COMPARE_FORMATS, fmt, "compare").render(comparison, console, None)
+
+
+__all__ = ["render_comparison", "COMPARE_FORMATS", "to_markdown", "to_csv", "to_json", "print_rich"]

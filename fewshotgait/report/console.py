@@ -6,9 +6,10 @@ from rich.console import Console
 from rich.table import Table
 
 from fewshotgait.data.schema import MODES, PHASES
-from fewshotgait.harness.metrics import METRIC_TITLES
+from fewshotgait.results.metrics import metric as metric_entry
+from fewshotgait.results.metrics import metric_names
 from fewshotgait.report import deployment
-from fewshotgait.report.tables import CONFUSION_TEXT, RMSE_CAP, ReportBundle
+from fewshotgait.report.tables import CONFUSION_TEXT, ReportBundle
 from fewshotgait.report.text import fmt_column, fmt_interval, table_rows
 
 
@@ -125,8 +126,9 @@ def print_failures(console: Console, bundle: ReportBundle) -> None:
             t.add_row(r["fold"], r["method"], str(r["repeat"]), r["error"])
         console.print(t)
     if diverged:
-        t = Table(title=f"[yellow]Diverged fine-tuning ({len(diverged)} points): scored as accuracy 0 and incline"
-                        f" RMSE {RMSE_CAP:g} deg in every table[/yellow]")
+        scores = " and ".join(dict.fromkeys(metric_entry(m).diverged_note for m in metric_names()))
+        t = Table(title=f"[yellow]Diverged fine-tuning ({len(diverged)} points): scored as {scores} in every"
+                        " table[/yellow]")
         for column in ("method", "lr", "calibration s", "steps", "bound crossed", "points"):
             t.add_column(column)
         groups: dict = {}
@@ -163,7 +165,7 @@ def print_summary(console: Console, bundle: ReportBundle) -> None:
               caption=" ".join(summary.get("notes", [])))
     t.add_column("method")
     for metric in summary["metrics"]:
-        t.add_column(METRIC_TITLES[metric], justify="right")
+        t.add_column(metric_entry(metric).title, justify="right")
         t.add_column("p", justify="right")
         t.add_column("p (Holm)", justify="right")
     methods = list(next(iter(summary["metrics"].values()))["methods"])

@@ -15,7 +15,7 @@ from pathlib import Path
 
 from fewshotgait.config.upgrade import manifest_config
 from fewshotgait.data.schema import PHASES
-from fewshotgait.harness.metrics import METRIC_TITLES
+from fewshotgait.results.metrics import metric as metric_entry
 from fewshotgait.report import deployment
 from fewshotgait.report.tables import INTERVAL_NAMES, ReportBundle
 from fewshotgait.report.text import fmt_column, fmt_interval
@@ -83,7 +83,7 @@ def result_table(table) -> str:
                 rank = ranks[c].get(method)
                 cls = {1: ' class="best"', 2: ' class="second"'}.get(rank, "")
                 cells.append(f"<td{cls}>{esc(fmt_interval(by_method[method].get(c), metric))}</td>")
-            label = f'<th rowspan="{len(table.methods)}">{esc(METRIC_TITLES[metric])}</th>' if i == 0 else ""
+            label = f'<th rowspan="{len(table.methods)}">{esc(metric_entry(metric).title)}</th>' if i == 0 else ""
             body.append(f'<tr>{label}<td class="method">{esc(method)}</td>{"".join(cells)}</tr>')
     caption = "Mean and 95% interval; bold: best, underlined: second. " + " ".join(table.notes)
     return (f'<table data-table="{esc(table.key)}"><caption>{esc(caption)}</caption>'
@@ -92,7 +92,7 @@ def result_table(table) -> str:
 
 def summary_table(summary: dict) -> str:
     metrics = list(summary["metrics"])
-    head = "".join(f"<th>{esc(METRIC_TITLES[m])}</th><th>p</th><th>p (Holm)</th>" for m in metrics)
+    head = "".join(f"<th>{esc(metric_entry(m).title)}</th><th>p</th><th>p (Holm)</th>" for m in metrics)
     methods = list(next(iter(summary["metrics"].values()))["methods"])
     rows = []
     for method in methods:

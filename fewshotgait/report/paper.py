@@ -18,7 +18,8 @@ from importlib.resources import files
 from pathlib import Path
 
 from fewshotgait.errors import FewShotGaitError, describe
-from fewshotgait.harness.metrics import METRICS
+# The paper's tables report these three metrics, whatever else the registry holds.
+PAPER_METRICS = ("phase_accuracy", "mode_accuracy", "incline_rmse")
 
 RESOURCE = "reference/paper_results.json"
 
@@ -71,10 +72,10 @@ def parse(document: dict, where: str) -> PaperResults:
         for key, block in document["tables"].items():
             columns, methods = tuple(block["columns"]), tuple(block["methods"])
             cells = {}
-            if set(block["cells"]) != set(METRICS):
+            if set(block["cells"]) != set(PAPER_METRICS):
                 raise FewShotGaitError(f"{where}: table {key}: metrics {sorted(block['cells'])},"
-                                       f" expected {list(METRICS)}")
-            for metric in METRICS:
+                                       f" expected {list(PAPER_METRICS)}")
+            for metric in PAPER_METRICS:
                 rows = block["cells"][metric]
                 if list(rows) != list(methods):
                     raise FewShotGaitError(f"{where}: table {key}, {metric}: methods {list(rows)} != {list(methods)}")

@@ -12,7 +12,7 @@ import numpy as np  # noqa: E402
 
 from fewshotgait.data.schema import PHASES, Dataset  # noqa: E402
 from fewshotgait.errors import DataError  # noqa: E402
-from fewshotgait.harness.metrics import METRIC_TITLES  # noqa: E402
+from fewshotgait.results.metrics import metric as metric_entry  # noqa: E402
 from fewshotgait.report.tables import CONFUSION_TEXT  # noqa: E402
 from fewshotgait.util.atomic import atomic_path  # noqa: E402
 
@@ -48,7 +48,7 @@ def plot_curves(table, path: Path, x_label: str) -> Path:
             hi = np.array([cells[x]["hi"] for x in xs])
             (line,) = ax.plot(xs, mean, marker="o", label=method)
             ax.fill_between(xs, lo, hi, color=line.get_color(), alpha=0.18, linewidth=0)
-        ax.set_title(METRIC_TITLES[metric])
+        ax.set_title(metric_entry(metric).title)
         ax.set_xlabel(x_label)
         ax.grid(alpha=0.3)
     np.atleast_1d(axes)[0].legend(fontsize=8)

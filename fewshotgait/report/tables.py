@@ -23,8 +23,8 @@ interval, or "paper": the paper's way (`unit_interval`), a t-interval over the p
 unit values, with the across-subject t-interval kept next to it (cell key "across_subjects"); only
 the across-subject one speaks for new subjects.
 
-Diverged points (fine-tuning past the bounds of fewshotgait.harness.divergence) are scored as tune-lr scores them
-(DIVERGED_SCORE: accuracy 0, incline RMSE 90 deg) in every table, and counted: a cell holding any
+Diverged points (fine-tuning past the bounds of fewshotgait.results.divergence) are scored as tune-lr scores them
+(each metric's registered diverged score: accuracy 0, incline RMSE 90 deg) in every table, and counted: a cell holding any
 carries "diverged" (how many points) and its table a note. Failed cells have no points to score;
 they are listed by the reports. Per-subject cells: the subject's aggregate, with a bootstrap over its tasks and repeats
 (resampling records, re-aggregating each draw) or the t half-width of their spread. The summary's
@@ -39,8 +39,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from fewshotgait.config.sections import AGGREGATIONS, CONFUSION_WEIGHTINGS, ReportSettings
-from fewshotgait.harness.metrics import LOWER_IS_BETTER, METRIC_TITLES, METRICS
-from fewshotgait.harness.records import Record
+from fewshotgait.results.metrics import diverged_score, metric_names
+from fewshotgait.results.metrics import metric as metric_of  # the tables' loops call their variable `metric`
+from fewshotgait.results.records import Record
 from fewshotgait.report import deployment
 from fewshotgait.report.statistics import (
     BOOTSTRAP_RESAMPLES,
@@ -56,9 +57,6 @@ from fewshotgait.report.statistics import (
 )
 
 
-RMSE_CAP = 90.0  # degrees: the most an incline RMSE may cost (and what a NaN or diverged one costs)
-# What a diverged point scores, in every table, claim and tune-lr's objective (fewshotgait/tuning/objective.py).
-DIVERGED_SCORE = {"phase_accuracy": 0.0, "mode_accuracy": 0.0, "incline_rmse": RMSE_CAP}
 TREADMILL_MODES = ("LW", "RA", "RD")
 
 
@@ -80,9 +78,19 @@ class Table:
         """1 for the best method in this column, 2 for the second (ties share a rank)."""
         values = {m: self.cells[metric][m].get(column, {}).get("mean") for m in self.methods}
         finite = sorted({round(v, 12) for v in values.values() if v is not None},
-                        reverse=metric not in LOWER_IS_BETTER)
+                        reverse=metric_of(metric).higher_is_better)
         return {m: finite.index(round(v, 12)) + 1 for m, v in values.items() if v is not None and
                 finite.index(round(v, 12)) < 2}
+
+
+def present_metrics(records) -> list[str]:
+    """The registered metrics the records hold, in registry order (records written before a metric was
+    registered lack it, and their tables go without it)."""
+    held = set()
+    for r in records:
+        if r.get("metrics"):
+            held |= set(r["metrics"])
+    return [m for m in metric_names() if m in held]
 
 
 def ok(records: list[Record]) -> list[Record]:
@@ -90,7 +98,7 @@ def ok(records: list[Record]) -> list[Record]:
 
 
 def scored(records: list[Record]) -> list[Record]:
-    """The records a table averages: the ok ones, and every diverged point scored DIVERGED_SCORE
+    """The records a table averages: the ok ones, and every diverged point scored as the registry says (metrics.diverged_score)
     (flagged "diverged": True), with the mean window count of the ok records of its task (of its
     mode, of all, in that order of what exists) so that it weighs as a point of its trial would."""
     good = ok(records)
@@ -106,7 +114,7 @@ def scored(records: list[Record]) -> list[Record]:
         elif r.get("status") == "diverged" and "steps" in r:
             keys = (("task", r["subject"], r["task"]), ("mode", r["mode"]), ("all",))
             n = next((float(np.mean(counts[k])) for k in keys if counts.get(k)), 1.0)
-            out.append({**r, "metrics": {**DIVERGED_SCORE, "n": n}, "diverged": True})
+            out.append({**r, "metrics": {**diverged_score(), "n": n}, "diverged": True})
     return out
 
 
@@ -158,7 +166,7 @@ def aggregate(records, metric: str, how: str) -> float:
     if how != "pooled":
         raise ValueError(f"aggregate must be one of {AGGREGATIONS}, got {how!r}")
     n = np.array([r["metrics"]["n"] for r in records], dtype=np.float64)
-    if metric in LOWER_IS_BETTER:  # an RMSE: pool the squared errors
+    if metric_of(metric).pooled == "rms":  # an RMSE: pool the squared errors
         return float(np.sqrt((n * values ** 2).sum() / n.sum()))
     return float((n * values).sum() / n.sum())
 
@@ -245,7 +253,7 @@ def within_subject_bootstrap(records, metric, how: str) -> dict:
     values = [r["metrics"][metric] for r in records]
     pooled = how == "pooled"
     weights = [r["metrics"]["n"] for r in records] if pooled else None
-    return bootstrap_interval(values, weights=weights, rms=pooled and metric in LOWER_IS_BETTER)
+    return bootstrap_interval(values, weights=weights, rms=pooled and metric_of(metric).pooled == "rms")
 
 
 def _stratified_bootstrap(records, metric, how: str = "mode_mean") -> dict:
@@ -259,7 +267,7 @@ def _stratified_bootstrap(records, metric, how: str = "mode_mean") -> dict:
         values = np.array([r["metrics"][metric] for r in group], dtype=np.float64)
         n = np.array([r["metrics"]["n"] for r in group], dtype=np.float64)
         idx = rng.integers(0, len(group), size=(BOOTSTRAP_RESAMPLES, len(group)))
-        per_mode.append(resampled_statistic(values, n, metric in LOWER_IS_BETTER, idx))  # pooled within the mode
+        per_mode.append(resampled_statistic(values, n, metric_of(metric).pooled == "rms", idx))  # pooled within the mode
     draws = np.mean(per_mode, axis=0)
     lo, hi = np.quantile(draws, [0.025, 0.975])
     return {"mean": centre, "half_width": None, "lo": float(lo), "hi": float(hi), "n": len(keep)}
@@ -288,8 +296,9 @@ def diverged_note(records) -> str:
         return ""
     parts = [f"{m} {n} point{'s' * (n != 1)} ({len(s)} subject{'s' * (len(s) != 1)})"
              for m, (n, s) in counts.items()]
-    return (f"Diverged points, scored as accuracy {DIVERGED_SCORE['phase_accuracy']:g} and incline RMSE"
-            f" {RMSE_CAP:g} deg (as tune-lr scores them; a cell's 'diverged' counts them): " + ", ".join(parts) + ".")
+    scores = " and ".join(dict.fromkeys(metric_of(m).diverged_note for m in metric_names()))
+    return (f"Diverged points, scored as {scores} (as tune-lr scores them; a cell's 'diverged' counts them): "
+            + ", ".join(parts) + ".")
 
 
 def curve_table(records, key, title, x_field, fixed: dict, how: str = "pooled", kind: str = "bootstrap") -> Table | None:
@@ -299,7 +308,7 @@ def curve_table(records, key, title, x_field, fixed: dict, how: str = "pooled", 
         return None
     methods = methods_in(chosen)
     table = Table(key, title, x_field.replace("_", " "), xs, methods)
-    for metric in METRICS:
+    for metric in present_metrics(records):
         table.cells[metric] = {m: {} for m in methods}
         table.values[metric] = {m: {} for m in methods}
         for x in xs:
@@ -350,7 +359,7 @@ def per_subject_table(records, calibration_seconds, steps, how: str = "pooled", 
     table = Table("s3_subjects", f"Per subject ({calibration_seconds:g} s calibration, {steps} steps)",
                   "subject", subjects + ["Average"], methods)
     groups = subject_groups(chosen)
-    for metric in METRICS:
+    for metric in present_metrics(records):
         centres = subject_aggregates(chosen, metric, how)
         averages = across_subjects(chosen, metric, how, kind)
         table.cells[metric] = {m: {} for m in methods}
@@ -380,7 +389,7 @@ def per_mode_table(records, calibration_seconds, steps, how: str = "pooled", kin
     methods = methods_in(chosen)
     table = Table("s3_modes", f"Per locomotion mode ({calibration_seconds:g} s calibration, {steps} steps)",
                   "mode", modes + ["Average"], methods)
-    for metric in METRICS:
+    for metric in present_metrics(records):
         table.cells[metric] = {m: {} for m in methods}
         table.values[metric] = {m: {} for m in methods}
         for mode in modes:
@@ -414,9 +423,9 @@ def summary(records, calibration_seconds, steps, how: str = "pooled", kind: str 
                f" 2/2^{n} = {min_p:.3g}" + ("." if min_p < 0.05 else
                                          "; it cannot reach 0.05 with this many subjects, whatever the data."),
                "p (Holm): adjusted by Holm's step-down over the comparisons with the best, per metric."]}
-    for metric in METRICS:
+    for metric in present_metrics(records):
         intervals = across_subjects(chosen, metric, how, kind)
-        lower = metric in LOWER_IS_BETTER
+        lower = not metric_of(metric).higher_is_better
         best = min(intervals, key=lambda m: intervals[m]["mean"] * (1 if lower else -1))
         values = subject_aggregates(chosen, metric, how)
         subjects = sorted({s for (_, s) in values})
@@ -520,4 +529,4 @@ def build(records: list[Record], settings: ReportSettings) -> ReportBundle:
     )
 
 
-__all__ = ["Table", "ReportBundle", "build", "METRICS", "METRIC_TITLES", "AGGREGATIONS", "DIVERGED_SCORE", "RMSE_CAP"]
+__all__ = ["Table", "ReportBundle", "build", "AGGREGATIONS", "present_metrics"]

@@ -3,14 +3,14 @@ of a result table, and the files a run folder holds (table_<key>.md / .csv / .te
 table_deployment.md)."""
 from __future__ import annotations
 
-from fewshotgait.harness.metrics import METRIC_TITLES
+from fewshotgait.results.metrics import metric as metric_entry
 from fewshotgait.report import deployment
 
 
 def fmt_interval(cell: dict | None, metric: str) -> str:
     if not cell or cell.get("mean") is None:
         return "-"
-    digits = 2 if metric == "incline_rmse" else 3
+    digits = metric_entry(metric).digits
     if cell.get("half_width") is None:  # an asymmetric interval (bootstrap): its bounds
         return f"{cell['mean']:.{digits}f} [{cell['lo']:.{digits}f}, {cell['hi']:.{digits}f}]"
     return f"{cell['mean']:.{digits}f} ± {cell['half_width']:.{digits}f}"
@@ -28,7 +28,7 @@ def table_rows(table, decorate):
         for i, method in enumerate(table.methods):
             cells = [decorate(fmt_interval(by_method[method].get(c), metric), ranks[c].get(method))
                      for c in table.columns]
-            rows.append([METRIC_TITLES[metric] if i == 0 else "", method, *cells])
+            rows.append([metric_entry(metric).title if i == 0 else "", method, *cells])
     return rows
 
 

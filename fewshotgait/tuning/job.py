@@ -6,7 +6,7 @@ rates are tuned on validation subjects taken from the training subjects of the f
 held-out subject).
 
 - Output folder (default results/tune-<suite>-<method>-<UTC time>:
-  fewshotgait.harness.run_folder.default_out): manifest.json, probes-<m>.jsonl (one JSON line per
+  fewshotgait.results.run_folder.default_out): manifest.json, probes-<m>.jsonl (one JSON line per
   probe; the file is replaced atomically after each probe), probes-<m>.md, tuned-<m>.json,
   tune-<m>.png, artifacts/. Re-running on the same folder resumes: the logged probes are replayed
   into the optimiser and the budget continues.
@@ -31,7 +31,7 @@ from fewshotgait.config.tree import Config
 from fewshotgait.config.upgrade import SCHEMA_VERSION, manifest_config, schema_of
 from fewshotgait.harness.cells import Harness
 from fewshotgait.harness.seeds import derive_seed
-from fewshotgait.harness.run_folder import RunFolder, provenance, utc_now
+from fewshotgait.results.run_folder import RunFolder, provenance, utc_now
 from fewshotgait.harness.tuned_lrs import resolve_lrs, tuned_path
 from fewshotgait.tuning import objective
 from fewshotgait.tuning.objective import InnerFold, check_points, inner_folds, objective_text, tuning_config

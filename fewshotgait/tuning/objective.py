@@ -29,11 +29,10 @@ from fewshotgait.data.windows import Fold
 from fewshotgait.errors import ConfigError, FewShotGaitError
 from fewshotgait.harness.cells import Harness, MethodFailure
 from fewshotgait.harness.seeds import derive_seed
-from fewshotgait.harness.metrics import METRICS
-from fewshotgait.report.tables import DIVERGED_SCORE, RMSE_CAP
+from fewshotgait.results.metrics import RMSE_CAP, diverged_score, metric_names
 
-# RMSE_CAP (degrees): the most an incline RMSE may cost; DIVERGED_SCORE: what a diverged point scores.
-# Both come from the report, so that tuning and the tables score a diverged point alike.
+# RMSE_CAP (degrees): the most an incline RMSE may cost; diverged_score(): what a diverged point scores.
+# Both come from the metric registry, so that tuning and the tables score a diverged point alike.
 
 
 def objective_value(metrics: dict, incline_weight: float) -> float:
@@ -96,7 +95,7 @@ def point_values(record: dict) -> dict:
     """A record's metrics; a point whose predictions diverged (no metrics) scores accuracy 0, RMSE 90."""
     if record.get("status", "ok") == "ok" and record.get("metrics"):
         return record["metrics"]
-    return dict(DIVERGED_SCORE)
+    return diverged_score()
 
 
 def score(harness: Harness, method, name: str, folds: list[InnerFold], lr: float) -> tuple[float, dict]:
@@ -125,12 +124,12 @@ def score(harness: Harness, method, name: str, folds: list[InnerFold], lr: float
                 # alpha / beta made meta-training itself diverge: a result of this probe, scored as a
                 # diverged point is, so the search moves away from it instead of stopping.
                 per_fold.append({**head, "points": 0, "diverged": "meta-training", "failure": str(exc),
-                                 **{m: DIVERGED_SCORE[m] for m in METRICS}})
+                                 **diverged_score()})
                 continue
             metrics = fold_metrics(records, harness.config.report.aggregate)
             per_fold.append({**head, "points": len(records),
                              "diverged": sum(r.get("status", "ok") != "ok" for r in records), **metrics})
-    metrics = {m: float(np.mean([f[m] for f in per_fold])) for m in METRICS}
+    metrics = {m: float(np.mean([f[m] for f in per_fold])) for m in metric_names()}
     return objective_value(metrics, tune.incline_weight), {"metrics": metrics, "folds": per_fold}
 
 
@@ -143,7 +142,7 @@ def fold_metrics(records: list[dict], how: str) -> dict:
     fill = float(np.mean(counts)) if counts else 1.0
     filled = [{"mode": r.get("mode"), "task": r.get("task"), "metrics": {**point_values(r), "n": (r.get("metrics") or {}).get("n", fill)}}
               for r in records]
-    return {m: aggregate(filled, m, how) for m in METRICS}
+    return {m: aggregate(filled, m, how) for m in metric_names()}
 
 
 @contextlib.contextmanager

@@ -96,7 +96,7 @@ def adapted(run_dir: str | Path, method_name: str, subject: str, steps: int | No
     from fewshotgait.harness.cells import Harness, MethodFailure
     from fewshotgait.harness.registry import discover
     from fewshotgait.harness.seeds import data_fingerprint
-    from fewshotgait.harness.run_folder import RunFolder
+    from fewshotgait.results.run_folder import RunFolder
     from fewshotgait.training import adapt_sets
 
     folder = RunFolder(run_dir)

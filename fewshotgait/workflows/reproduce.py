@@ -26,10 +26,11 @@ from pathlib import Path
 from fewshotgait.config.tree import Config
 from fewshotgait.errors import ConfigError
 from fewshotgait.config.sections import TUNED_PARAMETERS
-from fewshotgait.harness.run_folder import RunFolder
+from fewshotgait.results.run_folder import RunFolder
 from fewshotgait.harness.tuned_lrs import pinned_methods
-from fewshotgait.report.bundle import rebuild, write_outputs
-from fewshotgait.report.compare import ComparedRun, Comparison, against_paper
+from fewshotgait.report.bundle import write_outputs
+from fewshotgait.report.compare import Comparison, against_paper
+from fewshotgait.report.run import Run
 from fewshotgait.report.compare_render import to_json, to_markdown
 from fewshotgait.report.paper import load as load_paper
 from fewshotgait.tuning.job import tune
@@ -116,9 +117,9 @@ def reproduce(config: Config, registry: dict, out: str | os.PathLike, overrides=
     progress.log(f"reproduce: running suite {config.suite.name} in {out / RUN}")
     folder, failures = run_config(config, registry, out / RUN, force=force, progress=progress, pinned_lr=pinned,
                                  tuned_dir=out / TUNED, executor=executor)
-    bundle = rebuild(folder)
-    write_outputs(folder, bundle)
-    comparison = against_paper(ComparedRun(folder.path, folder.read_manifest(), bundle), load_paper())
+    run = Run(folder.path)
+    write_outputs(folder, run.bundle)
+    comparison = against_paper(run, load_paper())
     files = {"markdown": out / "compare.md", "json": out / "compare.json"}
     atomic_write_text(files["markdown"], to_markdown(comparison))
     atomic_write_text(files["json"], to_json(comparison))

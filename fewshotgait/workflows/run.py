@@ -9,7 +9,7 @@ from fewshotgait.config.tree import Config
 from fewshotgait.data.datasets import dataset_for
 from fewshotgait.engine import device
 from fewshotgait.harness.cells import Harness
-from fewshotgait.harness.run_folder import RunFolder
+from fewshotgait.results.run_folder import RunFolder
 from fewshotgait.harness.tuned_lrs import resolve_lrs
 from fewshotgait.util.progress import Progress
 

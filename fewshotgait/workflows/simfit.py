@@ -24,13 +24,12 @@ def paper_de() -> dict:
     """The paper's DE row of S3 (3.5 s calibration, 4 steps) from fewshotgait/reference/paper_results.json:
     {"average": the S3 averages (Table I), "modes": {metric: the per-mode values (Table II)}}, means
     only, incline RMSE in degrees."""
-    from fewshotgait.harness.metrics import METRICS
     from fewshotgait.report import paper
 
     results = paper.load()
     modes = results.tables["modes"]
-    return {"average": {m: results.s3_average(m, "de")["mean"] for m in METRICS},
-            "modes": {m: {c: modes.cell(m, "de", c)["mean"] for c in modes.columns} for m in METRICS}}
+    return {"average": {m: results.s3_average(m, "de")["mean"] for m in paper.PAPER_METRICS},
+            "modes": {m: {c: modes.cell(m, "de", c)["mean"] for c in modes.columns} for m in paper.PAPER_METRICS}}
 
 
 #: The scale of one fit evaluation: the `paper` suite as it is (all nine subjects and folds, 120 s

@@ -29,7 +29,7 @@ from fewshotgait import model
 from fewshotgait.data.schema import MODES, Dataset
 from fewshotgait.data.windows import Task, WindowedData
 from fewshotgait.errors import ConfigError
-from fewshotgait.harness.metrics import point_metrics
+from fewshotgait.results.metrics import point_metrics
 from fewshotgait.training import PretrainContext
 from fewshotgait.model import Labels, LossWeights, ModelConfig
 from fewshotgait.training import SupervisedSettings, supervised_pretrain
@@ -43,7 +43,7 @@ WITHIN_SUBJECT_SETTINGS = SupervisedSettings(max_epochs=8, samples_per_epoch=800
 TRAIN_SHARE = 0.7
 #: Every EVAL_STRIDE-th scored window is evaluated (the suites' run.eval_stride).
 EVAL_STRIDE = 5
-METRICS = ("phase_accuracy", "mode_accuracy", "incline_rmse")
+METRICS = ("phase_accuracy", "mode_accuracy", "incline_rmse")  # the reference scores the paper's three
 
 _REPEAT = re.compile(r"^(?P<condition>.+)_(?P<repeat>\d+)$")
 

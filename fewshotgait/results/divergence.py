@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import torch
 
-from fewshotgait.harness.metrics import incline_rmse
+from fewshotgait.results.metrics import incline_rmse
 from fewshotgait.model import Labels, LossWeights, Outputs, outputs_loss
 
 RULES = ("non_finite", "incline_rmse", "calibration_loss")

@@ -26,7 +26,7 @@ from fewshotgait.config.identity import identity
 from fewshotgait.config.tree import Config
 from fewshotgait.config.upgrade import SCHEMA_VERSION, manifest_config, schema_of
 from fewshotgait.errors import FewShotGaitError
-from fewshotgait.harness.records import Record
+from fewshotgait.results.records import Record
 from fewshotgait.util.atomic import atomic_path, atomic_write_text
 
 RECORDS = "records.jsonl"

@@ -13,6 +13,8 @@ from __future__ import annotations
 
 from typing import TypedDict
 
+from fewshotgait.results.metrics import REGISTRY
+
 
 class Record(TypedDict, total=False):
     fold: str
@@ -36,6 +38,9 @@ class Record(TypedDict, total=False):
     cell_records: int
 
 
+# Each registered metric as the field table names it (fewshotgait.results.metrics: one entry per metric).
+_METRIC_TEXT = [f"{m.name} ({m.unit})" if m.unit else m.name for m in REGISTRY.values()]
+
 FIELDS: dict[str, str] = {
     "fold": "the fold, named by its held-out subject",
     "subject": "the held-out subject the point is evaluated on",
@@ -52,7 +57,7 @@ FIELDS: dict[str, str] = {
                " or `failed` (the method raised, or its worker died)"),
     "error": "why the cell failed, on one line (only with status `failed`)",
     "calibration_windows": "windows in the calibration set adapted on (absent when failed)",
-    "metrics": "phase_accuracy, mode_accuracy, incline_rmse (deg) and n (evaluation windows); null unless `ok`",
+    "metrics": f"{', '.join(_METRIC_TEXT)} and n (evaluation windows); null unless `ok`",
     "divergence": ("only with status `diverged`: the bound it went past (`rule`: non_finite, incline_rmse or"
                    " calibration_loss), its `incline_rmse` and `calibration_loss_ratio` (null where not finite)"),
     "confusion": "gait-phase confusion counts, rows true and columns predicted G1-G4; null unless `ok`",
@@ -85,3 +90,35 @@ def failed_record(*, subject: str, method: str, protocol: str, repeat: int, erro
     """The one record of a cell that failed: its error instead of points."""
     return Record(fold=subject, subject=subject, method=method, protocol=protocol, repeat=repeat, status="failed",
                   error=error)
+
+
+# The records' one-value fields, the cell first; cell_records is bookkeeping.
+RECORD_FIELDS = ("cell", *(f for f in FIELDS if f not in (*NESTED, "cell", "cell_records")))
+
+
+def flatten(record: Record) -> dict:
+    """One record as flat columns: its fields, the metrics by name, confusion, divergence_* (a
+    diverged point's bound), timing_* and deploy_* (the deployment block)."""
+    row = {k: record.get(k) for k in RECORD_FIELDS}
+    metrics = record.get("metrics") or {}
+    for key in (*REGISTRY, "n"):
+        row[key] = metrics.get(key)
+    row["confusion"] = record.get("confusion")
+    for key, value in (record.get("divergence") or {}).items():  # only on a diverged point
+        row[f"divergence_{key}"] = value
+    timing = dict(record.get("timing") or {})
+    deploy = timing.pop("deployment", None) or {}
+    for key, value in timing.items():
+        row[f"timing_{key}"] = value
+    for key, value in deploy.items():
+        row[f"deploy_{key}"] = value
+    return row
+
+
+def as_table(records: list[Record]):
+    """Records as a pyarrow Table, one row per record (`flatten`'s columns)."""
+    import pyarrow as pa
+
+    rows = [flatten(r) for r in records]
+    columns = list(dict.fromkeys(k for row in rows for k in row)) or list(RECORD_FIELDS)
+    return pa.table({c: pa.array([row.get(c) for row in rows]) for c in columns})
