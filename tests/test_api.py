@@ -74,7 +74,7 @@ def test_overrides_become_set_strings_that_parse_back():
 
 def test_an_in_memory_dataset_is_named_in_the_manifest(api_example_run):
     run = api_example_run["run"]
-    assert run.config["data"]["source"] == f"memory:{api_example_run['data'].name}"
+    assert run.config.data.source == f"memory:{api_example_run['data'].name}"
     from fewshotgait.data.datasets import dataset_for
 
     with pytest.raises(FewShotGaitError, match="in-memory dataset"):

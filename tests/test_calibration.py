@@ -97,11 +97,11 @@ def test_every_candidate_resolves_to_a_valid_de_run():
     assert len(candidates) == math.prod(len(v) for v in FREE_PARAMETERS.values())
     for candidate in candidates:
         config = resolve(suite, FIT_SCALE + candidate_overrides(candidate), registry)
-        sim = config["data"]["simulator"]
-        assert config["run"]["methods"] == ["de"]
-        assert sim["c0_cv"] == candidate["c0_cv"]
+        sim = config.data.simulator
+        assert config.run.methods == ("de",)
+        assert sim.c0_cv == candidate["c0_cv"]
         for name in STYLE_SCALED:
-            assert sim[name] == pytest.approx(clean[name] * candidate["subject_style_scale"])
+            assert getattr(sim, name) == pytest.approx(clean[name] * candidate["subject_style_scale"])
 
 
 def test_calibrate_refuses_a_bad_setting_before_writing(tmp_path):

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from fewshotgait.config import read_suite, resolve
+from fewshotgait.config import SCHEMA_VERSION, read_suite, resolve
 from fewshotgait.harness.registry import discover
 from fewshotgait.results.run_folder import RunFolder
 from fewshotgait.report import paper
@@ -38,10 +38,11 @@ def write_run(path: Path, methods=("maml", "de", "fomaml"), subjects=SUBJECTS, s
               overrides=()) -> Path:
     """A run folder: manifest (the tiny suite's resolved config) and one record per subject x method x mode;
     `shift(method, i)` is added to every accuracy (a second run for run-vs-run)."""
-    config = resolve(read_suite(str(TINY))[0], list(overrides), discover())
-    config["suite"]["name"] = "synthetic"
+    registry = discover()
+    config = resolve(read_suite(str(TINY))[0], [*overrides, "suite.name=synthetic"], registry)
     folder = RunFolder(path)
-    folder.prepare({"config": config, "config_hash": "synthetic"}, force=False)
+    folder.prepare({"schema_version": SCHEMA_VERSION, "config": config.to_dict(), "config_hash": "synthetic"},
+                   force=False, registry=registry)
     for i, subject in enumerate(subjects):
         for method in methods:
             records = []

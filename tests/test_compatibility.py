@@ -23,6 +23,13 @@ the folder is refused with the protocol's old settings but today's bounds
 
 Nothing on disk names a module (records and manifests are JSON, artifacts tensors and JSON), so a
 move of code must leave all of this byte-for-byte as that commit wrote it.
+
+Both folders here are schema 1; this version writes schema 2 (issue 33: the typed configuration).
+A schema-1 manifest is read as the configuration it ran (fewshotgait.config.upgrade) and its artifacts
+are found under the names schema 1 gave them, each renamed to its schema-2 key when a resumed run
+first needs it (no pre-training runs again: the same bytes under the new name). The second folder,
+tests/data/run_schema1, was written by commit 889afbe (the last of schema 1) with all ten built-in
+methods, and tests/data/tune_schema1 is a tune-lr folder of the same commit (tests/data/README.md).
 """
 from __future__ import annotations
 
@@ -107,62 +114,85 @@ def cell_records(path: Path) -> dict[str, list[dict]]:
     return cells
 
 
-def test_an_old_run_folder_resumes_with_its_hash_and_artifacts(cli, old_run):
-    """Two cells' records removed (as an interrupted run leaves them): `run` on the folder accepts it
-    (same config_hash), recomputes just those from the saved pre-training artifacts, and leaves every
-    other record as it was."""
-    before = cell_records(OLD_RUN / "records.jsonl")
-    dropped = {"S03/tl/0", "S03/maml/0"}
-    assert dropped <= set(before)
-    kept = "".join(line + "\n" for line in (OLD_RUN / "records.jsonl").read_text(encoding="utf-8").splitlines()
-                   if json.loads(line)["cell"] not in dropped)
-    (old_run / "records.jsonl").write_text(kept, encoding="utf-8")
-    artifacts = sorted(p.name for p in (old_run / "artifacts").iterdir())
+def artifact_bytes(folder: Path) -> list[bytes]:
+    return sorted(p.read_bytes() for p in (folder / "artifacts").iterdir())
 
-    result = cli("run", "--suite", SUITE, *ALL_SIX, *OLD_PROTOCOL, "--out", old_run)  # today's report defaults
-    assert result.exit_code == 0, result.output
-    assert "report.aggregate" in result.output and "its records do not depend on them" in result.output
-    assert json.loads((old_run / "manifest.json").read_text())["config"]["report"]["aggregate"] == "per_condition"
 
-    after = cell_records(old_run / "records.jsonl")
+def assert_resumed_identically(before: dict, after: dict, dropped: set[str]) -> None:
+    """Every cell kept as it was; the dropped ones recomputed from the saved artifacts, the same points
+    with the same values (one window's worth of slack in case another CPU rounds differently)."""
     assert set(after) == set(before)
     for cell in set(before) - dropped:
         assert after[cell] == before[cell], cell
-    # No pre-training ran again: the old artifacts served the two cells.
-    assert sorted(p.name for p in (old_run / "artifacts").iterdir()) == artifacts
     for cell in dropped:
         assert len(after[cell]) == len(before[cell])
         for new, old in zip(after[cell], before[cell]):
             assert {k: v for k, v in new.items() if k not in ("metrics", "timing")} == \
                    {k: v for k, v in old.items() if k not in ("metrics", "timing")}
+            if old.get("metrics") is None:
+                assert new.get("metrics") is None
+                continue
             n = old["metrics"]["n"]
             assert new["metrics"]["n"] == n
-            # The same computation; one window's worth of slack in case another CPU rounds differently.
             for metric in ("phase_accuracy", "mode_accuracy"):
                 assert new["metrics"][metric] == pytest.approx(old["metrics"][metric], abs=1.0 / n + 1e-12)
             assert new["metrics"]["incline_rmse"] == pytest.approx(old["metrics"]["incline_rmse"], rel=1e-3)
 
 
-def test_the_configuration_hash_and_a_tuned_lr_from_before_still_match(tmp_path):
+def drop_cells(source: Path, folder: Path, dropped: set[str]) -> None:
+    kept = "".join(line + "\n" for line in (source / "records.jsonl").read_text(encoding="utf-8").splitlines()
+                   if json.loads(line)["cell"] not in dropped)
+    (folder / "records.jsonl").write_text(kept, encoding="utf-8")
+
+
+def test_an_old_run_folder_resumes_with_its_hash_and_artifacts(cli, old_run):
+    """Two cells' records removed (as an interrupted run leaves them): `run` on the folder accepts it
+    (the same configuration, read through the upgrade), recomputes just those from the saved
+    pre-training artifacts, and leaves every other record as it was."""
+    before = cell_records(OLD_RUN / "records.jsonl")
+    dropped = {"S03/tl/0", "S03/maml/0"}
+    assert dropped <= set(before)
+    drop_cells(OLD_RUN, old_run, dropped)
+    artifacts = artifact_bytes(old_run)
+
+    result = cli("run", "--suite", SUITE, *ALL_SIX, *OLD_PROTOCOL, "--out", old_run)  # today's report defaults
+    assert result.exit_code == 0, result.output
+    assert "report.aggregate" in result.output and "its records do not depend on them" in result.output
+    manifest = json.loads((old_run / "manifest.json").read_text())
+    assert manifest["config"]["report"]["aggregate"] == "per_condition" and manifest["schema_version"] == 2
+    assert_resumed_identically(before, cell_records(old_run / "records.jsonl"), dropped)
+    # No pre-training ran again: the same artifacts, the two the cells needed renamed to schema 2's keys.
+    assert artifact_bytes(old_run) == artifacts
+    assert manifest["legacy_artifacts"] is True  # the others keep their schema-1 names until needed
+
+
+def test_the_configuration_and_a_tuned_lr_from_before_still_match(tmp_path):
+    """The folder's manifest, upgraded, is the configuration `run` resolves from its settings (the same
+    run and records identities), and the tuned lr registered for it still applies."""
+    from fewshotgait.config import resolve_run
     from fewshotgait.data.datasets import dataset_for
-    from fewshotgait.harness.cells import data_fingerprint
-    from fewshotgait.config import for_hashing, resolve_run
     from fewshotgait.harness.registry import discover
-    from fewshotgait.results.run_folder import stable_hash
+    from fewshotgait.harness.seeds import data_fingerprint
     from fewshotgait.harness.tuned_lrs import resolve_lrs
+    from fewshotgait.results.run_folder import identities
 
     manifest = json.loads((OLD_RUN / "manifest.json").read_text(encoding="utf-8"))
+    assert manifest["schema_version"] == 1
     registry = discover()
     config = resolve_run(str(SUITE), ALL_SIX[1::2] + OLD_REPORT[1::2] + OLD_PROTOCOL[1::2], None, None, registry)
     fingerprint = data_fingerprint(dataset_for(config))
-    assert stable_hash({"config": for_hashing(config), "data": fingerprint}) == manifest["config_hash"]
+    today = {"schema_version": 2, "config": config.to_dict(), "data": {"fingerprint": fingerprint}}
+    assert identities(manifest, registry) == identities(today, registry)
+    # Another protocol setting is another configuration, whichever schema wrote it.
+    other = resolve_run(str(SUITE), ALL_SIX[1::2] + OLD_PROTOCOL[1::2] + ["run.eval_stride=5"], None, None, registry)
+    assert identities({**today, "config": other.to_dict()}, registry)[1] != identities(manifest, registry)[1]
 
     tuned = json.loads((EXPECTED / "tiny-tl.json").read_text(encoding="utf-8"))
     (tmp_path / "tiny-tl.json").write_text(json.dumps(tuned), encoding="utf-8")
     assert fingerprint == tuned["data"]["fingerprint"] == manifest["data"]["fingerprint"]
-    block, note = resolve_lrs(config, registry, fingerprint, directory=tmp_path)
+    config, block, note = resolve_lrs(config, registry, fingerprint, directory=tmp_path)
     assert block["tl"]["source"] == "tuned" and block["tl"]["value"] == tuned["lr"], (block["tl"], note)
-    assert config["tl"]["lr"] == tuned["lr"]
+    assert config.adaptation_of("tl").lr == tuned["lr"]
 
 
 def test_the_default_bounds_are_another_configuration(cli, old_run):
@@ -178,3 +208,94 @@ def test_a_folder_with_another_non_report_setting_is_still_refused(cli, old_run)
     assert result.exit_code == 2
     assert "holds a run with a different configuration" in result.output
     assert (old_run / "records.jsonl").read_bytes() == (OLD_RUN / "records.jsonl").read_bytes()
+
+
+# ------------------------------------------------------------------- the last folder of schema 1
+SCHEMA1_RUN = DATA / "run_schema1"
+SCHEMA1_EXPECTED = DATA / "run_schema1_expected"
+SCHEMA1_TUNE = DATA / "tune_schema1"
+METHODS_TINY = Path(__file__).resolve().parent / "suites" / "methods_tiny.toml"
+# The command that wrote it at 889afbe (tests/data/README.md): the tiny suite, all ten methods, two folds,
+# the four newer methods at methods_tiny.toml's budgets.
+ALL_TEN = ["--set", "run.methods=['maml','fomaml','anil','metasgd','maml_lslr','reptile','ri','de','tl','sft']",
+           "--set", "run.repeats=1", "--set", "run.folds=['S01','S02']"] + [
+    a for s in ("anil.meta_epochs=2", "anil.meta_batch=8", "anil.n_support=20", "anil.n_query=30",
+                "metasgd.meta_epochs=2", "metasgd.meta_batch=8", "metasgd.n_support=20", "metasgd.n_query=30",
+                "maml_lslr.meta_epochs=2", "maml_lslr.meta_batch=8", "maml_lslr.n_support=20", "maml_lslr.n_query=30",
+                "maml_lslr.inner_steps=2", "reptile.meta_epochs=2", "reptile.n_support=20") for a in ("--set", s)]
+
+
+@pytest.fixture
+def schema1_run(tmp_path) -> Path:
+    run = tmp_path / "run1"
+    shutil.copytree(SCHEMA1_RUN, run)
+    return run
+
+
+def test_the_last_schema1_folder_reports_and_compares_as_it_did(cli, schema1_run):
+    result = cli("report", schema1_run, "--format", "markdown", "--no-files")
+    assert result.exit_code == 0, result.output
+    assert result.output == (SCHEMA1_EXPECTED / "report_md.txt").read_text(encoding="utf-8")
+    result = cli("report", schema1_run)  # rewrites the tables and summary in the folder
+    assert result.exit_code == 0, result.output
+    changed = [name for name in REWRITTEN
+               if (schema1_run / name).read_bytes() != (SCHEMA1_RUN / name).read_bytes()]
+    assert not changed, f"the report rewrote these differently from commit 889afbe: {changed}"
+    result = cli("compare", schema1_run, "--paper", "--format", "json")
+    assert result.exit_code == 0, result.output
+    assert json.loads(result.output.replace(str(schema1_run), "RUN_FOLDER")) == \
+        json.loads((SCHEMA1_EXPECTED / "compare_paper.json").read_text(encoding="utf-8"))
+
+
+def test_the_last_schema1_folder_resumes_every_method_from_its_artifacts(cli, schema1_run):
+    """One cell of each of the ten methods removed: `run` with the command that wrote the folder
+    accepts it, recomputes those cells from the saved artifacts (found under their schema-1 names) and
+    leaves every other record as it was; a second resume finds nothing to do."""
+    before = cell_records(SCHEMA1_RUN / "records.jsonl")
+    dropped = {f"S0{1 + i % 2}/{m}/0" for i, m in enumerate(
+        ("maml", "fomaml", "anil", "metasgd", "maml_lslr", "reptile", "ri", "de", "tl", "sft"))}
+    assert dropped <= set(before)
+    drop_cells(SCHEMA1_RUN, schema1_run, dropped)
+    artifacts = artifact_bytes(schema1_run)
+    result = cli("run", "--suite", SUITE, *ALL_TEN, "--out", schema1_run)
+    assert result.exit_code == 0, result.output
+    assert "resuming: 10 of 20 cells already done" in result.output
+    assert_resumed_identically(before, cell_records(schema1_run / "records.jsonl"), dropped)
+    assert artifact_bytes(schema1_run) == artifacts  # renamed, never recomputed
+    again = cli("run", "--suite", SUITE, *ALL_TEN, "--out", schema1_run)
+    assert again.exit_code == 0 and "resuming: 20 of 20 cells already done" in again.output, again.output
+
+
+def test_a_schema1_tuning_folder_resumes_and_its_tuned_lr_applies(cli, tmp_path):
+    """tune-lr on the schema-1 tuning folder with the command that wrote it replays its three probes
+    (its log's key is the schema-1 one: the upgraded manifest says it is this configuration) and
+    runs none; a larger budget runs only the new probe. Its registered lr applies to a run."""
+    from fewshotgait.config import resolve_run
+    from fewshotgait.harness.registry import discover
+    from fewshotgait.harness.tuned_lrs import resolve_lrs
+
+    folder, tuned = tmp_path / "tune1", tmp_path / "tuned"
+    shutil.copytree(SCHEMA1_TUNE, folder)
+    artifacts = artifact_bytes(folder)
+    result = cli("tune-lr", "--method", "tl", "--suite", SUITE, "--budget", "3", "--out", folder, "--tuned-dir", tuned)
+    assert result.exit_code == 0, result.output
+    assert "resuming tl: 3 of 3 probes replayed" in result.output
+    old = [json.loads(line) for line in (SCHEMA1_TUNE / "probes-tl.jsonl").read_text().splitlines()]
+    new = [json.loads(line) for line in (folder / "probes-tl.jsonl").read_text().splitlines()]
+    assert [{k: v for k, v in p.items() if k != "key"} for p in new] == [{k: v for k, v in p.items() if k != "key"}
+                                                                         for p in old]
+    assert len({p["key"] for p in new}) == 1 and new[0]["key"] != old[0]["key"]  # rewritten under schema 2's key
+    assert json.loads((tuned / "tiny-tl.json").read_text())["lr"] == json.loads(
+        (SCHEMA1_TUNE / "tuned-tl.json").read_text())["lr"]
+    assert artifact_bytes(folder) == artifacts  # nothing pre-trained again
+    more = cli("tune-lr", "--method", "tl", "--suite", SUITE, "--budget", "4", "--out", folder, "--tuned-dir", tuned)
+    assert more.exit_code == 0 and "resuming tl: 3 of 4 probes replayed" in more.output, more.output
+    assert len((folder / "probes-tl.jsonl").read_text().splitlines()) == 4
+
+    registry = discover()
+    config = resolve_run(str(SUITE), ["run.methods=['tl']"], None, None, registry)
+    registered = json.loads((SCHEMA1_EXPECTED / "tiny-tl.json").read_text(encoding="utf-8"))
+    (tmp_path / "old-tuned").mkdir()
+    (tmp_path / "old-tuned" / "tiny-tl.json").write_text(json.dumps(registered), encoding="utf-8")
+    _, block, _ = resolve_lrs(config, registry, registered["data"]["fingerprint"], directory=tmp_path / "old-tuned")
+    assert block["tl"]["source"] == "tuned" and block["tl"]["value"] == registered["lr"]

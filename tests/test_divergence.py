@@ -174,7 +174,7 @@ def test_a_bad_bound_on_the_command_line_is_one_line_exit_2(tmp_path):
 
 
 def test_load_run_gives_a_diverged_points_bound_as_columns():
-    from fewshotgait.api import flatten
+    from fewshotgait.results.records import flatten
 
     row = flatten({"status": "diverged", "metrics": None, "divergence": {"rule": "incline_rmse",
                                                                         "incline_rmse": 1e26,

@@ -68,10 +68,10 @@ def test_t_interval_equals_scipy():
 def test_set_overrides_and_refuses_bad_keys():
     registry = discover()
     config = resolve({}, ["maml.meta_epochs=50", "grid.steps=[0,1,2]", "run.protocol=subject"], registry)
-    assert config["maml"]["meta_epochs"] == 50 and config["grid"]["steps"] == [0, 1, 2]
-    assert config["run"]["protocol"] == "subject"
-    assert resolve({"maml": {"meta_epochs": 7}}, [], registry)["maml"]["meta_epochs"] == 7  # suite > defaults
-    assert resolve({"maml": {"meta_epochs": 7}}, ["maml.meta_epochs=9"], registry)["maml"]["meta_epochs"] == 9
+    assert config.sections["maml"].meta_epochs == 50 and config.grid.steps == (0, 1, 2)
+    assert config.run.protocol == "subject"
+    assert resolve({"maml": {"meta_epochs": 7}}, [], registry).sections["maml"].meta_epochs == 7  # suite > defaults
+    assert resolve({"maml": {"meta_epochs": 7}}, ["maml.meta_epochs=9"], registry).sections["maml"].meta_epochs == 9
     for bad, message in [("maml.meta_epoch=5", "unknown key 'maml.meta_epoch'"),
                          ("maml.meta_epochs=many", "expected an integer"),
                          ("grid.steps=[-1]", "grid.steps"),
@@ -193,12 +193,19 @@ def test_pretraining_is_keyed_by_what_it_reads(tmp_path, harness_dataset):
 
 
 def test_a_run_folder_from_before_run_precision_still_resumes(tmp_path, harness_dataset):
+    """A schema-1 manifest without run.precision (it ran in fp32) is the same configuration as today's
+    fp32 run, and its artifacts keep their key; bf16 is another configuration."""
+    from conftest import stored_manifest
+
+    from fewshotgait.results.run_folder import identities
+
     harness, _ = harness_for(tmp_path, harness_dataset, ["run.folds=['S01']"], "new")
     manifest = harness.manifest(harness.plan())
-    old = Harness(json.loads(json.dumps(harness.config)), harness.registry, harness_dataset, RunFolder(tmp_path / "old"))
-    del old.config["run"]["precision"]  # as manifests were written before the key existed
-    assert old.manifest(old.plan())["config_hash"] == manifest["config_hash"]
-    assert old.pretrain_key(old.method_of("maml"), old.folds[0]) == harness.pretrain_key(harness.method_of("maml"),
-                                                                                          harness.folds[0])
+    old = stored_manifest(harness.config, schema=1, drop=[("run", "precision")], fingerprint=harness.fingerprint)
+    assert identities(old, harness.registry) == identities(manifest, harness.registry)
     bf16, _ = harness_for(tmp_path, harness_dataset, ["run.folds=['S01']", "run.precision=bf16"], "bf16")
-    assert bf16.manifest(bf16.plan())["config_hash"] != manifest["config_hash"]
+    assert identities(bf16.manifest(bf16.plan()), bf16.registry) != identities(manifest, harness.registry)
+    assert bf16.pretrain_key(bf16.method_of("maml"), bf16.folds[0]) != harness.pretrain_key(
+        harness.method_of("maml"), harness.folds[0])
+
+

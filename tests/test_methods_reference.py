@@ -25,6 +25,8 @@ from fewshotgait.data.windows import WindowedData
 from fewshotgait.training import PretrainContext
 from fewshotgait.model import HEADS, Labels, LossWeights, ModelConfig
 from fewshotgait.training import task_batch
+from fewshotgait_methods.anil import ANILSettings
+from fewshotgait_methods.metasgd import MetaSGDSettings
 
 CFG = ModelConfig(window=20, conv_filters=3, kernel_size=3, feature_dim=6, head_hidden=4)
 SEED = 11
@@ -45,7 +47,7 @@ def context(tiny_dataset):
     mean, std = data.channel_stats(data.tasks)
     buffers = {**model.init_buffers(CFG, dtype=torch.float64), "input_mean": mean.double(), "input_std": std.double()}
 
-    def make(settings: dict) -> PretrainContext:
+    def make(settings) -> PretrainContext:
         return PretrainContext(data, data.tasks, CFG, buffers, settings, SEED)
 
     return make
@@ -63,10 +65,10 @@ def fused_path():
     assert META_GRAD_PATHS["per_task"] == before.get("per_task", 0)
 
 
-def meta_settings(**changes) -> dict:
+def meta_settings(**changes) -> MetaSGDSettings:
     # 9 tasks in meta-batches of 5: two batches whose gradients the "algorithm1" outer rule sums.
-    return {**training.METASGD_DEFAULTS, "meta_epochs": 1, "meta_batch": 5, "n_support": 6, "n_query": 5,
-            "inner_lr": 0.02, "meta_lr": 0.3, "inner_step": "sum", "bn_stat_windows": 200, **changes}
+    return MetaSGDSettings(**{"meta_epochs": 1, "meta_batch": 5, "n_support": 6, "n_query": 5, "inner_lr": 0.02,
+                              "meta_lr": 0.3, "inner_step": "sum", "bn_stat_windows": 200, **changes})
 
 
 def initial_params() -> dict:
@@ -76,8 +78,8 @@ def initial_params() -> dict:
 def draws(ctx: PretrainContext, s: dict) -> list:
     """The meta-epoch's task batches as meta_train draws them ("algorithm1": tasks in order)."""
     rng = np.random.default_rng(SEED)
-    b = s["meta_batch"]
-    return [task_batch(ctx.data, ctx.tasks[i:i + b], s["n_support"], s["n_query"], rng, s["support"])
+    b = s.meta_batch
+    return [task_batch(ctx.data, ctx.tasks[i:i + b], s.n_support, s.n_query, rng, s.support)
             for i in range(0, len(ctx.tasks), b)]
 
 
@@ -109,7 +111,7 @@ def reference_meta_gradient(ctx, s, step_sizes, adapted_names=None):
             for step in sizes:
                 names = [k for k in p if k in step and (adapted_names is None or k in adapted_names)]
                 g = torch.autograd.grad(support_loss(p, ctx.buffers, xs, ys), [p[k] for k in names], create_graph=True)
-                p = {**p, **{k: p[k] - s["n_support"] * step[k] * gk for k, gk in zip(names, g)}}
+                p = {**p, **{k: p[k] - s.n_support * step[k] * gk for k, gk in zip(names, g)}}
             total = total + query_loss(p, ctx.buffers, xs, xq, yq)
     leaves = list(theta.values()) + [v for step in sizes for v in step.values()]
     grads = torch.autograd.grad(total, leaves, allow_unused=True)
@@ -126,11 +128,11 @@ def stored_sizes(pretrained):
 def test_metasgd_step_size_gradient_matches_the_papers_rule(context, fused_path, as_):
     s = meta_settings(step_sizes_as=as_)
     ctx = context(s)
-    got = training.meta_train(ctx, step_sizes="parameter")
-    alpha0 = s["inner_lr"]
+    got = training.meta_train(ctx, step_sizes="parameter", step_sizes_as=s.step_sizes_as)
+    alpha0 = s.inner_lr
     start = [{k: torch.full_like(v, alpha0) for k, v in initial_params().items()}]  # alpha: parameter-shaped
     g_theta, g_alpha = reference_meta_gradient(ctx, s, start)
-    beta = s["meta_lr"]
+    beta = s.meta_lr
     # The outer rule ("algorithm1"): one plain gradient step at beta on the summed query loss. On
     # alpha itself ("values"), or on alpha / alpha_0 ("multiples": d/d(alpha/alpha_0) = alpha_0 d/d alpha).
     scale = alpha0 ** 2 if as_ == "multiples" else 1.0
@@ -145,8 +147,8 @@ def test_metasgd_step_size_gradient_matches_the_papers_rule(context, fused_path,
 def test_lslr_per_step_step_size_gradients_match_the_papers_rule(context, fused_path):
     s = meta_settings(inner_steps=3, step_sizes_as="values")
     ctx = context(s)
-    got = training.meta_train(ctx, step_sizes="layer")
-    alpha0, beta = s["inner_lr"], s["meta_lr"]
+    got = training.meta_train(ctx, step_sizes="layer", step_sizes_as=s.step_sizes_as)
+    alpha0, beta = s.inner_lr, s.meta_lr
     start = [{k: torch.tensor(alpha0, dtype=torch.float64) for k in initial_params()} for _ in range(3)]
     g_theta, g_alpha = reference_meta_gradient(ctx, s, start)
     learned = stored_sizes(got)
@@ -162,15 +164,16 @@ def test_lslr_per_step_step_size_gradients_match_the_papers_rule(context, fused_
 
 @pytest.mark.parametrize("inner_params", training.INNER_PARAMS)
 def test_anil_meta_gradient_with_the_trunk_fixed_in_the_inner_loop(context, fused_path, inner_params):
-    s = {**meta_settings(inner_steps=2), "inner_params": inner_params}
+    meta = {k: v for k, v in meta_settings(inner_steps=2).to_dict().items() if k != "step_sizes_as"}
+    s = ANILSettings(**{**meta, "inner_params": inner_params})
     ctx = context(s)
     got = training.meta_train(ctx, inner_params=inner_params)
     heads = ([k for k in initial_params() if k.split(".")[0] in HEADS] if inner_params == "heads"
              else [k for k in initial_params() if not k.startswith(("conv.", "bn."))])
-    start = [{k: torch.tensor(s["inner_lr"], dtype=torch.float64) for k in initial_params()}] * 2
+    start = [{k: torch.tensor(s.inner_lr, dtype=torch.float64) for k in initial_params()}] * 2
     g_theta, _ = reference_meta_gradient(ctx, s, start, adapted_names=set(heads))
     for k, v in initial_params().items():
-        torch.testing.assert_close(got.params[k], v - s["meta_lr"] * g_theta[k], rtol=1e-9, atol=1e-12)
+        torch.testing.assert_close(got.params[k], v - s.meta_lr * g_theta[k], rtol=1e-9, atol=1e-12)
     # The trunk is meta-learned (the outer step moves it) though the inner loop never adapts it, and
     # the meta-gradient differs from MAML's, whose inner loop moves the trunk too.
     assert g_theta["conv.weight"].abs().max() > 0
@@ -178,9 +181,9 @@ def test_anil_meta_gradient_with_the_trunk_fixed_in_the_inner_loop(context, fuse
     assert not torch.allclose(g_maml["conv.weight"], g_theta["conv.weight"])
 
 
-def reptile_settings(**changes) -> dict:
-    return {**training.REPTILE_DEFAULTS, "meta_epochs": 2, "meta_batch": 5, "n_support": 6, "inner_steps": 3,
-            "inner_lr": 0.02, "inner_step": "sum", "bn_stat_windows": 200, **changes}
+def reptile_settings(**changes) -> training.ReptileSettings:
+    return training.ReptileSettings(**{"meta_epochs": 2, "meta_batch": 5, "n_support": 6, "inner_steps": 3,
+                                       "inner_lr": 0.02, "inner_step": "sum", "bn_stat_windows": 200, **changes})
 
 
 def test_reptile_direction_and_update_match_the_papers_rule(context):
@@ -190,21 +193,21 @@ def test_reptile_direction_and_update_match_the_papers_rule(context):
     # The paper's Algorithm 2 by hand, with the draws in the order reptile_pretrain makes them.
     rng = np.random.default_rng(SEED)
     phi = initial_params()
-    chunks = -(-len(ctx.tasks) // s["meta_batch"])
-    total, update, directions = s["meta_epochs"] * chunks, 0, []
-    for _ in range(s["meta_epochs"]):
+    chunks = -(-len(ctx.tasks) // s.meta_batch)
+    total, update, directions = s.meta_epochs * chunks, 0, []
+    for _ in range(s.meta_epochs):
         order = rng.permutation(len(ctx.tasks))
         for b in range(chunks):
-            tasks = [ctx.tasks[i] for i in order[b * s["meta_batch"]:(b + 1) * s["meta_batch"]]]
-            supports = [training.support_ends(t, CFG.window, s["n_support"], "contiguous", rng) for t in tasks]
+            tasks = [ctx.tasks[i] for i in order[b * s.meta_batch:(b + 1) * s.meta_batch]]
+            supports = [training.support_ends(t, CFG.window, s.n_support, "contiguous", rng) for t in tasks]
             rng.integers(2**31)  # the mini-batch order's seed (unused by the full-batch rule)
             adapted = []
             for ends in supports:
                 x, y = ctx.data.inputs(ends), Labels(*ctx.data.labels(ends))
                 w = {k: v.clone().requires_grad_(True) for k, v in phi.items()}
-                for _ in range(s["inner_steps"]):  # k SGD steps on the summed support loss
+                for _ in range(s.inner_steps):  # k SGD steps on the summed support loss
                     g = torch.autograd.grad(support_loss(w, ctx.buffers, x, y), list(w.values()))
-                    w = {k: (v - s["inner_lr"] * len(ends) * gk).detach().requires_grad_(True)
+                    w = {k: (v - s.inner_lr * len(ends) * gk).detach().requires_grad_(True)
                          for (k, v), gk in zip(w.items(), g)}
                 adapted.append({k: v.detach() for k, v in w.items()})
             eps = 1.0 - update / total  # linear from the paper's 1 to its 0
@@ -229,7 +232,7 @@ def test_learned_step_sizes_are_what_fine_tuning_uses(context):
     """Fine-tuning step k uses inner step k's learned sizes times the lr scale, the last repeating."""
     s = meta_settings(inner_steps=2, step_sizes_as="values")
     ctx = context(s)
-    pretrained = training.meta_train(ctx, step_sizes="layer")
+    pretrained = training.meta_train(ctx, step_sizes="layer", step_sizes_as=s.step_sizes_as)
     from fewshotgait.training import Calibration, FineTuning
 
     ends = ctx.tasks[0].window_ends(CFG.window)[:8]

@@ -58,7 +58,7 @@ def test_run_prints_the_resolved_config_with_lr_sources_and_writes_nothing(cli, 
     printed = tomllib.loads(result.stdout)
     config = resolve_run(str(TINY), sets[1::2], None, None, discover())
     # Equal up to tuples (the simulator's fields), which TOML writes as arrays; maml.lr is unset.
-    assert printed == without_none(json.loads(json.dumps(config)))
+    assert printed == without_none(json.loads(json.dumps(config.to_dict())))
     assert printed["run"]["diverged_rmse_deg"] == math.inf and printed["run"]["calibration_windows"] == "inside"
     section = {}
     for line in result.stdout.splitlines():  # the lr line of each method's table

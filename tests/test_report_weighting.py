@@ -10,7 +10,10 @@ from scipy import stats
 
 from fewshotgait.config.sections import ReportSettings
 from fewshotgait.config.upgrade import manifest_config
-from fewshotgait.report.tables import DIVERGED_SCORE, build, condition_unit
+from fewshotgait.report.tables import build, condition_unit
+from fewshotgait.results.metrics import diverged_score
+
+DIVERGED_SCORE = diverged_score()
 
 # The report settings these tests read, with the readings of a manifest from before the keys
 # (config.upgrade: aggregate "pooled", interval "bootstrap", confusion "windows").

@@ -406,13 +406,13 @@ def test_explicit_values_beat_the_preset_and_the_resolved_config_holds_effective
     registry = discover()
     suite, _ = read_suite("quick")
     config = resolve(suite, ["data.simulator.preset='clean'", "data.simulator.spike_rate_per_min=2.0"], registry)
-    sim = config["data"]["simulator"]
+    sim = config.data.simulator
     clean = preset_values("clean")
-    assert sim["preset"] == "clean" and sim["spike_rate_per_min"] == 2.0
-    assert sim["subjects"] == 4  # the suite's explicit value beats the preset's
-    assert all(sim[k] == clean[k] for k in ("raw_capacitance", "subject_tails", "noise_sd", "c0_cv"))
-    assert dataclasses.asdict(SimulatorConfig(**sim)) == sim | {k: tuple(v) for k, v in sim.items()
-                                                                if isinstance(v, list)}
+    assert sim.preset == "clean" and sim.spike_rate_per_min == 2.0
+    assert sim.subjects == 4  # the suite's explicit value beats the preset's
+    assert all(getattr(sim, k) == clean[k] for k in ("raw_capacitance", "subject_tails", "noise_sd", "c0_cv"))
+    # The manifest holds the effective values: they rebuild the same simulator, preset or not.
+    assert SimulatorConfig(**dataclasses.asdict(sim)) == sim
     with pytest.raises(ConfigError, match="preset"):
         resolve(suite, ["data.simulator.preset='muddy'"], registry)
     with pytest.raises(ConfigError, match="subject_tails"):

@@ -69,10 +69,9 @@ def test_no_window_of_the_held_out_subject_enters_tuning(tmp_path, harness_datas
     registry = discover()
     suite, _ = read_suite(str(TINY))
     config = resolve(suite, ["run.folds=['S01']", "run.methods=['maml','tl']", "tune.budget=2",
-                             "tune.validation_subjects=1", "run.eval_stride=1"], registry)
-    config["suite"]["name"] = "tiny"
+                             "tune.validation_subjects=1", "run.eval_stride=1", "suite.name=tiny"], registry)
     monkeypatch.setattr(job, "dataset_for", lambda c: harness_dataset)
-    k = config["data"]["window"]
+    k = config.data.window
     # Independent truth: who owns each frame of the concatenated recording, from the trial order.
     owner = np.concatenate([np.full(t.frames, t.subject, dtype=object) for t in harness_dataset.trials])
 
@@ -262,23 +261,20 @@ def test_set_inner_lr_beats_a_tuned_alpha(tmp_path):
 
     registry = discover()
     assert pinned_methods(["maml.inner_lr=0.02", "tl.lr=1e-3"]) == {"maml.inner_lr", "tl"}
-    config = resolve({}, ["maml.inner_lr=0.02", "run.methods=['maml']"], registry)
-    config["suite"]["name"] = "s"
+    config = resolve({}, ["maml.inner_lr=0.02", "run.methods=['maml']", "suite.name=s"], registry)
     path = tuned_path(tmp_path, "s", "maml")
     path.write_text(json.dumps({"suite": "s", "method": "maml", "method_version": registry["maml"].version,
                                 "data": {"fingerprint": "f"}, "lr": 0.05, "parameter": "inner_lr"}))
-    block, note = resolve_lrs(config, registry, "f", pinned_methods(["maml.inner_lr=0.02"]), tmp_path)
-    assert config["maml"]["inner_lr"] == 0.02 and "settings" not in block["maml"]
+    config, block, note = resolve_lrs(config, registry, "f", pinned_methods(["maml.inner_lr=0.02"]), tmp_path)
+    assert config.sections["maml"].inner_lr == 0.02 and "settings" not in block["maml"]
     assert "--set pins maml.inner_lr" in note
-    free = resolve({}, ["run.methods=['maml']"], registry)
-    free["suite"]["name"] = "s"
-    block, _ = resolve_lrs(free, registry, "f", set(), tmp_path)
-    assert free["maml"]["inner_lr"] == 0.05 and block["maml"]["settings"]["maml.inner_lr"]["value"] == 0.05
+    free = resolve({}, ["run.methods=['maml']", "suite.name=s"], registry)
+    free, block, _ = resolve_lrs(free, registry, "f", set(), tmp_path)
+    assert free.sections["maml"].inner_lr == 0.05 and block["maml"]["settings"]["maml.inner_lr"]["value"] == 0.05
     # An alpha registered at the lr's path (before each parameter had its own file) still applies, and
     # where the lr follows alpha it is the tuned value.
-    follows = resolve({}, ["run.methods=['maml']", "maml.lr=inner_lr"], registry)
-    follows["suite"]["name"] = "s"
-    block, _ = resolve_lrs(follows, registry, "f", set(), tmp_path)
+    follows = resolve({}, ["run.methods=['maml']", "maml.lr=inner_lr", "suite.name=s"], registry)
+    _, block, _ = resolve_lrs(follows, registry, "f", set(), tmp_path)
     assert block["maml"]["value"] == 0.05 and block["maml"]["source"] == "tuned"
     # tune-lr all with parameter inner_lr picks the methods that have an alpha.
     both = resolve({}, ["tune.parameter='inner_lr'", "run.methods=['maml','fomaml','tl','de']"], registry)
@@ -289,7 +285,9 @@ def test_a_beta_that_makes_meta_training_diverge_is_scored_not_fatal(tmp_path, c
     """Tuning beta (or alpha) meta-trains at every probe; a probe whose meta-training blows up (non-finite
     predictions before any fine-tuning) is a result of that probe: it scores as diverged points do
     (accuracy 0, RMSE 90 deg) and the search goes on, instead of the whole tuning job stopping."""
-    from fewshotgait.report.tables import DIVERGED_SCORE
+    from fewshotgait.results.metrics import diverged_score
+
+    DIVERGED_SCORE = diverged_score()
     from fewshotgait.tuning import search as search_module
 
     # beta = 1e30: one plain step puts the parameters far beyond float32, so the model's outputs are not finite

@@ -28,6 +28,7 @@ from fewshotgait.config.upgrade import SCHEMA_VERSION, manifest_config, schema_o
 from fewshotgait.errors import FewShotGaitError
 from fewshotgait.results.records import Record
 from fewshotgait.util.atomic import atomic_path, atomic_write_text
+from fewshotgait.util.hashing import stable_hash
 
 RECORDS = "records.jsonl"
 MANIFEST = "manifest.json"
@@ -82,16 +83,19 @@ def default_out(name: str) -> Path:
     return RESULTS_DIR / f"{name}-{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}"
 
 
-def identities(manifest: dict, registry) -> tuple[str, str] | None:
+def identities(manifest: dict, registry=None) -> tuple[str, str] | None:
     """(run identity, records identity) of a manifest, at the current schema (an older one upgraded
-    first: config.upgrade); None for a manifest without a configuration and data."""
-    data = manifest.get("data")
-    if not isinstance(data, dict):
-        return None
+    first: config.upgrade); None for a manifest without a configuration. Without the registry (which
+    types each method's table, and so says which keys count) every key of the configuration counts."""
+    data = manifest.get("data") if isinstance(manifest.get("data"), dict) else {}
     try:
         typed = manifest_config(manifest, registry)
     except FewShotGaitError:
         return None
+    if registry is None:
+        tables = typed.to_dict()
+        return (stable_hash({"config": tables, "data": data.get("fingerprint")}),
+                stable_hash({"config": {k: v for k, v in tables.items() if k != "report"}, "data": data.get("fingerprint")}))
     return (identity(typed, "run", data=data.get("fingerprint")), identity(typed, "records", data=data.get("fingerprint")))
 
 
@@ -130,7 +134,7 @@ class RunFolder:
             lock.release()
 
     # ------------------------------------------------------------------ creation and the manifest
-    def prepare(self, manifest: dict, force: bool, registry) -> list[str]:
+    def prepare(self, manifest: dict, force: bool, registry=None) -> list[str]:
         """Create the folder, or check that an existing one was made by the same configuration (its
         manifest upgraded to the current schema first, so a folder of an older version is compared as
         the configuration it ran).

@@ -138,7 +138,7 @@ def within_subject_reference(dataset: Dataset, window: int = 100, subjects=None,
                             for k in METRICS} for m in modes}
     return {"subjects": chosen, "window": window, "seed": seed, "eval_stride": EVAL_STRIDE,
             "train_share_of_lone_trials": TRAIN_SHARE,
-            "settings": {k: settings[k] for k in ("max_epochs", "samples_per_epoch", "batch_size", "lr")},
+            "settings": {k: getattr(settings, k) for k in ("max_epochs", "samples_per_epoch", "batch_size", "lr")},
             "by_mode": mean_by_mode, "constant_by_mode": constant_by_mode,
             "average": {k: float(np.mean([mean_by_mode[m][k] for m in modes])) for k in METRICS},
             "by_subject": per_subject, "seconds_by_subject": seconds}
