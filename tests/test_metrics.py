@@ -73,3 +73,70 @@ def test_a_non_finite_incline_estimate_gives_nan_not_an_error():
     outputs, y = case()
     outputs = outputs._replace(incline=torch.tensor([float("inf")] + PRED_INCLINE[1:]))
     assert math.isnan(point_metrics(outputs, y)["incline_rmse"])
+
+
+# ------------------------------------------------------------------------------- the registry
+def phase_balanced_accuracy(outputs: Outputs, y: Labels) -> float:
+    """The mean over true phases of each phase's recall (by hand below: phases G1..G4)."""
+    pred = outputs.phase_logits.argmax(-1)
+    recalls = [float((pred[y.phase == c] == c).double().mean()) for c in torch.unique(y.phase).tolist()]
+    return float(np.mean(recalls))
+
+
+@pytest.fixture
+def registered():
+    """A metric registered for one test (docs/DEVELOPMENT.md, "Adding a metric"), then taken out."""
+    from fewshotgait.results import metrics
+
+    entry = metrics.register_metric(metrics.Metric("phase_balanced_accuracy", "Gait-phase balanced accuracy", "",
+                                                   True, "mean", 0.0, 3, phase_balanced_accuracy,
+                                                   "balanced accuracy 0"))
+    yield entry
+    del metrics.REGISTRY[entry.name]
+
+
+def test_a_registered_metric_is_in_every_point_and_every_table(registered):
+    from fewshotgait.config.sections import ReportSettings
+    from fewshotgait.report.tables import build
+    from fewshotgait.report.text import export_table
+
+    m = point_metrics(*case())
+    # By hand: G1 1/1 (window 0), G2 1/2 (windows 1, 2), G3 1/1 (window 3), G4 1/2 (windows 4, 5).
+    assert m["phase_balanced_accuracy"] == pytest.approx((1 + 0.5 + 1 + 0.5) / 4, abs=1e-12)
+    records = [{"subject": s, "method": meth, "protocol": "task", "calibration_seconds": 3.5, "steps": 4,
+                "repeat": 0, "task": f"LW_{s}_1", "mode": "LW", "status": "ok",
+                "metrics": {"phase_accuracy": 0.8, "mode_accuracy": 1.0, "incline_rmse": 2.0, "n": 10,
+                            "phase_balanced_accuracy": value}, "confusion": [[1, 0, 0, 0]] * 4}
+               for s, meth, value in (("S01", "a", 0.9), ("S02", "a", 0.7), ("S01", "b", 0.5), ("S02", "b", 0.3))]
+    records.append({**records[0], "subject": "S01", "method": "a", "status": "diverged", "metrics": None})
+    bundle = build(records, ReportSettings(aggregate="pooled", interval="t"))
+    table = bundle.tables["s3_subjects"]
+    assert list(table.cells) == ["phase_accuracy", "mode_accuracy", "incline_rmse", "phase_balanced_accuracy"]
+    # S01 of method a pools its ok point (0.9, n 10) with the diverged one scored 0 (n 10): 0.45.
+    assert table.cells["phase_balanced_accuracy"]["a"]["S01"]["mean"] == pytest.approx(0.45)
+    assert table.ranks("phase_balanced_accuracy", "Average") == {"a": 1, "b": 2}  # higher is better
+    assert "Gait-phase balanced accuracy" in export_table(table, "markdown")
+    assert "balanced accuracy 0" in " ".join(table.notes)  # what a diverged point scores, said
+    assert bundle.summary["metrics"]["phase_balanced_accuracy"]["best"] == "a"
+
+
+def test_records_written_before_a_metric_existed_report_without_it(registered):
+    from fewshotgait.config.sections import ReportSettings
+    from fewshotgait.report.tables import build
+
+    old = [{"subject": s, "method": "a", "protocol": "task", "calibration_seconds": 3.5, "steps": 4, "repeat": 0,
+            "task": "LW_1", "mode": "LW", "status": "ok", "confusion": [[1, 0, 0, 0]] * 4,
+            "metrics": {"phase_accuracy": 0.8, "mode_accuracy": 1.0, "incline_rmse": 2.0, "n": 10}}
+           for s in ("S01", "S02")]
+    table = build(old, ReportSettings()).tables["s3_subjects"]
+    assert list(table.cells) == ["phase_accuracy", "mode_accuracy", "incline_rmse"]
+
+
+def test_every_registered_metric_says_how_it_pools_and_prints():
+    from fewshotgait.results.metrics import REGISTRY, Metric
+
+    for entry in REGISTRY.values():
+        assert entry.pooled in ("mean", "rms") and entry.title and entry.digits >= 0
+    assert REGISTRY["incline_rmse"].format(12.345) == "12.35" and REGISTRY["phase_accuracy"].format(0.5, signed=True) == "+0.500"
+    with pytest.raises(ValueError, match="pooled"):
+        Metric("x", "X", "", True, "median", 0.0, 3, lambda o, y: 0.0)

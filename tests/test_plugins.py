@@ -128,3 +128,99 @@ def test_unknown_method_in_a_run_is_one_line_exit_2(site, tmp_path):
 def test_readme_example_is_the_tested_file():
     readme = (ROOT / "README.md").read_text()
     assert (EXAMPLE / "fewshotgait_heads.py").read_text().strip() in readme
+
+
+# ------------------------------------------------------------------------- a plugin's own settings
+TINY = ROOT / "tests" / "suites" / "tiny.toml"
+SCRATCH_RUN = ["--set", "run.methods=['scratch']", "--set", "run.folds=['S01','S02']", "--set", "run.repeats=1"]
+
+
+@pytest.fixture
+def scratch_site(tmp_path):
+    """The plugin of docs/WRITING_A_METHOD.md ("A method's own settings"), installed as it is written."""
+    from conftest import doc_block
+
+    site = tmp_path / "site"
+    fake_distribution(site, "scratch-plugin", {"scratch": "scratch_plugin:Scratch"}, "scratch_plugin",
+                      doc_block("WRITING_A_METHOD.md", "## A method's own settings"))
+    return site
+
+
+def test_a_plugins_settings_are_declared_defaulted_and_printed_like_a_builtins(scratch_site, tmp_path):
+    proc = fewshotgait(scratch_site, "run", "--suite", TINY, *SCRATCH_RUN, "--print-config")
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.splitlines()
+    table = lines[lines.index("[scratch]") + 1:]
+    assert table[0] == "width = 3  # default: this plugin's choice" and table[1] == "heads_only = false"
+    assert table[2].startswith("lr = 0.001  # source: the method's default (plugin scratch-plugin 0.1)")
+    # A built-in's table is printed the same way: its keys, each default's stated source.
+    maml = lines[lines.index("[maml]") + 1:]
+    assert maml[0] == "meta_epochs = 2  # source: the suite file"
+    assert maml[1] == 'outer = "algorithm1"  # default: the paper\'s Algorithm 1, line 9'
+    set_width = fewshotgait(scratch_site, "run", "--suite", TINY, *SCRATCH_RUN, "--set", "scratch.width=5", "--print-config")
+    assert "width = 5  # source: --set" in set_width.stdout.splitlines()
+
+
+@pytest.mark.parametrize("bad, message", [
+    ("scratch.width=zero", "--set scratch.width=zero: scratch.width: expected an integer, got 'zero'"),
+    ("scratch.width=0", "scratch.width: must be at least 1, got 0"),
+    ("scratch.width=20", "scratch.width: at most 8, got 20"),  # the class's own rule
+    ("scratch.depth=2", "--set scratch.depth=2: unknown key 'scratch.depth' (known here: heads_only, width)"),
+])
+def test_a_plugins_settings_are_checked_in_one_line(scratch_site, tmp_path, bad, message):
+    proc = fewshotgait(scratch_site, "run", "--suite", TINY, *SCRATCH_RUN, "--set", bad, "--out", tmp_path / "out")
+    assert proc.returncode == 2 and proc.stderr.strip() == f"fewshotgait: error: {message}", proc.stderr
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_plugins_settings_reach_its_stages_and_its_identities(scratch_site, tmp_path):
+    """The resolved settings reach pretrain (context.settings) and adapt (finetuning.settings); a field
+    that affects pre-training keys the artifact, one that affects records only the run."""
+    out = tmp_path / "run"
+    proc = fewshotgait(scratch_site, "run", "--suite", TINY, *SCRATCH_RUN, "--set", "scratch.heads_only=true",
+                       "--out", out)
+    assert proc.returncode == 0, proc.stderr
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["config"]["scratch"] == {"width": 3, "heads_only": True, "lr": 0.001, "bn_stats": "running"}
+    records = [json.loads(line) for line in (out / "records.jsonl").read_text().splitlines()]
+    assert {r["method"] for r in records} == {"scratch"} and all(r["status"] == "ok" for r in records)
+    artifacts = sorted(p.name for p in (out / "artifacts").iterdir())
+    # heads_only (records only) resumes on the same artifacts; width (pre-training) needs others.
+    again = fewshotgait(scratch_site, "run", "--suite", TINY, *SCRATCH_RUN, "--out", out)
+    assert again.returncode == 2 and "different configuration" in again.stderr  # records differ
+    forced = fewshotgait(scratch_site, "run", "--suite", TINY, *SCRATCH_RUN, "--out", out, "--force")
+    assert forced.returncode == 0, forced.stderr
+    assert sorted(p.name for p in (out / "artifacts").iterdir()) == artifacts
+    wider = fewshotgait(scratch_site, "run", "--suite", TINY, *SCRATCH_RUN, "--set", "scratch.width=5", "--out", out,
+                        "--force")
+    assert wider.returncode == 0, wider.stderr
+    assert len(list((out / "artifacts").iterdir())) == 2 * len(artifacts)
+    # Adaptation read heads_only: with it, the trunk never moved (the heads-only records differ from the
+    # all-layer ones above, which fine-tuned every parameter).
+    heads = {(r["cell"], r["task"], r["calibration_seconds"], r["steps"]): r["metrics"] for r in records if r["steps"]}
+    everything = {(r["cell"], r["task"], r["calibration_seconds"], r["steps"]): r["metrics"]
+                  for r in (json.loads(line) for line in (out / "records.jsonl").read_text().splitlines())
+                  if r["steps"]}
+    assert set(heads) == set(everything) and heads != everything
+
+
+def test_the_harness_knows_no_builtin_method_by_name():
+    """The configuration, the harness, the results, the reports and tuning import no built-in method
+    (fewshotgait_methods) and no built-in's settings class: they take every method's settings from the
+    class it declares. (A workflow may run a procedure with its settings, as the within-subject
+    reference runs supervised pre-training.)"""
+    import ast
+
+    offenders = []
+    for part in ("config", "harness", "results", "report", "tuning"):
+        for path in (ROOT / "fewshotgait" / part).rglob("*.py"):
+            for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+                if isinstance(node, ast.ImportFrom):
+                    names = [a.name for a in node.names]
+                    if (node.module or "").startswith("fewshotgait_methods") or any(n.endswith("Settings") and n not in (
+                            "Settings", "DictSettings") and (node.module or "").startswith("fewshotgait.training")
+                            for n in names):
+                        offenders.append(f"{path.relative_to(ROOT)}: from {node.module} import {', '.join(names)}")
+                elif isinstance(node, ast.Import) and any(a.name.startswith("fewshotgait_methods") for a in node.names):
+                    offenders.append(f"{path.relative_to(ROOT)}: import fewshotgait_methods")
+    assert not offenders, offenders

@@ -1,6 +1,5 @@
 """A complete fewshotgait method plugin: fine-tune only the three heads of the supervised model."""
-from fewshotgait.method import Method
-from fewshotgait.training import SUPERVISED_DEFAULTS, finetune_many, supervised_pretrain
+from fewshotgait.training import Method, SupervisedSettings, finetune_many, supervised_pretrain
 
 HEADS = ("mode.", "phase.", "incline.")
 
@@ -12,11 +11,11 @@ class HeadsOnly(Method):
     tunable = (1e-6, 1e-1)
     pretraining = "supervised"  # the same key and settings as DE/TL/SFT: their model is reused
     settings_section = "supervised"
-    settings_defaults = SUPERVISED_DEFAULTS
+    settings = SupervisedSettings  # the section's typed settings: defaults, sources and checks
     default_bn_stats = "running"  # heads.bn_stats in a suite switches it
 
     def pretrain(self, context):
-        return supervised_pretrain(context)  # with the suite's [loss] weights (context.weights)
+        return supervised_pretrain(context)  # reads context.settings (a SupervisedSettings) and [loss]
 
     def adapt_many(self, pretrained, calibrations, steps, lr, seed, finetuning):
         # `finetuning` carries the suite's step definition, BatchNorm statistics and loss weights.

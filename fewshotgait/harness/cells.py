@@ -274,11 +274,14 @@ class Harness:
         return self.config.lr_of(method_name)
 
     def finetuning(self, method_name: str, seed: int) -> FineTuning:
-        """The fine-tuning protocol handed to the method: [finetune], its bn_stats, the [loss] weights."""
+        """The fine-tuning protocol handed to the method: [finetune], its bn_stats, the [loss] weights, its
+        settings section (as its pre-training read it)."""
         section = self.config.finetune
+        method = self.registry[method_name].method if method_name in self.registry else None
         return FineTuning(step=section.step, batch_size=section.batch_size,
                           bn_stats=self.config.adaptation_of(method_name).bn_stats,
-                          weights=self.weights, seed=seed)
+                          weights=self.weights, seed=seed,
+                          settings=self.pretraining_settings(method) if method is not None else None)
 
     def todo(self) -> list[tuple[Fold, str, int]]:
         """(fold, method, repeat) of every cell not yet complete in the run folder."""

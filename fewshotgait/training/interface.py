@@ -98,6 +98,9 @@ class FineTuning:
     bn_stats: str = "running"
     weights: LossWeights = LossWeights()
     seed: int = 0  # the mini-batch order
+    # The method's settings section as the suite resolved it (what its pre-training read), for a method
+    # whose adaptation has settings of its own; None in a direct call.
+    settings: Settings | None = None
 
     def __post_init__(self):
         if self.step not in STEP_RULES:
