@@ -6,7 +6,8 @@ import pytest
 
 from fewshotgait.config.sections import ReportSettings
 from fewshotgait.config.upgrade import manifest_config
-from fewshotgait.report.tables import aggregate, build
+from fewshotgait.report.aggregation import aggregate
+from fewshotgait.report.tables import build
 
 # The report settings these tests read, with the readings of a manifest from before the keys
 # (config.upgrade: aggregate "pooled", interval "bootstrap", confusion "windows").

@@ -19,7 +19,7 @@ from __future__ import annotations
 import pytest
 
 from fewshotgait.report import paper
-from fewshotgait.report.tables import aggregate
+from fewshotgait.report.aggregation import aggregate
 
 MODES = ("LW", "RA", "RD", "SA", "SD")
 ACCURACIES = ("phase_accuracy", "mode_accuracy")
@@ -69,7 +69,7 @@ def test_the_other_readings_miss_an_average_by_more_than_rounding(how):
 
 
 def test_the_aggregate_function_implements_those_weights():
-    """tables.aggregate("per_condition") over records shaped like the paper's protocol gives the
+    """aggregation.aggregate("per_condition") over records shaped like the paper's protocol gives the
     3:6:6:5:5 weighted mean of the per-mode values (and "mode_mean" the plain one)."""
     def records(values):
         out = []

@@ -10,7 +10,8 @@ from scipy import stats
 
 from fewshotgait.config.sections import ReportSettings
 from fewshotgait.config.upgrade import manifest_config
-from fewshotgait.report.tables import build, condition_unit
+from fewshotgait.report.aggregation import condition_unit
+from fewshotgait.report.tables import build
 from fewshotgait.results.metrics import diverged_score
 
 DIVERGED_SCORE = diverged_score()
@@ -119,7 +120,7 @@ def test_every_interval_kind_is_named_and_an_html_report_under_paper_renders(cli
     from pathlib import Path
 
     from fewshotgait.config import INTERVAL_KINDS
-    from fewshotgait.report.tables import INTERVAL_NAMES
+    from fewshotgait.report.aggregation import INTERVAL_NAMES
 
     assert set(INTERVAL_NAMES) == set(INTERVAL_KINDS)
     run = tmp_path / "run"

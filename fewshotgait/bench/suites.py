@@ -13,7 +13,7 @@ import numpy as np
 
 from fewshotgait.results.metrics import metric_names
 from fewshotgait.results.records import Record
-from fewshotgait.report.tables import across_subjects, ok
+from fewshotgait.report.aggregation import across_subjects, ok
 from fewshotgait.util.atomic import atomic_write_text
 
 # A suite small enough for --smoke (seconds per run).
@@ -61,7 +61,7 @@ def run_cli(args: list[str], timeout: float) -> tuple[float, subprocess.Complete
 
 
 def suite_summary(records: list[Record]) -> dict:
-    """The tables' mean across subjects (tables.across_subjects), per (method, calibration seconds, steps)."""
+    """The tables' mean across subjects (aggregation.across_subjects), per (method, calibration seconds, steps)."""
     points: dict = {}
     for r in ok(records):
         points.setdefault((r["calibration_seconds"], r["steps"]), []).append(r)

@@ -18,7 +18,7 @@ from fewshotgait.training import BN_STATS, STEP_RULES
 
 PROTOCOLS = ("task", "subject")
 CALIBRATION_WINDOWS = ("reach_back", "inside")
-# report.aggregate, report.interval and report.confusion: fewshotgait/report/tables.py implements them
+# report.aggregate, report.interval and report.confusion: fewshotgait/report/aggregation.py implements them
 # (docs/STATISTICS.md: what each means and where each default comes from).
 AGGREGATIONS = ("per_condition", "mode_mean", "pooled", "per_task")
 INTERVAL_KINDS = ("bootstrap", "t", "paper")
@@ -113,7 +113,7 @@ class ReportSettings(Settings):
     s3_calibration_seconds: float = setting(3.5, affects="report")
     s3_steps: int = setting(4, affects="report")
     confusion_steps: int = setting(2, affects="report")
-    # Within a subject (fewshotgait/report/tables.py, docs/STATISTICS.md): "per_condition" (pooled within
+    # Within a subject (fewshotgait/report/aggregation.py, docs/STATISTICS.md): "per_condition" (pooled within
     # each condition unit, then the mean over units: the weights that reproduce the paper's Table I
     # accuracy Averages from its Table II), "mode_mean", "pooled" or "per_task".
     aggregate: str = setting("per_condition", affects="report", choices=AGGREGATIONS,

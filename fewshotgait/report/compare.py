@@ -24,7 +24,7 @@ from fewshotgait.report import claims as claims_module
 from fewshotgait.report.paper import PaperResults
 from fewshotgait.report.run import S3_MODES, S3_SUBJECTS, Run
 from fewshotgait.report.statistics import t_interval, wilcoxon_p
-from fewshotgait.report.tables import INTERVAL_NAMES, unit_interval
+from fewshotgait.report.aggregation import INTERVAL_NAMES, unit_interval
 from fewshotgait.results.metrics import metric_names
 
 AVERAGE, MODES_SECTION, SUBJECTS_SECTION = "S3 average", "per mode", "per subject"
@@ -52,7 +52,7 @@ class Row:
     b: dict | None  # the run's cell, or run B's
     reference_in_ci: bool | None = None  # against the paper: the paper's mean within the run's [lo, hi]
     paired: dict | None = None  # run vs run: {"n", "mean_difference" (t-interval), "wilcoxon_p"}
-    # Against the paper: the run's interval drawn as the paper draws its own (tables.unit_interval, a
+    # Against the paper: the run's interval drawn as the paper draws its own (aggregation.unit_interval, a
     # t-interval over the subject x condition-unit values), so that like is compared with like.
     b_unit: dict | None = None
     reference_in_unit_ci: bool | None = None

@@ -17,7 +17,8 @@ from fewshotgait.config.upgrade import manifest_config
 from fewshotgait.data.schema import PHASES
 from fewshotgait.results.metrics import metric as metric_entry
 from fewshotgait.report import deployment
-from fewshotgait.report.tables import INTERVAL_NAMES, ReportBundle
+from fewshotgait.report.aggregation import INTERVAL_NAMES
+from fewshotgait.report.tables import ReportBundle
 from fewshotgait.report.text import fmt_column, fmt_interval
 from fewshotgait.util.atomic import atomic_write_text
 

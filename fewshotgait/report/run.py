@@ -11,7 +11,8 @@ from fewshotgait.config.tree import Config
 from fewshotgait.data.schema import PHASES
 from fewshotgait.errors import FewShotGaitError
 from fewshotgait.report.bundle import rebuild
-from fewshotgait.report.tables import ReportBundle, point_records, subject_aggregates
+from fewshotgait.report.aggregation import point_records, subject_aggregates
+from fewshotgait.report.tables import ReportBundle
 from fewshotgait.results.run_folder import RunFolder
 
 S3_MODES, S3_SUBJECTS = "s3_modes", "s3_subjects"

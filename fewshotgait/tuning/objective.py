@@ -106,7 +106,7 @@ def score(harness: Harness, method, name: str, folds: list[InnerFold], lr: float
     replaces the suite's meta-epochs inside tuning), and fine-tuned at its configured lr (at alpha
     where `<name>.lr = "inner_lr"`). A validation
     subject's metrics are aggregated as report.aggregate says (mode_mean by default:
-    fewshotgait.report.tables.aggregate)."""
+    fewshotgait.report.aggregation.aggregate)."""
     tune = harness.config.tune
     per_fold = []
     with tuned_setting(harness, method, tune, lr):
@@ -136,7 +136,7 @@ def score(harness: Harness, method, name: str, folds: list[InnerFold], lr: float
 def fold_metrics(records: list[dict], how: str) -> dict:
     """One validation subject's metrics over its records (a diverged point counts as accuracy 0 and RMSE
     90, with the mean window count of the others)."""
-    from fewshotgait.report.tables import aggregate
+    from fewshotgait.report.aggregation import aggregate
 
     counts = [r["metrics"]["n"] for r in records if r.get("metrics")]
     fill = float(np.mean(counts)) if counts else 1.0

@@ -70,13 +70,13 @@ MODE_WEIGHT = 0.2
 
 
 def pooled_de(records: list[dict], method: str = "de", how: str = "mode_mean") -> dict:
-    """The paper's aggregation (`tables.aggregate`, report.aggregate `how`): per held-out subject,
+    """The paper's aggregation (`aggregation.aggregate`, report.aggregate `how`): per held-out subject,
     accuracy = correct / total over its evaluation windows of a mode and incline RMSE pooled over
     them; a subject's average is, by the default "mode_mean", the mean over its modes ("pooled": over
     all its windows); then the plain mean across subjects, per mode and on average. Records of other
     methods, failed records and duplicate step counts (DE scores every step count the same) are
     ignored: one step count, the largest, is used."""
-    from fewshotgait.report.tables import aggregate
+    from fewshotgait.report.aggregation import aggregate
 
     chosen = [r for r in records if r.get("method") == method and r.get("status") == "ok"]
     if not chosen:
