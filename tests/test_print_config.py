@@ -76,7 +76,7 @@ def test_run_prints_the_resolved_config_with_lr_sources_and_writes_nothing(cli, 
 
 def test_a_registered_tuned_lr_is_named_with_its_file(cli, empty_cwd):
     from fewshotgait.data.datasets import dataset_for
-    from fewshotgait.harness.cells import data_fingerprint
+    from fewshotgait.harness.seeds import data_fingerprint
 
     registry = discover()
     config = resolve_run(str(TINY), [], None, None, registry)

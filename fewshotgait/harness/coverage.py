@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from fewshotgait.data.schema import Dataset
 from fewshotgait.data.windows import Task
-from fewshotgait.harness.cells import MIN_SUBJECTS_PER_POINT, evaluation_frames, first_label, labelled_frames
+from fewshotgait.harness.plan import MIN_SUBJECTS_PER_POINT, evaluation_frames, first_label, labelled_frames
 
 DEFAULT_CHECK_SECONDS = (1.0, 2.0, 3.0, 4.0, 5.0)  # without --suite: 1-5 s, window 100, 1 s of evaluation
 DEFAULT_WINDOW = 100

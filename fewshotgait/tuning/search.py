@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from fewshotgait.errors import FewShotGaitError
-from fewshotgait.harness.cells import derive_seed
+from fewshotgait.harness.seeds import derive_seed
 
 DUPLICATE_DECADES = 1e-3
 PARAM = "log10_lr"
