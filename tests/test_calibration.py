@@ -104,13 +104,16 @@ def test_every_candidate_resolves_to_a_valid_de_run():
             assert getattr(sim, name) == pytest.approx(clean[name] * candidate["subject_style_scale"])
 
 
-def test_calibrate_refuses_a_bad_setting_before_writing(tmp_path):
+@pytest.mark.parametrize("command", ["fit-simulator", "calibrate"])
+def test_the_simulator_fit_refuses_a_bad_setting_before_writing(tmp_path, command):
+    """`data fit-simulator` (and `data calibrate`, its former name, which says the new one first)."""
     from click.testing import CliRunner
 
     from fewshotgait.cli import main
 
     out = tmp_path / "fit"
-    result = CliRunner().invoke(main, ["data", "calibrate", "--out", str(out), "--set", "supervised.max_epoch=3"])
+    result = CliRunner().invoke(main, ["data", command, "--out", str(out), "--set", "supervised.max_epoch=3"])
     assert result.exit_code == 2
     assert "unknown key 'supervised.max_epoch'" in result.output and "Traceback" not in result.output
+    assert ("is now `data fit-simulator`" in result.output) == (command == "calibrate")
     assert not out.exists()

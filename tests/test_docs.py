@@ -38,3 +38,21 @@ def test_the_readme_links_the_index_of_the_measurements():
 def test_the_plugin_guide_shows_the_tested_example():
     example = (REPO / "examples" / "heads_only_plugin" / "fewshotgait_heads.py").read_text(encoding="utf-8").strip()
     assert example in (REPO / "docs" / "WRITING_A_METHOD.md").read_text(encoding="utf-8")
+
+
+def test_the_development_guide_lists_exactly_the_enforced_levels():
+    """docs/DEVELOPMENT.md's layout table is tests/test_architecture.py's LEVELS, rung for rung."""
+    import re
+
+    from test_architecture import LEVELS
+
+    text = (REPO / "docs" / "DEVELOPMENT.md").read_text(encoding="utf-8")
+    table = text[text.index("## Layout of the package"):text.index("## The test suite and CI")]
+    rows = [line for line in table.splitlines() if re.match(r"\| \d+ \|", line)]
+    documented = []
+    for row in rows:
+        places = row.split("|")[2]
+        documented.append(tuple(("" if p.strip() == "the package" else p.strip().strip("`"))
+                                for p in places.split(",")))
+    assert [int(row.split("|")[1]) for row in rows] == list(range(len(LEVELS)))
+    assert [tuple(sorted(p)) for p in documented] == [tuple(sorted(p)) for p in LEVELS]

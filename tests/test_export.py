@@ -90,7 +90,7 @@ def test_exported_model_scores_what_the_run_recorded(subject_run, tmp_path):
 def test_export_adapts_on_the_set_and_seeds_the_harness_used(subject_run, monkeypatch):
     """Export's adaptation is the run's own: the harness's calls of adapt_sets for the cell, seen by
     a spy, hand the same calibration set, seed and FineTuning (mini-batch seed included)."""
-    import fewshotgait.harness.cells as cells
+    import fewshotgait.harness.scoring as scoring
     import fewshotgait.training as method_module
 
     _, run = subject_run
@@ -102,7 +102,7 @@ def test_export_adapts_on_the_set_and_seeds_the_harness_used(subject_run, monkey
         return real(method, pretrained, calibrations, steps, lr, seed, finetuning)
 
     monkeypatch.setattr(method_module, "adapt_sets", spy)  # export imports it when called
-    monkeypatch.setattr(cells, "adapt_sets", spy)
+    monkeypatch.setattr(scoring, "adapt_sets", spy)
     _, harness, fold, _, _ = adapted(run.path, "maml", "S02")
     (exported,) = calls
     calls.clear()

@@ -152,3 +152,28 @@ def test_validate_missing_directory_real_process(tmp_path):
 def test_loader_raises_data_error_not_other(tmp_path):
     with pytest.raises(DataError):
         load_recordings(tmp_path)
+
+
+def test_a_registered_data_source_is_one_entry_the_api_and_the_command_line_reach(tmp_path, harness_dataset):
+    """A data source (fewshotgait.data.datasets) is one DataSource entry: what data.source values it
+    serves and how it loads them; `data=`/`--data` and the manifest then name it as written."""
+    import fewshotgait
+    from fewshotgait.data import datasets
+
+    loaded = []
+
+    def load(data):
+        loaded.append(data.source)
+        return harness_dataset
+
+    entry = datasets.DataSource("bench", "the harness fixture's recordings", lambda s: s.startswith("bench:"), load)
+    datasets.register_source(entry)
+    assert list(datasets.SOURCES)[-1] == "recordings"  # still the catch-all, last
+    try:
+        run = fewshotgait.run_suite(str(Path(__file__).parent / "suites" / "tiny.toml"), data="bench:fixture",
+                                    out=tmp_path / "run", progress=False, write=False,
+                                    overrides={"run.methods": ["de"], "run.folds": ["S01", "S02"], "run.repeats": 1})
+        assert loaded == ["bench:fixture"] and run.config.data.source == "bench:fixture"
+        assert datasets.source_of("bench:other") is entry and datasets.source_of(str(tmp_path)).name == "recordings"
+    finally:
+        del datasets.SOURCES["bench"]

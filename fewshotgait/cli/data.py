@@ -98,6 +98,15 @@ def _print_within_subject(ref: dict) -> None:
     stdout.print(table)
 
 
+@data.command("sources")
+def sources() -> None:
+    """The data sources a configuration's data.source (or --data) can name."""
+    from fewshotgait.data.datasets import SOURCES
+
+    for source in SOURCES.values():
+        stdout.print(f"{source.name}: {source.description}", markup=False, highlight=False)
+
+
 @data.command()
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), required=True, help="Directory to write.")
 @click.option("--subjects", type=click.IntRange(min=2), default=9, show_default=True)

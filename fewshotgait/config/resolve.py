@@ -16,6 +16,7 @@ from fewshotgait.config.methods import default_tables
 from fewshotgait.config.sections import TUNED_PARAMETERS
 from fewshotgait.config.suites import nest, parse_assignment, read_suite
 from fewshotgait.config.tree import ADAPTATION_KEYS, CORE, Config, Sections
+from fewshotgait.data.datasets import source_of
 from fewshotgait.data.simulator import SimulatorConfig
 from fewshotgait.engine import device
 from fewshotgait.errors import ConfigError
@@ -138,7 +139,10 @@ def resolve_run(suite: str, overrides: list[str], data_dir: str | None, seed: in
     if seed is not None:
         extra.append(f"run.seed={seed}")
     if data_dir is not None:
-        extra.append(f"data.source={json.dumps(str(Path(data_dir).resolve()))}")
+        # A recordings directory by its absolute path; another source's name (a registered one's prefix)
+        # as it is written.
+        source = str(Path(data_dir).resolve()) if source_of(str(data_dir)).name == "recordings" else str(data_dir)
+        extra.append(f"data.source={json.dumps(source)}")
     config = resolve(suite_config, extra, registry, source=str(path))
     if not config.suite.name:
         config = config.replace(suite=config.suite.replace(name=path.stem))

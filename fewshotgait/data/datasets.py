@@ -33,9 +33,16 @@ class DataSource:
 SOURCES: dict[str, DataSource] = {}
 
 
+CATCH_ALL = "recordings"  # serves any data.source the others do not: a recordings directory
+
+
 def register_source(source: DataSource) -> DataSource:
-    """Add a data source; the first registered that serves a data.source value loads it."""
-    SOURCES[source.name] = source
+    """Add a data source, before the catch-all recordings entry; the first that serves a data.source
+    value loads it."""
+    entries = [e for name, e in SOURCES.items() if name not in (source.name, CATCH_ALL)]
+    entries += [source] + ([SOURCES[CATCH_ALL]] if CATCH_ALL in SOURCES and source.name != CATCH_ALL else [])
+    SOURCES.clear()
+    SOURCES.update((e.name, e) for e in entries)
     return source
 
 
