@@ -375,7 +375,7 @@ def test_the_checker_sees_pointers_of_every_kind(tmp_path):
     written = [w for w, _ in pointers(doc)]
     assert "ENGINE_NOTES.md" in written and "SIMULATOR.md" in written  # markdown links
     readme = [w for w, _ in pointers(REPO / "README.md")]
-    assert "docs/img/quick_s2_2026-12-20.png" in readme and "docs/USAGE.md" in readme  # an image, a page
+    assert "docs/img/quick_s2_2026-12-24.png" in readme and "docs/USAGE.md" in readme  # an image, a page
     usage = [w for w, _ in pointers(REPO / "docs" / "USAGE.md")]
     assert "fewshotgait/results/records.py" in usage  # a repository path in a page
     measured = [w for w, _ in pointers(REPO / "docs" / "results" / "2026-12-17-quick-suite.md")]
