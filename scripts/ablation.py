@@ -30,7 +30,7 @@ from fewshotgait.harness.tuned_lrs import pinned_methods
 from fewshotgait.report.bundle import rebuild
 from fewshotgait.report.tables import ReportBundle, build
 from fewshotgait.util.atomic import atomic_write_text
-from fewshotgait.workflows.run import run_suite
+from fewshotgait.workflows.run import run_config
 
 VARIANTS = {
     "base": [],
@@ -73,15 +73,14 @@ def main() -> int:
         if name != "base" and (args.out / "base" / "artifacts").is_dir() and not (out / "artifacts").exists():
             shutil.copytree(args.out / "base" / "artifacts", out / "artifacts")  # same pre-training
         started = time.perf_counter()
-        folder, failures = run_suite(config, registry, out, pinned_lr=pinned_methods(overrides), tuned_dir=args.out / "none")
+        folder, failures = run_config(config, registry, out, pinned_lr=pinned_methods(overrides), tuned_dir=args.out / "none")
         seconds[name] = round(time.perf_counter() - started, 1)
         if failures:
             print(f"{name}: {len(failures)} failed cells", file=sys.stderr)
         results[name] = averages(rebuild(folder))
         if name == "base":
-            manifest = folder.read_manifest()
             results["per-task"] = averages(build(folder.read_records(),
-                                                 {**manifest["config"]["report"], "aggregate": "per_task"}))
+                                                 folder.config().report.replace(aggregate="per_task")))
             seconds["per-task"] = 0.0
     document = {"suite": args.suite, "overrides": args.overrides, "seconds": seconds, "variants": results}
     atomic_write_text(args.out / "ablation.json", json.dumps(document, indent=2) + "\n")
