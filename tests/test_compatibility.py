@@ -73,15 +73,19 @@ def old_run(tmp_path) -> Path:
     return run
 
 
+def assert_reports_as_written(cli, folder: Path, original: Path, expected: Path, commit: str) -> None:
+    """`report` prints what the commit that wrote the folder printed, and rewrites its tables byte for byte."""
+    result = cli("report", folder, "--format", "markdown", "--no-files")
+    assert result.exit_code == 0, result.output
+    assert result.output == (expected / "report_md.txt").read_text(encoding="utf-8")
+    result = cli("report", folder)  # rewrites the tables and summary in the folder
+    assert result.exit_code == 0, result.output
+    changed = [name for name in REWRITTEN if (folder / name).read_bytes() != (original / name).read_bytes()]
+    assert not changed, f"the report rewrote these differently from commit {commit}: {changed}"
+
+
 def test_report_of_an_old_run_folder_is_unchanged(cli, old_run):
-    result = cli("report", old_run, "--format", "markdown", "--no-files")
-    assert result.exit_code == 0, result.output
-    assert result.output == (EXPECTED / "report_md.txt").read_text(encoding="utf-8")
-    result = cli("report", old_run)  # rewrites the tables and summary in the folder
-    assert result.exit_code == 0, result.output
-    changed = [name for name in REWRITTEN
-               if (old_run / name).read_bytes() != (OLD_RUN / name).read_bytes()]
-    assert not changed, f"the report rewrote these differently from commit 6024a1a: {changed}"
+    assert_reports_as_written(cli, old_run, OLD_RUN, EXPECTED, "6024a1a")
 
 
 def test_compare_of_an_old_run_folder_is_unchanged(cli, old_run):
@@ -233,14 +237,7 @@ def schema1_run(tmp_path) -> Path:
 
 
 def test_the_last_schema1_folder_reports_and_compares_as_it_did(cli, schema1_run):
-    result = cli("report", schema1_run, "--format", "markdown", "--no-files")
-    assert result.exit_code == 0, result.output
-    assert result.output == (SCHEMA1_EXPECTED / "report_md.txt").read_text(encoding="utf-8")
-    result = cli("report", schema1_run)  # rewrites the tables and summary in the folder
-    assert result.exit_code == 0, result.output
-    changed = [name for name in REWRITTEN
-               if (schema1_run / name).read_bytes() != (SCHEMA1_RUN / name).read_bytes()]
-    assert not changed, f"the report rewrote these differently from commit 889afbe: {changed}"
+    assert_reports_as_written(cli, schema1_run, SCHEMA1_RUN, SCHEMA1_EXPECTED, "889afbe")
     result = cli("compare", schema1_run, "--paper", "--format", "json")
     assert result.exit_code == 0, result.output
     assert json.loads(result.output.replace(str(schema1_run), "RUN_FOLDER")) == \
