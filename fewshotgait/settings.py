@@ -164,7 +164,7 @@ class Settings:
 
     def to_dict(self) -> dict:
         """The section as TOML and JSON hold it (tuples as lists; an unset derived field left out)."""
-        return {f.name: _plain(getattr(self, f.name)) for f in dataclasses.fields(self)
+        return {f.name: plain(getattr(self, f.name)) for f in dataclasses.fields(self)
                 if meta(f, "settable") or getattr(self, f.name) is not None}
 
     def replace(self, **changes) -> Settings:
@@ -201,13 +201,14 @@ def check_value(value, f: dataclasses.Field, where: str) -> None:
         raise ConfigError(f"{where}: must be a number > {above:g}, got {value!r}")
 
 
-def _plain(value):
+def plain(value):
+    """A value as TOML and JSON hold it: tuples as lists, dataclasses (sections) as tables."""
     if isinstance(value, tuple):
-        return [_plain(v) for v in value]
+        return [plain(v) for v in value]
     if isinstance(value, Settings):
         return value.to_dict()
     if dataclasses.is_dataclass(value) and not isinstance(value, type):
-        return {f.name: _plain(getattr(value, f.name)) for f in dataclasses.fields(value)}
+        return {f.name: plain(getattr(value, f.name)) for f in dataclasses.fields(value)}
     return value
 
 
@@ -234,7 +235,7 @@ class DictSettings(Settings):
         return DictSettings(tuple(values.items()), self.defaults)
 
     def to_dict(self) -> dict:
-        return {k: _plain(v) for k, v in self.values}
+        return {k: plain(v) for k, v in self.values}
 
     def field_meta(self, key: str, what: str):
         return meta(dataclasses.field(), what)
@@ -269,5 +270,5 @@ def _frozen(value):
     return value
 
 
-__all__ = ["Settings", "DictSettings", "setting", "meta", "coerce", "coerce_like", "check_value", "AFFECTS",
+__all__ = ["Settings", "DictSettings", "setting", "plain", "meta", "coerce", "coerce_like", "check_value", "AFFECTS",
            "type_hints"]

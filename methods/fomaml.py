@@ -22,6 +22,8 @@ class FOMAML(MAML):
     name = "fomaml"
     description = "First-order MAML (no second derivatives), then SGD fine-tuning"
     source = "Finn, Abbeel, Levine: Model-agnostic meta-learning for fast adaptation of deep networks, ICML 2017 (first-order variant)"
+    # The paper has no FOMAML: its fine-tuning lr is MAML's stated one, borrowed.
+    lr_source = "MAML's stated lr (the paper has no FOMAML), docs/PROTOCOL.md"
     pretraining = "fomaml"
     settings_section = "fomaml"
     settings = FOMAMLSettings

@@ -20,7 +20,7 @@ import dataclasses
 
 from fewshotgait.config.tree import CORE, Config
 from fewshotgait.config.upgrade import SCHEMA_VERSION
-from fewshotgait.settings import DictSettings, Settings, meta
+from fewshotgait.settings import DictSettings, Settings, meta, plain
 from fewshotgait.util.hashing import stable_hash
 
 KINDS = {
@@ -39,18 +39,8 @@ def marked(section, affects: set[str]) -> dict:
     for f in dataclasses.fields(section):
         if meta(f, "affects") in affects:
             value = getattr(section, f.name)
-            out[f.name] = _plain(value)
+            out[f.name] = plain(value)
     return out
-
-
-def _plain(value):
-    if isinstance(value, Settings):
-        return value.to_dict()
-    if dataclasses.is_dataclass(value) and not isinstance(value, type):
-        return {f.name: _plain(getattr(value, f.name)) for f in dataclasses.fields(value)}
-    if isinstance(value, tuple):
-        return [_plain(v) for v in value]
-    return value
 
 
 def identity_document(config: Config, kind: str) -> dict:

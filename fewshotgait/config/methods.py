@@ -42,7 +42,7 @@ def default_tables(registry: Mapping) -> tuple[Sections, Sections, Sections]:
         if settings is not None and section not in sections:
             sections[section] = settings
         adaptation[name] = adaptation_default(method)
-        tables[name] = MethodTable(section, getattr(method, "pretraining", "") or "")
+        tables[name] = MethodTable(section)
     return Sections(sections), Sections(adaptation), Sections(tables)
 
 

@@ -13,7 +13,6 @@ import json
 from pathlib import Path
 
 from fewshotgait.config.methods import default_tables
-from fewshotgait.config.sections import TUNED_PARAMETERS
 from fewshotgait.config.suites import nest, parse_assignment, read_suite
 from fewshotgait.config.tree import ADAPTATION_KEYS, CORE, Config, Sections
 from fewshotgait.data.datasets import source_of
@@ -182,4 +181,4 @@ def check_lr(name: str, lr, follows: str | None) -> None:
         raise ConfigError(f"{name}.lr: must be a number > 0, got {lr!r}")
 
 
-__all__ = ["resolve", "resolve_run", "validate", "defaults", "TUNED_PARAMETERS"]
+__all__ = ["resolve", "resolve_run", "validate", "defaults"]

@@ -40,16 +40,18 @@ class DataSettings(Settings):
     # "simulator", a recordings directory (docs/RECORDINGS.md), or "memory:<name>" (the Python API).
     source: str = setting("simulator")
     window: int = setting(100, affects="pretraining", at_least=2,
-                          source="the paper's window of k = 100 frames (Sec. IV)")
+                          source="the paper's k = 100 frames, about 1 s (Sec. III-A, Model input)")
     seed: int = setting(0, doc="the simulator's seed")
     simulator: SimulatorConfig = field(default_factory=SimulatorConfig, metadata={"affects": "records"})
 
 
 @dataclass(frozen=True)
 class RunSettings(Settings):
-    methods: tuple[str, ...] = setting(ALL_METHODS, source="the paper's six methods")
+    methods: tuple[str, ...] = setting(ALL_METHODS, source="the paper's five methods (MAML, RI, DE, TL, SFT) and"
+                                                           " first-order MAML")
     folds: str | tuple[str, ...] = setting("all", doc='"all" or a list of held-out subjects')
-    protocol: str = setting("task", choices=PROTOCOLS, source="docs/PROTOCOL.md (one task is one trial)")
+    protocol: str = setting("task", choices=PROTOCOLS,
+                            source="the paper adapts to each trial on its own (docs/PROTOCOL.md)")
     repeats: int = setting(2, at_least=1)
     seed: int = setting(0)
     eval_stride: int = setting(1, at_least=1, doc="score every s-th evaluation window")
@@ -133,8 +135,12 @@ class FineTuneSettings(Settings):
     # mini-batch SGD with `batch_size` windows per batch. "sum" is the only reading under which the
     # paper's stated RI and SFT lrs move the model at all (docs/results/2026-12-18-step-rule-study.md).
     step: str = setting("sum", choices=STEP_RULES,
-                        source="the step-rule study's criterion, written before it ran (docs/PROTOCOL.md)")
-    batch_size: int = setting(200, at_least=1, source="the paper's batch size of 200 (Sec. IV)")
+                        source="the step-rule study's criterion, written before it ran"
+                               " (docs/results/2026-12-18-step-rule-study.md)")
+    # The paper states a batch of 200 for the baselines' Adam pre-training only; that it is also the
+    # fine-tuning mini-batch (finetune.step = "minibatch") is this package's reading.
+    batch_size: int = setting(200, at_least=1, source="this package's reading: the paper's 200 is the baselines'"
+                                                     " Adam pre-training batch (Sec. IV-C)")
 
 
 @dataclass(frozen=True)
@@ -187,7 +193,3 @@ class Adaptation(Settings):
     def to_dict(self) -> dict:
         return {"lr": self.lr, "bn_stats": self.bn_stats} if self.lr is not None else {"bn_stats": self.bn_stats}
 
-
-CORE_SECTIONS = {"suite": SuiteInfo, "data": DataSettings, "run": RunSettings, "grid": GridSettings,
-                 "report": ReportSettings, "finetune": FineTuneSettings, "tune": TuneSettings,
-                 "meta": MetaBudget}

@@ -76,10 +76,9 @@ class Sections(Mapping):
 @dataclass(frozen=True)
 class MethodTable:
     """What the tree knows of a discovered method: the settings section it reads (shared by methods
-    whose pre-training is the same: DE, TL and SFT read "supervised"), and its pre-training key."""
+    whose pre-training is the same: DE, TL and SFT read "supervised")."""
 
     section: str
-    pretraining: str = ""
 
 
 @dataclass(frozen=True)

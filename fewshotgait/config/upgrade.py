@@ -40,9 +40,6 @@ V1_REALISM_EXTRA = ("preset", "subject_stair_style_rms_deg", "subject_event_lag_
 # The within-subject fields of issue 25, each off at 0.
 V1_WITHIN_SUBJECT = ("stride_feature_timing_sd_pct", "double_support_cv", "treadmill_label_threshold_delay_s",
                      "treadmill_label_threshold_session_cv", "stair_label_toe_off_extra_jitter_s")
-# The built-in methods added during version 1 (issue 24): their tables entered a configuration's hash
-# only where run.methods listed them.
-V1_LATER_METHODS = ("anil", "metasgd", "reptile", "maml_lslr")
 
 
 def schema_of(document: dict) -> int:

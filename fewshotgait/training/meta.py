@@ -41,8 +41,8 @@ STEP_SIZES_AS = ("multiples", "values")  # how Meta-SGD and LSLR learn their ste
 StepSizes = list[dict[str, torch.Tensor]]
 
 # The alpha and beta below: the paper tunes both and reports neither.
-INNER_FOLD_TUNED = ("the step-rule study's tuning under the `sum` rule on one inner fold (outer fold S01,"
-                    " validation subject S05, 4 probes of 8 meta-epochs), used for every outer fold;"
+INNER_FOLD_TUNED = ("MAML's, from the step-rule study's tuning under the `sum` rule on one inner fold (outer fold"
+                    " S01, validation subject S05, 4 probes of 8 meta-epochs), used for every outer fold;"
                     " docs/results/2026-12-18-step-rule-study.md")
 
 
@@ -52,7 +52,7 @@ class MetaSettings(Settings):
     FOMAML, ANIL, Meta-SGD and LSLR subclass them)."""
 
     meta_epochs: int = setting(200, affects="pretraining", at_least=0, inherit="meta_epochs",
-                               source="the paper's 200 meta-epochs (Sec. IV); each visits every training task")
+                               source="the paper's 200 meta-epochs (Sec. IV-C); each visits every training task")
     # "algorithm1": the paper's Algorithm 1 (line 9) and outer-loop equation, one plain gradient step per
     # meta-epoch at beta on the query losses summed over every training task. "adam": Adam at beta on each
     # meta-batch (several updates per epoch), this package's earlier default.
@@ -60,8 +60,8 @@ class MetaSettings(Settings):
                          source="the paper's Algorithm 1, line 9")
     meta_batch: int = setting(32, affects="pretraining", at_least=1, inherit="meta_batch",
                               doc='tasks per meta-update ("adam"), per gradient chunk ("algorithm1")')
-    n_support: int = setting(80, affects="pretraining", at_least=1, source="the paper's n (Sec. IV)")
-    n_query: int = setting(120, affects="pretraining", at_least=1)
+    n_support: int = setting(80, affects="pretraining", at_least=1, source="the paper's n (Sec. IV-C)")
+    n_query: int = setting(120, affects="pretraining", at_least=1, source="the paper's m (Sec. IV-C)")
     # "contiguous": one segment of n_support consecutive windows at a seeded random place in the trial, the
     # query from the windows that share no frame with it: what a deployed model is fine-tuned on.
     # "random": n_support + n_query windows drawn at random from the whole trial.

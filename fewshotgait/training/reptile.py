@@ -38,7 +38,7 @@ class ReptileSettings(Settings):
     # Each task's support set: n_support windows drawn as maml.support ("contiguous": one segment of
     # consecutive windows, what a deployed model is fine-tuned on; "random"). No query set (Reptile has none).
     n_support: int = setting(MetaSettings.n_support, affects="pretraining", at_least=1,
-                             source="MAML's n (the reproduced paper's, Sec. IV)")
+                             source="MAML's n (the reproduced paper's, Sec. IV-C)")
     support: str = setting("contiguous", affects="pretraining", choices=SUPPORTS)
     # The inner step: "finetune" follows [finetune] step (mean, sum or minibatch), as MAML's does.
     inner_step: str = setting("finetune", affects="pretraining", choices=INNER_STEPS)

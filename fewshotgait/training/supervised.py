@@ -19,7 +19,7 @@ class SupervisedSettings(Settings):
     """Supervised pre-training's settings (DE, TL, SFT and any plugin that reads the "supervised" section)."""
 
     lr: float = setting(1e-3, affects="pretraining", above=0, doc="Adam's learning rate")
-    batch_size: int = setting(200, affects="pretraining", at_least=1, source="the paper's batch of 200 (Sec. IV)")
+    batch_size: int = setting(200, affects="pretraining", at_least=1, source="the paper's batch of 200 for DE, TL and SFT (Sec. IV-C)")
     max_epochs: int = setting(30, affects="pretraining", at_least=0)
     # An epoch is this many random training windows: neighbouring windows share 99% of their frames, so a
     # full pass over ~3 M windows mostly repeats itself.
