@@ -132,7 +132,7 @@ def write_probes(path: Path, probes: list[Probe], key: str) -> None:
 
 def tune(config: dict, registry: dict, method: str, out: str | os.PathLike, tuned: str | os.PathLike | None = None,
          force: bool = False, progress: Progress | None = None, pinned: Collection[str] = (),
-         executor=None) -> list[TuneResult]:
+         executor=None, dataset=None) -> list[TuneResult]:
     """Tune `method` ('all': every fine-tuning method of run.methods); write and register the results.
 
     The registered values of the parameters tuned before this one (TUNED_PARAMETERS order: alpha, beta,
@@ -141,14 +141,16 @@ def tune(config: dict, registry: dict, method: str, out: str | os.PathLike, tune
 
     `executor` (fewshotgait.harness.executors, nested selection only): each outer fold's searches are
     one job on a worker, the outer folds in parallel; what they log and register is what this process
-    would (a search depends only on its seed and its inner folds)."""
+    would (a search depends only on its seed and its inner folds). `dataset` (in memory, as
+    workflows.run.run_config takes it) replaces the configuration's own data."""
     names = methods_to_tune(config, registry, method)  # refuses DE before any data is loaded
     progress = progress or Progress()
     skipped = [n for n in config.run.methods if n not in names] if method == "all" else []
     if skipped:
         progress.log(f"tune-lr all: {', '.join(names)} (not {', '.join(skipped)}: no fine-tuning lr, or broken)")
     out = Path(out)
-    harness = Harness(tuning_config(config), registry, dataset_for(config), RunFolder(out), progress)
+    dataset = dataset if dataset is not None else dataset_for(config)
+    harness = Harness(tuning_config(config), registry, dataset, RunFolder(out), progress)
     earlier = TUNED_PARAMETERS[:TUNED_PARAMETERS.index(config.tune.parameter)]
     harness.config, block, note = resolve_lrs(harness.config, registry, harness.fingerprint, pinned, tuned,
                                               parameters=earlier, methods=names,

@@ -128,8 +128,9 @@ def refuse_tune_parameter(config: Config) -> None:
 
 
 def reproduce(config: Config, registry: dict, out: str | os.PathLike, overrides=(), force: bool = False,
-              progress: Progress | None = None, executor=None) -> Reproduction:
-    """Tune, run and compare; every stage resumes in its sub-folder of `out`."""
+              progress: Progress | None = None, executor=None, dataset=None) -> Reproduction:
+    """Tune, run and compare; every stage resumes in its sub-folder of `out`. `dataset` (in memory, as
+    workflows.run.run_config takes it) replaces the configuration's own data in every stage."""
     out = Path(out)
     progress = progress or Progress()
     pinned = pinned_methods(overrides)
@@ -145,10 +146,10 @@ def reproduce(config: Config, registry: dict, out: str | os.PathLike, overrides=
         progress.log(f"reproduce: tuning {parameter} of {', '.join(group)} in {out / folder}")
         results += [(parameter, result) for result in tune(tuning_config, registry, "all", out / folder,
                                                              tuned=out / TUNED, force=force, progress=progress,
-                                                             pinned=pinned, executor=executor)]
+                                                             pinned=pinned, executor=executor, dataset=dataset)]
     progress.log(f"reproduce: running suite {config.suite.name} in {out / RUN}")
     folder, failures = run_config(config, registry, out / RUN, force=force, progress=progress, pinned_lr=pinned,
-                                 tuned_dir=out / TUNED, executor=executor)
+                                 tuned_dir=out / TUNED, executor=executor, dataset=dataset)
     run = Run(folder.path)
     write_outputs(folder, run.bundle)
     comparison = against_paper(run, load_paper())
