@@ -82,11 +82,7 @@ def test_the_nested_default_never_uses_a_value_on_a_subject_whose_data_chose_it(
     registry = discover()
     config = resolve(read_suite(str(TINY))[0], ["tune.budget=2", "run.repeats=1", "suite.name=tiny"], registry)
     real_run = reproduce_module.run_config
-    monkeypatch.setattr(reproduce_module, "run_config",
-                        lambda *a, **k: (now.update(phase="run"), real_run(*a, dataset=harness_dataset, **k))[1])
-    from fewshotgait.tuning import job
-
-    monkeypatch.setattr(job, "dataset_for", lambda c: harness_dataset)
+    monkeypatch.setattr(reproduce_module, "run_config", lambda *a, **k: (now.update(phase="run"), real_run(*a, **k))[1])
     owner = np.concatenate([np.full(t.frames, t.subject, dtype=object) for t in harness_dataset.trials])
     k = config.data.window
     now = {"phase": "tune", "scope": None}
@@ -128,7 +124,7 @@ def test_the_nested_default_never_uses_a_value_on_a_subject_whose_data_chose_it(
     monkeypatch.setattr(WindowedData, "channel_stats", stats(WindowedData.channel_stats))
     monkeypatch.setattr(cells.Harness, "scoped", scoped)
     out = tmp_path / "reproduce"
-    result = reproduce_module.reproduce(config, registry, out, progress=Progress(enabled=False))
+    result = reproduce_module.reproduce(config, registry, out, progress=Progress(enabled=False), dataset=harness_dataset)
     folds = ["S01", "S02", "S03"]
     assert sorted(read) == folds and not outside  # every tuning read happened for one outer fold
     for fold in folds:

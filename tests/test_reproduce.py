@@ -129,6 +129,43 @@ def test_reproduce_again_finds_everything_done(straight, recordings, monkeypatch
     assert "2 of 2 probes replayed" in again.stderr and "12 of 12 cells already done" in again.stderr
 
 
+def test_reproduce_on_a_dataset_in_memory_equals_its_recordings_read_from_disk(straight, recordings, tmp_path):
+    """workflows.reproduce.reproduce(dataset=...) (a script's subset of a dataset, e.g. every subject
+    but one) tunes and runs on exactly that data: the same recordings handed over in memory give the
+    CLI's tuned values and records."""
+    from test_harness import metric_view
+
+    from fewshotgait.api import load_recordings
+    from fewshotgait.config import resolve_run
+    from fewshotgait.util.progress import Progress
+    from fewshotgait.workflows.reproduce import reproduce
+
+    out, _ = straight
+    registry = discover()
+    sets = ["tune.budget=2", "run.repeats=1"]
+    dataset = load_recordings(recordings)
+    config = resolve_run(str(TINY), sets, str(recordings), None, registry)
+    config = config.replace(data=config.data.replace(source=f"memory:{dataset.name}"))
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)  # as invoke() ran the CLI's
+    try:
+        result = reproduce(config, registry, tmp_path / "memory", overrides=sets, progress=Progress(enabled=False),
+                           dataset=dataset)
+    finally:
+        torch.set_num_threads(before)
+
+    def view(folder: Path) -> list:
+        records = [json.loads(json.dumps(r).replace(str(folder), "OUT")) for r in RunFolder(folder / "run").read_records()]
+        return metric_view(records)
+
+    def values(folder: Path) -> dict:
+        return {p.name: {fold: item["value"] for fold, item in json.loads(p.read_text())["folds"].items()}
+                for p in sorted((folder / "tuned").glob("*.json"))}
+
+    assert values(tmp_path / "memory") == values(out) and values(out)
+    assert view(tmp_path / "memory") == view(out)
+
+
 def test_an_interrupted_reproduce_resumes_to_the_uninterrupted_result(straight, recordings, tmp_path, monkeypatch):
     out = tmp_path / "interrupted"
     calls = []
