@@ -42,8 +42,11 @@ def start_then_wait_for_cells(args, out: Path, cells: int, **popen) -> subproces
     """Start `fewshotgait ARGS --out OUT` in its own process group and return once `cells` complete
     cells are in OUT's records.jsonl (the caller then signals it); fails the test, clearly, if the
     run ends first or writes nothing within INTERRUPT_SAFETY_S."""
+    # SIGINT at its default in the child: a shell's background job (`nohup pytest ... &`) starts with
+    # SIGINT ignored, a child inherits that, and Python then installs no KeyboardInterrupt handler.
     proc = subprocess.Popen([sys.executable, "-m", "fewshotgait.cli", *map(str, args), "--out", str(out)],
-                            start_new_session=True, **popen)
+                            start_new_session=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+                            **popen)
     folder, deadline = RunFolder(out), time.monotonic() + INTERRUPT_SAFETY_S
     while len(folder.completed_cells()) < cells:
         if proc.poll() is not None:
