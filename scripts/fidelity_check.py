@@ -32,6 +32,7 @@ from fewshotgait.results.run_folder import RunFolder
 from fewshotgait.tuning import objective
 from fewshotgait.tuning.job import tuned_range
 from fewshotgait.tuning.search import best_probe, search
+from fewshotgait.util.atomic import atomic_write_text
 
 METHODS = "run.methods=['maml','fomaml','ri','de','tl','sft']"
 # scale -> (suite, full meta-epochs, reduced meta-epochs); the same ratio, 1/20, at both.
@@ -78,9 +79,7 @@ def verdict(parameter: str, values: list, reduced: list, full: list, kept: int) 
 
 
 def write_atomic(path: Path, document) -> None:
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(document, indent=2) + "\n")
-    tmp.replace(path)
+    atomic_write_text(path, json.dumps(document, indent=2) + "\n")
 
 
 def part_search(out: Path, scale: str) -> None:
