@@ -196,3 +196,14 @@ def test_a_shipped_suite_says_where_it_leaves_the_papers_budget_and_scoring(path
         assert "not the paper's budget" in description
     listed = cli("suites").stdout
     assert path.stem in listed
+
+
+@pytest.mark.parametrize("value, problem", [("0", "got 0"), ("'two'", "got 'two'"), ("1.5", "got 1.5")])
+def test_run_threads_is_auto_or_a_count(cli, value, problem):
+    """One line, exit 2, for anything but "auto" or a whole count >= 1; a count sets the resolved key."""
+    bad = cli("run", "--suite", "quick", "--set", f"run.threads={value}", "--print-config")
+    assert bad.exit_code == 2 and "run.threads" in bad.output and problem in bad.output, bad.output
+    assert len(bad.output.strip().splitlines()) == 1
+    good = cli("run", "--suite", "quick", "--threads", "1", "--print-config")
+    assert good.exit_code == 0 and "threads = 1" in good.output
+    assert 'threads = "auto"' in cli("run", "--suite", "quick", "--print-config").output

@@ -64,16 +64,17 @@ def fewshotgait(*args, env=None, cwd=None):
                           text=True, env={**os.environ, **(env or {})}, timeout=600, cwd=cwd)
 
 
-def quick_run(out: Path, *executor: str) -> list[dict]:
+def quick_run(out: Path, *executor: str, driver_threads: int = THREADS) -> list[dict]:
     env = {k: v for k, v in os.environ.items() if k not in ("OMP_NUM_THREADS", "MKL_NUM_THREADS")}
     # Idle OpenMP threads sleep instead of spinning: on a loaded machine 2 spinning threads per
     # process run many times slower. No arithmetic changes, and every executor gets it.
     env.update(RAY_ENABLE_UV_RUN_RUNTIME_ENV="0", OMP_WAIT_POLICY="PASSIVE")
-    proc = subprocess.run([sys.executable, "-c", DRIVER, "run", *QUICK, *executor, "--out", str(out)],
+    driver = DRIVER.replace(f"set_num_threads({THREADS})", f"set_num_threads({driver_threads})")
+    proc = subprocess.run([sys.executable, "-c", driver, "run", *QUICK, *executor, "--out", str(out)],
                           capture_output=True, text=True, env=env, timeout=1200)
     assert proc.returncode == 0, proc.stderr
     manifest = RunFolder(out).read_manifest()
-    assert manifest["machine"]["torch_threads"] == THREADS  # the driver computed with THREADS threads
+    assert manifest["machine"]["torch_threads"] == driver_threads  # the driver's own count
     return RunFolder(out).read_records()
 
 
@@ -102,6 +103,30 @@ def test_ray_gives_the_local_records(tmp_path, local_records):
     if os.environ.get("CI") != "true":
         pytest.importorskip("ray")  # CI installs the [ray] extra, so there this cannot skip
     assert metric_view(quick_run(tmp_path / "run", "--executor", "ray", "--workers", "2")) == local_records
+
+
+def test_run_threads_is_the_count_every_executor_computes_with(tmp_path):
+    """--threads 1 (run.threads) from a driver whose own count is 2 gives, in process and on a pool of
+    two workers, the records of a driver that has one thread of its own (as OMP_NUM_THREADS=1 gave
+    before the setting existed): the two-worker layout's records, the same on every executor."""
+    truth = metric_view(quick_run(tmp_path / "own-one", driver_threads=1))
+    assert metric_view(quick_run(tmp_path / "local", "--threads", "1")) == truth
+    pool = tmp_path / "pool"
+    assert metric_view(quick_run(pool, "--threads", "1", "--executor", "processes", "--workers", "2")) == truth
+    assert RunFolder(pool).read_manifest()["config"]["run"]["threads"] == 1
+
+
+def test_run_threads_holds_inside_the_compute_scope_only():
+    import torch
+
+    from fewshotgait.engine.device import threads
+
+    before = torch.get_num_threads()
+    with threads(before + 1):
+        assert torch.get_num_threads() == before + 1
+        with threads("auto"):  # the process's count, which is now the outer one's
+            assert torch.get_num_threads() == before + 1
+    assert torch.get_num_threads() == before
 
 
 def test_every_job_applies_the_drivers_compute_environment():

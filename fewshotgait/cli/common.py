@@ -84,14 +84,22 @@ def tuned_dir_option(help: str):
     return click.option("--tuned-dir", default=None, type=click.Path(file_okay=False), help=help)
 
 
+def threads_option(command):
+    return click.option("--threads", type=click.IntRange(min=1), default=None,
+                        help="Shorthand for --set run.threads=N: torch's threads in this process and in every worker"
+                             " (default: the process's own count). --threads 1 --executor processes gives one"
+                             " one-thread worker per core (docs/PERFORMANCE.md).")(command)
+
+
 def executor_options(executor_help: str, address_help: str):
-    """--executor, --workers and --address: where a run's cells run."""
+    """--executor, --workers, --address and --threads: where a run's cells run, and on how many threads."""
     return options(
         click.option("--executor", type=click.Choice(["local", "processes", "ray"]), default="local",
                      show_default=True, help=executor_help),
         click.option("--workers", type=click.IntRange(min=1), default=None,
                      help="Workers for --executor processes/ray (default: the CPU count)."),
-        click.option("--address", default=None, help=address_help))
+        click.option("--address", default=None, help=address_help),
+        threads_option)
 
 
 print_config_option = click.option(
@@ -126,15 +134,16 @@ def device_option(command):
                              " GPU, else the CPU (docs/PERFORMANCE.md, GPU).")(command)
 
 
-def with_precision(overrides, precision, device=None) -> list[str]:
-    """The --set overrides with --precision and --device appended."""
+def with_precision(overrides, precision, device=None, threads=None) -> list[str]:
+    """The --set overrides with --precision, --device and --threads appended."""
     return (list(overrides) + ([f"run.precision={precision}"] if precision else [])
-            + ([f"run.device={device}"] if device else []))
+            + ([f"run.device={device}"] if device else []) + ([f"run.threads={threads}"] if threads else []))
 
 
-def with_budget(overrides, precision, budget, device=None) -> list[str]:
-    """The --set overrides with --precision, --device and --budget (tune.budget) appended."""
-    return with_precision(overrides, precision, device) + ([f"tune.budget={budget}"] if budget is not None else [])
+def with_budget(overrides, precision, budget, device=None, threads=None) -> list[str]:
+    """The --set overrides with --precision, --device, --threads and --budget (tune.budget) appended."""
+    return (with_precision(overrides, precision, device, threads)
+            + ([f"tune.budget={budget}"] if budget is not None else []))
 
 
 def report_failures(failures: list[dict], last_line: str) -> None:

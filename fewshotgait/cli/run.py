@@ -46,7 +46,7 @@ from fewshotgait.cli.common import (
     precision_option,
     device_option,
     print_config_option)
-def run(suite, overrides, data_dir, seed, out_dir, force, tuned_dir, executor, workers, address, precision,
+def run(suite, overrides, data_dir, seed, out_dir, force, tuned_dir, executor, workers, address, threads, precision,
         device, print_config) -> None:
     """Run a suite: pre-train, adapt and score every fold x method x repeat; print the tables."""
     from fewshotgait.api import run_suite
@@ -57,12 +57,12 @@ def run(suite, overrides, data_dir, seed, out_dir, force, tuned_dir, executor, w
         from fewshotgait.harness.registry import discover
 
         registry = discover()
-        sets = with_precision(overrides, precision, device)
+        sets = with_precision(overrides, precision, device, threads)
         config = resolve_run(suite, sets, data_dir, seed, registry)
         print_resolved(config, registry, "run", suite, sets, tuned_dir)
         return
 
-    result = run_suite(suite, data=data_dir, out=out_dir, overrides=with_precision(overrides, precision, device), seed=seed,
+    result = run_suite(suite, data=data_dir, out=out_dir, overrides=with_precision(overrides, precision, device, threads), seed=seed,
                        force=force, executor=executor, workers=workers, address=address, tuned_dir=tuned_dir)
     print_result_tables(stdout, result.bundle, result.config.run.protocol, suite)
     stdout.print(f"results in {result.path}")
@@ -158,8 +158,8 @@ def compare_command(runs: tuple[str, ...], paper: bool, fmt: str) -> None:
     precision_option,
     device_option,
     print_config_option)
-def reproduce_command(suite, overrides, budget, data_dir, seed, out_dir, force, executor, workers, address, fmt,
-                      precision, device, print_config) -> None:
+def reproduce_command(suite, overrides, budget, data_dir, seed, out_dir, force, executor, workers, address, threads,
+                      fmt, precision, device, print_config) -> None:
     """Tune every method's lr on inner folds, run the suite with them, and compare with the paper."""
     from pathlib import Path
 
@@ -171,7 +171,7 @@ def reproduce_command(suite, overrides, budget, data_dir, seed, out_dir, force, 
     from fewshotgait.workflows.reproduce import reproduce
 
     registry = discover()
-    config = resolve_run(suite, with_budget(overrides, precision, budget, device), data_dir, seed, registry)
+    config = resolve_run(suite, with_budget(overrides, precision, budget, device, threads), data_dir, seed, registry)
     out = Path(out_dir) if out_dir else default_out(f"reproduce-{config.suite.name}")
     if print_config:
         from fewshotgait.workflows.preview import reproduce_header

@@ -41,7 +41,7 @@ from fewshotgait.cli.common import (
                      " process pool, or Ray.", "Ray cluster address for --executor ray."),
     print_config_option)
 def tune_lr(method, suite, budget, overrides, data_dir, seed, out_dir, force, tuned_dir, precision,
-            device, executor, workers, address, print_config) -> None:
+            device, executor, workers, address, threads, print_config) -> None:
     """Select a method's fine-tuning learning rate by Bayesian optimisation on inner validation subjects."""
     from pathlib import Path
 
@@ -53,7 +53,7 @@ def tune_lr(method, suite, budget, overrides, data_dir, seed, out_dir, force, tu
     from fewshotgait.tuning.tables import probe_table
 
     registry = discover()
-    config = resolve_run(suite, with_budget(overrides, precision, budget, device), data_dir, seed, registry)
+    config = resolve_run(suite, with_budget(overrides, precision, budget, device, threads), data_dir, seed, registry)
     if print_config:
         from fewshotgait.tuning.job import methods_to_tune
         from fewshotgait.workflows.preview import tune_lr_header

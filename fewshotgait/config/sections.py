@@ -78,6 +78,16 @@ class RunSettings(Settings):
     # "auto" (CUDA when there is one, else the CPU), "cpu" or "cuda" (fewshotgait/engine/device.py);
     # resolved with the configuration, so the manifest names the device that ran.
     device: str = setting("auto", source='argument (docs/PROTOCOL.md "Further decisions"): the GPU a researcher has, else the CPU', affects="pretraining", choices=DEVICES)
+    # torch's intra-op threads for every computation of the run, in the driver and in every worker of
+    # every executor (harness.executors.compute_environment): "auto" keeps the process's count (torch's
+    # default, or OMP_NUM_THREADS). The count changes the order of floating-point sums and so the low
+    # bits of records: the same records on every executor need the same count, which this gives.
+    # affects "none": like the machine, it is recorded (manifest machine.torch_threads and this key),
+    # not part of the run's identity, so a folder resumed with another count is not refused.
+    threads: int | str = setting("auto", affects="none",
+                                 source='argument (docs/PERFORMANCE.md "The two cores, measured"): the process\'s own count; 1 with'
+                                        ' --executor processes --workers <cores> is the two-worker layout',
+                                 doc='"auto" or a count >= 1')
 
     def check(self, where: str) -> None:
         for key in ("diverged_rmse_deg", "diverged_loss_ratio"):
@@ -86,6 +96,8 @@ class RunSettings(Settings):
         if not self.diverged_loss_ratio > 1:
             raise ConfigError(f"{where}.diverged_loss_ratio: must be > 1 (a ratio <= 1 calls every fine-tune that"
                               f" does not lower the calibration loss diverged), got {self.diverged_loss_ratio!r}")
+        if self.threads != "auto" and (isinstance(self.threads, str) or self.threads < 1):
+            raise ConfigError(f"{where}.threads: must be \"auto\" or a count >= 1, got {self.threads!r}")
         if not self.methods:
             raise ConfigError(f"{where}.methods: no method to run")
         if len(set(self.methods)) != len(self.methods):

@@ -36,6 +36,26 @@ def resolve(name: str) -> str:
     return name
 
 
+def thread_count(setting) -> int:
+    """torch's intra-op thread count that a run.threads value asks for ("auto": this process's own)."""
+    return torch.get_num_threads() if setting == "auto" else int(setting)
+
+
+@contextmanager
+def threads(setting):
+    """run.threads for the duration (the process's count restored after): what the driver computes with,
+    as every worker of every executor does (harness.executors.compute_environment)."""
+    before = torch.get_num_threads()
+    count = thread_count(setting)
+    if count != before:
+        torch.set_num_threads(count)
+    try:
+        yield
+    finally:
+        if torch.get_num_threads() != before:
+            torch.set_num_threads(before)
+
+
 def describe(name: str) -> str:
     """The device in words for the manifest and the progress line, e.g. 'cuda (NVIDIA H100 80GB HBM3)'."""
     if name == "cuda" and torch.cuda.is_available():

@@ -42,7 +42,7 @@ from pathlib import Path
 import torch
 
 from fewshotgait.config.tree import Config
-from fewshotgait.engine.device import on_device
+from fewshotgait.engine.device import on_device, thread_count
 from fewshotgait.errors import ConfigError, describe
 from fewshotgait.util.atomic import atomic_write_text
 from fewshotgait.util.hashing import stable_hash
@@ -81,9 +81,10 @@ def _flushes_denormals() -> bool:
     return float(torch.tensor([1e-30]) * torch.tensor([1e-10])) == 0.0
 
 
-def compute_environment() -> dict:
-    """What decides this process's floating-point results besides the inputs."""
-    return {"threads": torch.get_num_threads(), "flush_denormal": _flushes_denormals(),
+def compute_environment(threads="auto") -> dict:
+    """What decides this process's floating-point results besides the inputs, with torch's thread count
+    as run.threads `threads` asks ("auto": this process's)."""
+    return {"threads": thread_count(threads), "flush_denormal": _flushes_denormals(),
             "env": {name: os.environ[name] for name in COMPUTE_ENV_VARS if name in os.environ}}
 
 
@@ -177,7 +178,8 @@ class _Driver:
         # Not an identity: the key a worker rebuilds its harness on, so any difference at all counts.
         folds = {k: c.to_dict() for k, c in sorted(harness.fold_configs.items())}
         return Job(stable_hash({"config": harness.config.to_dict(), "data": harness.fingerprint, "folds": folds}),
-                   harness.config, harness.dataset, compute_environment(), dict(harness.fold_configs))
+                   harness.config, harness.dataset, compute_environment(harness.config.run.threads),
+                   dict(harness.fold_configs))
 
     def execute(self, harness: Harness, todo):
         """Yield (fold, name, repeat, records) as cells complete."""

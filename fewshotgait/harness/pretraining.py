@@ -50,9 +50,10 @@ class Pretraining:
         return self.folder.load_artifact(key)
 
     def compute_scope(self):
-        """The context all of a run's computation executes in: run.device's settings (fewshotgait.engine.device)
-        and run.precision's autocast on that device."""
+        """The context all of a run's computation executes in: run.threads, run.device's settings
+        (fewshotgait.engine.device) and run.precision's autocast on that device."""
         stack = contextlib.ExitStack()
+        stack.enter_context(device.threads(self.config.run.threads))
         stack.enter_context(device.scope(self.device))
         stack.enter_context(precision.scope(self.precision, self.device))
         return stack

@@ -160,7 +160,9 @@ def tune(config: dict, registry: dict, method: str, out: str | os.PathLike, tune
         progress.log(note)
     folds = inner_folds(harness)
     check_points(harness, folds)
-    with harness.folder.lock("tune-lr"), progress:  # one writer per tuning folder
+    # run.threads for the whole search, as in run_config (compute_scope sets it too; this keeps the
+    # count from toggling between scopes and covers the host-side scoring between them).
+    with harness.folder.lock("tune-lr"), progress, device.threads(harness.config.run.threads):
         progress.log(f"device: {device.describe(harness.device)} (run.device)")  # after the input checks
         try:
             (out / "artifacts").mkdir(parents=True, exist_ok=True)

@@ -49,6 +49,8 @@ def run_config(config: Config, registry: dict, out: Path, force: bool = False,
         folder.compact()
         # Said once the run starts: bad input before it stays one line on stderr.
         progress.log(f"device: {device.describe(harness.device)} (run.device)")
-        with progress:
+        # run.threads for every computation of the run (each worker applies the same count): compute_scope
+        # sets it too, and this keeps it from toggling between scopes and covers the scoring between them.
+        with progress, device.threads(config.run.threads):
             failures = harness.run_cells(executor)
     return folder, failures
