@@ -155,10 +155,10 @@ class FineTuneSettings(Settings):
     # mini-batch SGD with `batch_size` windows per batch. "sum" is the only reading under which the
     # paper's stated RI and SFT lrs move the model at all (docs/results/2026-12-18-step-rule-study.md).
     step: str = setting("sum", choices=STEP_RULES,
-                        source="the step-rule study's criterion, written before it ran, scored on held-out subjects"
-                               " S01, S05, S09 (docs/results/2026-12-18-step-rule-study.md); on inner-fold validation"
-                               " subjects at a smaller scale it chooses 'minibatch', not yet adopted"
-                               " (docs/results/2026-12-24-nested-reproduce.md)")
+                        source="the step-rule study's criterion, written before it ran, applied to inner-fold validation"
+                               " subjects only at the study's scale, alpha and beta tuned per reading, nested"
+                               " (docs/results/2026-12-24-nested-reproduce.md; first scored on held-out subjects,"
+                               " docs/results/2026-12-18-step-rule-study.md, with the same choice)")
     # The paper states a batch of 200 for the baselines' Adam pre-training only; that it is also the
     # fine-tuning mini-batch (finetune.step = "minibatch") is this package's reading.
     batch_size: int = setting(200, at_least=1, source="this package's reading: the paper's 200 is the baselines'"
