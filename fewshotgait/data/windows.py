@@ -126,14 +126,28 @@ def contiguous_support_query(task: Task, window: int, n_support: int, n_query: i
     is one segment of n_support consecutive windows at a random place in the trial, and the query
     n_query windows drawn at random (with replacement only if too few) from the windows that share no
     frame with it, as calibration_split leaves them for evaluation."""
-    ends = task.window_ends(window)
-    if len(ends) < n_support + 1:
-        raise DataError(f"trial {task.subject}/{task.trial}: {len(ends)} windows, too few for a contiguous"
-                        f" support of {n_support} windows and a query")
-    first = int(ends[rng.integers(0, len(ends) - n_support + 1)])
+    places = contiguous_support_places(task, window, n_support)
+    if not len(places):
+        raise DataError(f"trial {task.subject}/{task.trial}: {len(task.window_ends(window))} windows, too few for a"
+                        f" contiguous support of {n_support} windows and a query (at least {n_support + window})")
+    # Drawn among the places that leave a query; on a trial where every place does (n_support + 2 x window
+    # windows or more: every simulated trial) this is the draw over every place, as before.
+    first = int(places[rng.integers(0, len(places))])
     support, rest = calibration_split(task, window, n_support, first)
     query = rng.choice(rest, size=n_query, replace=len(rest) < n_query)
     return support, query
+
+
+def contiguous_support_places(task: Task, window: int, n_support: int) -> np.ndarray:
+    """The first end frames of a contiguous support of `n_support` windows that leave at least one window
+    sharing no frame with it (a query, as calibration_split leaves evaluation windows): one ending before
+    the support's first frame, or starting after its last. Empty on a trial of fewer than
+    n_support + window windows; every place on one of n_support + 2 x window or more."""
+    ends = task.window_ends(window)
+    firsts = ends[:max(0, len(ends) - n_support + 1)]
+    before = firsts >= task.start + 2 * window - 1  # the trial's first window ends before the support's first frame
+    after = firsts <= task.stop - window - n_support  # its last window starts after the support's last frame
+    return firsts[before | after]
 
 
 def calibration_split(task: Task, window: int, calibration_frames: int, first_label: int,

@@ -250,6 +250,8 @@ class _Driver:
                             f"pretrain failed on a worker: {describe(result)}")
                     artifacts[key] = result
                     harness.progress.log(f"pre-trained {key}")
+                    if isinstance(result, Pretrained):
+                        harness.note_left_out_tasks(key, result)
                     continue
                 fold, name, repeat = item
                 if isinstance(result, Exception):  # infrastructure, after the retries

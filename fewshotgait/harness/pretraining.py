@@ -49,6 +49,15 @@ class Pretraining:
             self.folder.rename_artifact(old, key)
         return self.folder.load_artifact(key)
 
+    def note_left_out_tasks(self, key: str, artifact: Pretrained) -> None:
+        """One line when meta-training left trials out of its tasks (training.batches.meta_training_tasks)."""
+        left_out = artifact.info.get("tasks_left_out")
+        if left_out:
+            shown = ", ".join(left_out[:4]) + (f" and {len(left_out) - 4} more" if len(left_out) > 4 else "")
+            self.progress.log(f"note: {key}: {len(left_out)} training trial(s) too short to be a meta-training task"
+                              f" ({artifact.info.get('tasks_left_out_because')}) left out of its tasks: {shown}"
+                              " (all in the artifact's info)")
+
     def compute_scope(self):
         """The context all of a run's computation executes in: run.threads, run.device's settings
         (fewshotgait.engine.device) and run.precision's autocast on that device."""
@@ -90,6 +99,7 @@ class Pretraining:
             artifact = self.compute_pretrained(method, fold)
             self.folder.save_artifact(key, artifact)
             artifact.info["cached"] = False
+            self.note_left_out_tasks(key, artifact)
         else:
             artifact = self.on_device(artifact)
             artifact.info["cached"] = True

@@ -6,7 +6,9 @@ import numpy as np
 import torch
 
 from fewshotgait import model
-from fewshotgait.data.windows import Task, WindowedData, contiguous_support_query, sample_support_query
+from fewshotgait.data.windows import (Task, WindowedData, contiguous_support_places, contiguous_support_query,
+                                     sample_support_query)
+from fewshotgait.errors import DataError
 from fewshotgait.engine import metagrad as engine
 from fewshotgait.model import Labels
 
@@ -23,6 +25,31 @@ def population_stats(params, buffers, data: WindowedData, tasks: list[Task], cou
     chunks = (data.inputs(ends[i:i + 4096]) for i in range(0, len(ends), 4096))
     mean, var = model.population_bn_stats(params, buffers, chunks)
     return {**buffers, "bn_mean": mean, "bn_var": var}
+
+def meta_training_tasks(tasks: list[Task], window: int, n_support: int, support: str,
+                        query: bool = True) -> tuple[list[Task], dict]:
+    """The trials that can be a meta-training task, and what the artifact's info says of the others.
+
+    A random support draws from any trial. A contiguous one needs n_support consecutive windows and,
+    with a query, one window sharing no frame with them (contiguous_support_places). A trial too short
+    for that (HuGaDB's single stair flights are 1.7-6.5 s) is left out of the tasks, never drawn
+    from, and named in the info ("tasks_left_out"); its windows still count in the deployment BatchNorm
+    statistics. Where every trial fits, the tasks and so the draws are those of before this rule."""
+    if support != "contiguous":
+        return list(tasks), {}
+    if query:
+        fits = [len(contiguous_support_places(t, window, n_support)) > 0 for t in tasks]
+        need = f"a contiguous support of {n_support} windows and a query need at least {n_support + window} windows"
+    else:
+        fits = [len(t.window_ends(window)) >= n_support for t in tasks]
+        need = f"a contiguous support of {n_support} windows needs at least {n_support} windows"
+    kept = [t for t, ok in zip(tasks, fits) if ok]
+    left_out = [f"{t.subject}/{t.trial}" for t, ok in zip(tasks, fits) if not ok]
+    if not kept:
+        raise DataError(f"no training trial is long enough to be a meta-training task ({need}); the longest has"
+                        f" {max((len(t.window_ends(window)) for t in tasks), default=0)} windows")
+    return kept, ({"tasks_left_out": left_out, "tasks_left_out_because": need} if left_out else {})
+
 
 def task_batch(data: WindowedData, tasks: list[Task], n_support: int, n_query: int,
                rng: np.random.Generator, support: str = "random", inner_batch: int | None = None) -> engine.TaskBatch:

@@ -28,7 +28,7 @@ from fewshotgait.engine import metagrad as engine
 from fewshotgait.errors import ConfigError
 from fewshotgait.model import FEATURE_EXTRACTOR_FROZEN, HEADS, LossWeights, Params
 from fewshotgait.settings import DictSettings, Settings, setting
-from fewshotgait.training.batches import population_stats, task_batch
+from fewshotgait.training.batches import meta_training_tasks, population_stats, task_batch
 from fewshotgait.training.interface import PretrainContext, Pretrained
 
 OUTERS = ("algorithm1", "adam")
@@ -186,10 +186,11 @@ def meta_train(ctx: PretrainContext, *, first_order: bool = False, inner_params:
     cfg = meta_config(s, first_order)
     outer = _get(s, "outer", "adam")
     learner, factors, unit = _learner(ctx, s, cfg, weights, outer, inner_params, step_sizes, step_sizes_as)
-    history, chunks = [], -(-len(ctx.tasks) // s.meta_batch)
+    tasks, left_out = meta_training_tasks(ctx.tasks, data.window, s.n_support, _get(s, "support", "random"))
+    history, chunks = [], -(-len(tasks) // s.meta_batch)
     for epoch in range(s.meta_epochs):
-        order = np.arange(len(ctx.tasks)) if outer == "algorithm1" else rng.permutation(len(ctx.tasks))
-        batches = (task_batch(data, [ctx.tasks[i] for i in order[b * s.meta_batch:(b + 1) * s.meta_batch]],
+        order = np.arange(len(tasks)) if outer == "algorithm1" else rng.permutation(len(tasks))
+        batches = (task_batch(data, [tasks[i] for i in order[b * s.meta_batch:(b + 1) * s.meta_batch]],
                               s.n_support, s.n_query, rng, _get(s, "support", "random"), cfg.inner_batch)
                    for b in range(chunks))
 
@@ -197,7 +198,7 @@ def meta_train(ctx: PretrainContext, *, first_order: bool = False, inner_params:
             ctx.progress(f"meta-batch (epoch {epoch + 1}/{s.meta_epochs})", epoch * chunks + b + 1, s.meta_epochs * chunks)
 
         if outer == "algorithm1":
-            history.append(learner.step_sum(batches, tick) / len(ctx.tasks))
+            history.append(learner.step_sum(batches, tick) / len(tasks))
         else:
             losses = []
             for b, batch in enumerate(batches):
@@ -206,7 +207,8 @@ def meta_train(ctx: PretrainContext, *, first_order: bool = False, inner_params:
             history.append(float(np.mean(losses)))
     params = learner.state()
     buffers = population_stats(params, ctx.buffers, data, ctx.tasks, s.bn_stat_windows, rng)
-    info = {"meta_epochs": s.meta_epochs, "query_loss": history, **({"inner_params": inner_params} if inner_params else {})}
+    info = {"meta_epochs": s.meta_epochs, "query_loss": history, **({"inner_params": inner_params} if inner_params else {}),
+            **left_out}
     if factors:
         _store_step_sizes(learner.step_size_state(), unit, float(s.inner_lr), buffers, info)
     return Pretrained(params, buffers, info)

@@ -11,7 +11,7 @@ import torch
 from fewshotgait import model
 from fewshotgait.model import LossWeights, Params
 from fewshotgait.settings import Settings, setting
-from fewshotgait.training.batches import population_stats, support_ends, windows_and_labels
+from fewshotgait.training.batches import meta_training_tasks, population_stats, support_ends, windows_and_labels
 from fewshotgait.training.finetune import finetune_many
 from fewshotgait.training.interface import Calibration, FineTuning, PretrainContext, Pretrained
 from fewshotgait.training.meta import INNER_STEPS, SUPPORTS, MetaSettings, inner_rule, resolved_inner_step
@@ -69,13 +69,14 @@ def reptile_pretrain(ctx: PretrainContext, weights: LossWeights | None = None) -
     weights = ctx.weights if weights is None else weights
     s, data, rng = ctx.settings, ctx.data, ctx.rng()
     theta = model.init_params(ctx.model, ctx.generator(), device=ctx.device)
-    chunks = -(-len(ctx.tasks) // s.meta_batch)
+    usable, left_out = meta_training_tasks(ctx.tasks, data.window, s.n_support, s.support, query=False)
+    chunks = -(-len(usable) // s.meta_batch)
     total, history = s.meta_epochs * chunks, []
     for epoch in range(s.meta_epochs):
-        order = rng.permutation(len(ctx.tasks))
+        order = rng.permutation(len(usable))
         moved = []
         for b in range(chunks):
-            tasks = [ctx.tasks[i] for i in order[b * s.meta_batch:(b + 1) * s.meta_batch]]
+            tasks = [usable[i] for i in order[b * s.meta_batch:(b + 1) * s.meta_batch]]
             calibrations = [Calibration(*windows_and_labels(data, support_ends(t, data.window, s.n_support, s.support, rng)))
                             for t in tasks]
             ft = FineTuning(step=inner_rule(s), batch_size=getattr(s, "inner_batch_size", None) or s.n_support,
@@ -90,7 +91,7 @@ def reptile_pretrain(ctx: PretrainContext, weights: LossWeights | None = None) -
     buffers = population_stats(theta, ctx.buffers, data, ctx.tasks, s.bn_stat_windows, rng)
     # inner_distance: mean |theta'_i - theta| (all parameters, L2) per epoch, how far the inner loop moves.
     return Pretrained({k: v.detach().clone() for k, v in theta.items()}, buffers,
-                      {"meta_epochs": s.meta_epochs, "inner_distance": history})
+                      {"meta_epochs": s.meta_epochs, "inner_distance": history, **left_out})
 
 def _norm(a: Params, b: Params) -> torch.Tensor:
     return torch.sqrt(sum(((a[k] - b[k]) ** 2).sum() for k in a))
