@@ -194,7 +194,7 @@ def test_same_seed_same_records(tmp_path, harness_dataset):
     assert metric_view(folder_a.read_records()) != metric_view(folder_c.read_records())
 
 
-@pytest.mark.parametrize("sig,after_cells", [(signal.SIGINT, 1), (signal.SIGKILL, 2)])
+@pytest.mark.parametrize("sig,after_cells", [(signal.SIGINT, 1), (signal.SIGKILL, 2), (signal.SIGTERM, 1)])
 def test_interrupt_then_resume_equals_uninterrupted(tmp_path, harness_dataset, sig, after_cells):
     from test_harness import start_then_wait_for_cells
 
@@ -220,12 +220,93 @@ def test_interrupt_then_resume_equals_uninterrupted(tmp_path, harness_dataset, s
         "the signal should land mid-run"
     if sig == signal.SIGINT:
         assert proc.returncode == 130 and "interrupted" in err and "Traceback" not in err
+    if sig == signal.SIGTERM:
+        assert proc.returncode == 143 and "terminated (SIGTERM)" in err and "Traceback" not in err
     assert fewshotgait("report", out, "--no-files").returncode == 0  # readable, no torn record
     resumed = fewshotgait(*common, "--out", out)
     assert resumed.returncode == 0, resumed.stderr
     from test_harness import metric_view
 
     assert metric_view(RunFolder(out).read_records()) == metric_view(RunFolder(tmp_path / "ref").read_records())
+
+
+def children_of(pid: int) -> set[int]:
+    """The processes whose parent is `pid` (Linux /proc)."""
+    found = set()
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                stat = (entry / "stat").read_text()
+            except OSError:
+                continue
+            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+                found.add(int(entry.name))
+    return found
+
+
+def cpu_seconds(pid: int) -> float:
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")  # utime + stime
+
+
+def alive(pids: set[int]) -> set[int]:
+    out = set()
+    for pid in pids:
+        try:
+            state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+        except OSError:
+            continue
+        if state != "Z":
+            out.add(pid)
+    return out
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads /proc to find the pool's workers")
+@pytest.mark.parametrize("sig, when", [(signal.SIGTERM, "computing"), (signal.SIGKILL, "computing"),
+                                       (signal.SIGTERM, "starting")])
+def test_a_stopped_driver_leaves_no_pool_worker_computing(tmp_path, sig, when):
+    """Before, a driver stopped with SIGTERM or SIGKILL left its pool workers computing their jobs
+    (minutes of a meta-training nobody would read) on the cores the re-run needs. Now SIGTERM ends
+    the run cleanly (exit 143, workers terminated) and a worker whose driver is gone exits on its own.
+    "starting": the signal comes while the driver writes a new worker's start-up data into its pipe,
+    which left that worker a truncated pickle and its traceback on the terminal (6 times in 6 before
+    the driver held signals back around a spawn)."""
+    import time
+
+    # Pre-training long enough that both workers are inside a job when the signal comes.
+    args = ["run", *TINY_DE[:2], "--set", "run.methods=['maml','fomaml']", "--set", "run.folds=['S01']",
+            "--set", "maml.meta_epochs=400", "--set", "fomaml.meta_epochs=400",
+            "--executor", "processes", "--workers", "2", "--out", tmp_path / "run"]
+    proc = subprocess.Popen([sys.executable, "-m", "fewshotgait.cli", *map(str, args)], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            env={**os.environ, "OMP_NUM_THREADS": "1"})
+    deadline = time.monotonic() + 300
+    workers: set[int] = set()
+    while len(workers) < 2:  # the spawned pool, less the resource tracker (which exits with the driver)
+        assert proc.poll() is None, proc.stderr.read()
+        assert time.monotonic() < deadline, "the pool never started"
+        workers = {p for p in children_of(proc.pid)
+                   if "spawn_main" in Path(f"/proc/{p}/cmdline").read_bytes().decode(errors="replace")
+                   and "resource_tracker" not in Path(f"/proc/{p}/cmdline").read_bytes().decode(errors="replace")}
+        time.sleep(0.2)
+    # Each worker has computed for 3 s of CPU: it has its job (a signal while the driver still writes a
+    # worker's start-up data into its pipe would leave that worker a truncated pickle to complain about).
+    while when == "computing" and min(cpu_seconds(p) for p in workers) < 3:
+        assert proc.poll() is None, proc.stderr.read()
+        assert time.monotonic() < deadline, "the workers never started computing"
+        time.sleep(0.2)
+    assert proc.poll() is None, "the run ended before the signal: make its pre-training longer"
+    os.kill(proc.pid, sig)  # the driver alone, not its process group
+    _, err = proc.communicate(timeout=120)
+    if sig == signal.SIGTERM:
+        assert proc.returncode == 143 and "terminated (SIGTERM)" in err and "Traceback" not in err, err
+    deadline = time.monotonic() + 30
+    while alive(workers) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    left = alive(workers)
+    for pid in left:
+        os.kill(pid, signal.SIGKILL)
+    assert not left, f"pool workers {sorted(left)} still running after their driver was stopped with {sig.name}"
 
 
 # ------------------------------------------------------------------------------ run folder safety

@@ -2,7 +2,10 @@
 turns bad input into exit 2, and the option blocks several commands repeat."""
 from __future__ import annotations
 
+import contextlib
+import signal
 import sys
+import threading
 import traceback
 
 import click
@@ -19,18 +22,45 @@ def fail(message: str) -> None:
     print(f"fewshotgait: error: {message}", file=sys.stderr)
 
 
+class Terminated(BaseException):
+    """SIGTERM, raised where the main thread is (as Ctrl-C raises KeyboardInterrupt), so that a run's
+    clean-up (its pool's workers ended, its lock released) happens before the process exits."""
+
+
+def _raise_terminated(signum, frame):
+    raise Terminated()
+
+
+@contextlib.contextmanager
+def sigterm_raises():
+    """SIGTERM raises Terminated for the duration, where its handler is the default (a host that set
+    its own keeps it) and this is the main thread (only it may set handlers)."""
+    if threading.current_thread() is not threading.main_thread() or signal.getsignal(signal.SIGTERM) != signal.SIG_DFL:
+        yield
+        return
+    signal.signal(signal.SIGTERM, _raise_terminated)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
 class Group(click.Group):
     """A click group whose errors are one line and exit 2."""
 
     def main(self, args=None, prog_name=None, **extra):
         debug = "--debug" in (sys.argv[1:] if args is None else args)
         try:
-            return super().main(args=args, prog_name=prog_name, standalone_mode=False, **extra)
+            with sigterm_raises():
+                return super().main(args=args, prog_name=prog_name, standalone_mode=False, **extra)
         except click.exceptions.Exit as exc:
             sys.exit(exc.exit_code)
         except click.Abort:
             fail("interrupted")
             sys.exit(130)
+        except Terminated:
+            fail("terminated (SIGTERM); what was complete is kept, and the same command resumes")
+            sys.exit(143)
         except click.ClickException as exc:
             fail(exc.format_message().replace("\n", " "))
             sys.exit(2)

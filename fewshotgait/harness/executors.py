@@ -32,10 +32,14 @@ never hangs. A method's own exceptions are already failed records, so they are n
 from __future__ import annotations
 
 import concurrent.futures as futures
+import contextlib
 import functools
 import json
 import multiprocessing
 import os
+import signal
+import threading
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -144,6 +148,22 @@ def cell_job(job: Job, name: str, held_out: str, repeat: int, pretrained) -> lis
 
 def _pool_init(job: Job) -> None:
     _POOL["job"] = job
+    _exit_with_parent()
+
+
+def _exit_with_parent(poll_s: float = 1.0) -> None:
+    """End this pool worker when the driver is gone. A driver killed (SIGKILL, or SIGTERM before it could
+    stop its pool) leaves its workers computing jobs whose results nobody reads, on the cores the re-run
+    needs: a worker that finds itself re-parented exits at once."""
+    parent = os.getppid()
+
+    def watch():
+        while True:
+            time.sleep(poll_s)
+            if os.getppid() != parent:
+                os._exit(1)
+
+    threading.Thread(target=watch, name="fewshotgait-parent-watch", daemon=True).start()
 
 
 def _pool_pretrain(name: str, held_out: str):
@@ -235,6 +255,7 @@ class _Driver:
             return [("cell", cell) for cell in waiting.pop(item[0], [])] if kind == "pretrain" else []
 
         self.start(harness)
+        finished = False
         try:
             for (kind, item), result in self.stream(first, args_of, follow):
                 if kind == "pretrain":
@@ -258,8 +279,9 @@ class _Driver:
                     result = [harness.failed_record(fold, name, repeat, f"worker failed: {describe(result)}")]
                 harness.progress.cell(f"{fold.held_out} {name} repeat {repeat} (done on a worker)")
                 yield folds[fold.held_out], name, repeat, result
+            finished = True
         finally:
-            self.stop()
+            self.stop(abort=not finished)  # interrupted: the jobs in flight are abandoned, not waited for
 
     def map(self, kind: str, items: list, args_of):
         """Yield (item, result) as jobs of one kind complete (stream without follow-ups)."""
@@ -268,6 +290,23 @@ class _Driver:
 
     def ship(self, key, artifact):
         return artifact
+
+
+@contextlib.contextmanager
+def _signals_deferred():
+    """SIGINT and SIGTERM held back for the duration and delivered right after it. A pool spawns a worker
+    inside submit() and writes the worker's start-up data (the job, with the dataset) into its pipe; an
+    interrupt in the middle of that write left the worker a truncated pickle, and its traceback on the
+    user's terminal."""
+    if not hasattr(signal, "pthread_sigmask") or threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    held = {signal.SIGINT, signal.SIGTERM}
+    before = signal.pthread_sigmask(signal.SIG_BLOCK, held)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, before)
 
 
 class ProcessExecutor(_Driver):
@@ -281,8 +320,13 @@ class ProcessExecutor(_Driver):
         return futures.ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("spawn"),
                                            initializer=_pool_init, initargs=(self._job,))
 
-    def stop(self) -> None:
-        self._pool.shutdown(wait=True, cancel_futures=True)
+    def stop(self, abort: bool = False) -> None:
+        """Shut the pool down; `abort` (an interrupted run) terminates the workers instead of waiting for
+        the jobs they are computing, whose results would go nowhere."""
+        if abort:
+            for process in list((getattr(self._pool, "_processes", None) or {}).values()):
+                process.terminate()
+        self._pool.shutdown(wait=not abort, cancel_futures=True)
 
     @staticmethod
     def function(kind):
@@ -304,7 +348,8 @@ class ProcessExecutor(_Driver):
 
         def submit(i):
             kind, _ = entries[i]
-            running[self._pool.submit(self.function(kind), *args_of(entries[i]))] = i
+            with _signals_deferred():  # a submit may spawn a worker and write its start-up data
+                running[self._pool.submit(self.function(kind), *args_of(entries[i]))] = i
 
         while pending or suspects or running:
             if not running:
@@ -406,8 +451,8 @@ class RayExecutor(_Driver):
             harness.progress.log(f"Ray node {report['nodes'][node_id].get('host', '?')} differs in"
                                  f" {', '.join(diff)}: allowed by {ALLOW_VARIABLE}")
 
-    def stop(self) -> None:
-        if getattr(self, "_own", False):
+    def stop(self, abort: bool = False) -> None:
+        if getattr(self, "_own", False):  # a local instance of its own: its workers end with it
             self.ray.shutdown()
 
     def ship(self, key, artifact):

@@ -236,6 +236,7 @@ def tune_on_executor(harness: Harness, registry: dict, names: list[str], folds: 
     results: list[TuneResult] = []
     progress.start_cells(len(units), len(units))
     executor.start(harness)
+    finished = False
     try:
         for unit, result in executor.map(outer_searches, list(units.values()),
                                          lambda u: (u, names, str(out), None if tuned is None else str(tuned), force)):
@@ -247,8 +248,9 @@ def tune_on_executor(harness: Harness, registry: dict, names: list[str], folds: 
             progress.cell_done()
             progress.log("; ".join(f"{r.method} fold {r.outer}: best {r.best.lr:.3g} (objective {r.best.objective:.4f},"
                                    f" {r.evaluated} probes evaluated)" for r in result))
+        finished = True
     finally:
-        executor.stop()
+        executor.stop(abort=not finished)
     return [result for name in names
             for result in tune_nested(harness, registry, name, folds, out, tuned, force, progress,
                                       [r for outer in outers for r in results if r.method == name and r.outer == outer])]
