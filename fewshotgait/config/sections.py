@@ -85,7 +85,7 @@ class RunSettings(Settings):
     # affects "none": like the machine, it is recorded (manifest machine.torch_threads and this key),
     # not part of the run's identity, so a folder resumed with another count is not refused.
     threads: int | str = setting("auto", affects="none",
-                                 source='argument (docs/PERFORMANCE.md "The two cores, measured"): the process\'s own count; 1 with'
+                                 source='argument (docs/PERFORMANCE.md "Executors and threads"): the process\'s own count; 1 with'
                                         ' --executor processes --workers <cores> is the two-worker layout',
                                  doc='"auto" or a count >= 1')
 
