@@ -184,6 +184,23 @@ def call_job(job: Job, function, *args):
     return function(job, *args)
 
 
+def received_artifact(harness: Harness, key: str, result):
+    """What a pre-training job returned, saved by the driver: the artifact, or its MethodFailure."""
+    if not isinstance(result, Exception):
+        try:
+            harness.folder.save_artifact(key, result)
+            result.info["cached"] = False
+        except TypeError as exc:  # the method's artifact holds what a safe file cannot
+            result = MethodFailure(f"pretrain failed: {describe(exc)}")
+    else:
+        result = result if isinstance(result, MethodFailure) else MethodFailure(
+            f"pretrain failed on a worker: {describe(result)}")
+    harness.progress.log(f"pre-trained {key}")
+    if isinstance(result, Pretrained):
+        harness.note_left_out_tasks(key, result)
+    return result
+
+
 class _Driver:
     """The part common to pools: schedule pre-training, then cells, with bounded retries."""
 
@@ -259,20 +276,7 @@ class _Driver:
         try:
             for (kind, item), result in self.stream(first, args_of, follow):
                 if kind == "pretrain":
-                    key = item[0]
-                    if not isinstance(result, Exception):
-                        try:
-                            harness.folder.save_artifact(key, result)
-                            result.info["cached"] = False
-                        except TypeError as exc:  # the method's artifact holds what a safe file cannot
-                            result = MethodFailure(f"pretrain failed: {describe(exc)}")
-                    else:
-                        result = result if isinstance(result, MethodFailure) else MethodFailure(
-                            f"pretrain failed on a worker: {describe(result)}")
-                    artifacts[key] = result
-                    harness.progress.log(f"pre-trained {key}")
-                    if isinstance(result, Pretrained):
-                        harness.note_left_out_tasks(key, result)
+                    artifacts[item[0]] = received_artifact(harness, item[0], result)
                     continue
                 fold, name, repeat = item
                 if isinstance(result, Exception):  # infrastructure, after the retries
