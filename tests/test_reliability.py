@@ -428,3 +428,27 @@ def test_every_output_file_follows_the_umask(tmp_path, umask):
     assert {p.name: oct(p.stat().st_mode & 0o777) for p in files} == {p.name: oct(0o666 & ~umask) for p in files}
     dirs = [out, *(p for p in out.rglob("*") if p.is_dir())]
     assert {oct(p.stat().st_mode & 0o777) for p in dirs} == {oct(0o777 & ~umask)}
+
+
+def blocked_signals(job) -> list[int]:
+    """On a pool worker: the signals its main thread has blocked."""
+    return sorted(int(s) for s in signal.pthread_sigmask(signal.SIG_BLOCK, []))
+
+
+@pytest.mark.skipif(not hasattr(signal, "pthread_sigmask"), reason="POSIX signal masks")
+def test_a_pool_worker_does_not_inherit_the_drivers_held_signals(tmp_path, harness_dataset):
+    """The driver holds SIGINT and SIGTERM back while a submit spawns a worker, and a child inherits its
+    parent's mask: a worker that kept it ignored the driver's terminate, and an interrupted IPOL run's
+    driver then waited at exit for two workers that went on computing."""
+    from test_harness import harness_for
+
+    from fewshotgait.harness.executors import ProcessExecutor
+
+    harness, _ = harness_for(tmp_path, harness_dataset, ["run.methods=['de']", "run.folds=['S02']"], "a")
+    executor = ProcessExecutor(2)
+    executor.start(harness)
+    try:
+        masks = [mask for _, mask in executor.map(blocked_signals, [0, 1], lambda item: ())]
+    finally:
+        executor.stop()
+    assert masks and all(signal.SIGTERM not in m and signal.SIGINT not in m for m in masks), masks

@@ -148,6 +148,8 @@ def cell_job(job: Job, name: str, held_out: str, repeat: int, pretrained) -> lis
 
 def _pool_init(job: Job) -> None:
     _POOL["job"] = job
+    if hasattr(signal, "pthread_sigmask"):  # a worker is spawned inside _signals_deferred, and inherits its mask
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGTERM})
     _exit_with_parent()
 
 
@@ -327,9 +329,9 @@ class ProcessExecutor(_Driver):
     def stop(self, abort: bool = False) -> None:
         """Shut the pool down; `abort` (an interrupted run) terminates the workers instead of waiting for
         the jobs they are computing, whose results would go nowhere."""
-        if abort:
+        if abort:  # SIGKILL: a worker holds nothing to clean up (the driver writes every result)
             for process in list((getattr(self._pool, "_processes", None) or {}).values()):
-                process.terminate()
+                process.kill()
         self._pool.shutdown(wait=not abort, cancel_futures=True)
 
     @staticmethod
