@@ -431,7 +431,11 @@ class RayExecutor(_Driver):
             options["num_gpus"] = 1 / self.workers
         self._own = not ray.is_initialized()
         if self._own:  # the job's runtime_env: workers start with it
-            kwargs = {"address": self.address} if self.address else {"num_cpus": self.workers * threads}
+            # No --address: a new local instance of its own ("local"), never whatever cluster was last
+            # started on this machine (Ray's default for no address: /tmp/ray/ray_current_cluster), which
+            # also refused the num_cpus below with a traceback.
+            kwargs = {"address": self.address} if self.address else {"address": "local",
+                                                                      "num_cpus": self.workers * threads}
             ray.init(include_dashboard=False, log_to_driver=False, configure_logging=False,
                      runtime_env=runtime_env, **kwargs)
         else:  # a Ray the caller started: the tasks carry it
