@@ -116,7 +116,7 @@ def test_run_threads_is_the_count_every_executor_computes_with(tmp_path):
     assert RunFolder(pool).read_manifest()["config"]["run"]["threads"] == 1
 
 
-def test_run_threads_holds_inside_the_compute_scope_only():
+def test_the_threads_scope_sets_the_count_for_its_duration_only():
     import torch
 
     from fewshotgait.engine.device import threads

@@ -186,12 +186,13 @@ def meta_train(ctx: PretrainContext, *, first_order: bool = False, inner_params:
     cfg = meta_config(s, first_order)
     outer = _get(s, "outer", "adam")
     learner, factors, unit = _learner(ctx, s, cfg, weights, outer, inner_params, step_sizes, step_sizes_as)
-    tasks, left_out = meta_training_tasks(ctx.tasks, data.window, s.n_support, _get(s, "support", "random"))
+    support = _get(s, "support", "random")
+    tasks, left_out = meta_training_tasks(ctx.tasks, data.window, s.n_support, support)
     history, chunks = [], -(-len(tasks) // s.meta_batch)
     for epoch in range(s.meta_epochs):
         order = np.arange(len(tasks)) if outer == "algorithm1" else rng.permutation(len(tasks))
         batches = (task_batch(data, [tasks[i] for i in order[b * s.meta_batch:(b + 1) * s.meta_batch]],
-                              s.n_support, s.n_query, rng, _get(s, "support", "random"), cfg.inner_batch)
+                              s.n_support, s.n_query, rng, support, cfg.inner_batch)
                    for b in range(chunks))
 
         def tick(b, epoch=epoch):  # counted in meta-batches (chunks) so the bar moves
