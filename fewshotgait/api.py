@@ -86,7 +86,7 @@ def __getattr__(name: str):
 
 def run_suite(suite: str = "quick", data: Dataset | str | Path | None = None, out: str | Path | None = None,
               overrides: Mapping | Iterable[str] | None = None, seed: int | None = None, force: bool = False,
-              executor: str = "local", workers: int | None = None, address: str | None = None,
+              executor: str = "auto", workers: int | None = None, address: str | None = None,
               tuned_dir: str | Path | None = None, progress: bool = True, write: bool = True):
     """Run a suite (a name or a .toml path) and return the Run; re-running on the same `out` resumes.
 
@@ -114,7 +114,7 @@ def run_suite(suite: str = "quick", data: Dataset | str | Path | None = None, ou
     folder_path = Path(out) if out is not None else default_out(config.suite.name)
     folder, failures = run_config(config, registry, folder_path, force=force, progress=Progress(enabled=progress),
                                   pinned_lr=pinned_methods(sets), tuned_dir=tuned_dir,
-                                  executor=make_executor(executor, workers, address),
+                                  executor=make_executor(executor, workers, address, config.run.device),
                                   dataset=data if in_memory else None)
     from fewshotgait.report.run import Run
 

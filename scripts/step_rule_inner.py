@@ -83,9 +83,12 @@ def s3_records(path: Path, validation: str, outer: str) -> list[dict]:
 def run_reading(reading: str, dataset: Dataset, folds, out: Path) -> dict:
     per_fold = {}
     for outer, validation, train in folds:
-        overrides = {**SETS, "finetune.step": reading, "run.folds": [validation]}
+        # The process's own threads, in this process: what the committed data were computed with (this
+        # script shards itself with --shard, one process per core), before run.threads = 1 and
+        # --executor auto became the defaults.
+        overrides = {**SETS, "finetune.step": reading, "run.folds": [validation], "run.threads": "auto"}
         run = run_suite(SUITE, data=without(dataset, outer), out=out / reading / f"outer-{outer}",
-                        overrides=overrides, progress=False, write=False)
+                        overrides=overrides, progress=False, write=False, executor="local")
         per_fold[outer] = {"validation": validation, "train": train, "records": s3_records(run.path, validation, outer)}
     return per_fold
 

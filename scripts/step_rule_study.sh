@@ -4,7 +4,8 @@ set -euo pipefail
 R=$1
 cd "$(dirname "$0")/.."
 export OMP_NUM_THREADS=${THREADS:-1} MKL_NUM_THREADS=${THREADS:-1}
-/usr/bin/time -v .venv/bin/fewshotgait reproduce --suite paper --out results/study/$R \
+# --executor local: one reading per core, several readings side by side (the study was run so).
+/usr/bin/time -v .venv/bin/fewshotgait reproduce --suite paper --out results/study/$R --executor local \
   --set finetune.step=$R \
   --set data.simulator.treadmill_trials_per_condition=1 --set data.simulator.treadmill_seconds=60.0 \
   --set "run.folds=['S01','S05','S09']" --set run.repeats=1 \

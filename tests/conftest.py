@@ -1,6 +1,7 @@
 """Shared fixtures: a tiny hand-made dataset whose every value is known."""
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -8,6 +9,11 @@ import pytest
 from click.testing import CliRunner
 
 from fewshotgait.data.schema import Dataset, Trial
+
+# The tests' runs compute in the test process unless a test names an executor: --executor auto (the
+# default) would start a process pool per run, and monkeypatched code does not reach pool workers.
+# The default layout itself is tested in test_executors.py and test_auto_executor.py.
+os.environ["FEWSHOTGAIT_EXECUTOR"] = "local"
 
 CHANNELS = ("hip_l", "hip_r", "knee_l", "knee_r")
 

@@ -204,6 +204,7 @@ def test_run_threads_is_auto_or_a_count(cli, value, problem):
     bad = cli("run", "--suite", "quick", "--set", f"run.threads={value}", "--print-config")
     assert bad.exit_code == 2 and "run.threads" in bad.output and problem in bad.output, bad.output
     assert len(bad.output.strip().splitlines()) == 1
-    good = cli("run", "--suite", "quick", "--threads", "1", "--print-config")
-    assert good.exit_code == 0 and "threads = 1" in good.output
-    assert 'threads = "auto"' in cli("run", "--suite", "quick", "--print-config").output
+    good = cli("run", "--suite", "quick", "--threads", "2", "--print-config")
+    assert good.exit_code == 0 and "threads = 2  # source: --set" in good.output
+    assert 'threads = 1  # default' in cli("run", "--suite", "quick", "--print-config").output
+    assert 'threads = "auto"' in cli("run", "--suite", "quick", "--threads", "auto", "--print-config").output

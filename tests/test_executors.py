@@ -1,9 +1,10 @@
 """Executors: a process pool and a local Ray instance give the local executor's records exactly.
 
 The comparison runs the quick suite, all ten built-in methods, with smaller budgets (it compares how the
-cells are computed, not what the budgets give). The driver runs with two torch threads and no
-OMP_NUM_THREADS in its environment: that is where Ray used to compute differently (it set each
-task's thread count to its num_cpus, 1), and a driver with one thread could not show it.
+cells are computed, not what the budgets give). The driver runs with two torch threads, no
+OMP_NUM_THREADS in its environment, and --threads auto (its own count, which every worker must then
+use): that is where Ray used to compute differently (it set each task's thread count to its
+num_cpus, 1), and a driver with one thread could not show it. The default count (1) is checked too.
 """
 from __future__ import annotations
 
@@ -64,15 +65,25 @@ def fewshotgait(*args, env=None, cwd=None):
                           text=True, env={**os.environ, **(env or {})}, timeout=600, cwd=cwd)
 
 
-def quick_run(out: Path, *executor: str, driver_threads: int = THREADS) -> list[dict]:
-    env = {k: v for k, v in os.environ.items() if k not in ("OMP_NUM_THREADS", "MKL_NUM_THREADS")}
+def quick_run(out: Path, *executor: str, driver_threads: int = THREADS, threads: str | None = "auto",
+              default_executor: str | None = "local", log: list | None = None) -> list[dict]:
+    """The quick run's records. threads: its --threads ("auto": the driver's own count, which every
+    executor must then compute with; None: the default). default_executor: what --executor auto
+    chooses ($FEWSHOTGAIT_EXECUTOR; None: the machine's default layout). log: gets the stderr."""
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "FEWSHOTGAIT_EXECUTOR")}
+    if default_executor:
+        env["FEWSHOTGAIT_EXECUTOR"] = default_executor
     # Idle OpenMP threads sleep instead of spinning: on a loaded machine 2 spinning threads per
     # process run many times slower. No arithmetic changes, and every executor gets it.
     env.update(RAY_ENABLE_UV_RUN_RUNTIME_ENV="0", OMP_WAIT_POLICY="PASSIVE")
     driver = DRIVER.replace(f"set_num_threads({THREADS})", f"set_num_threads({driver_threads})")
-    proc = subprocess.run([sys.executable, "-c", driver, "run", *QUICK, *executor, "--out", str(out)],
+    thread_args = ["--threads", threads] if threads is not None else []
+    proc = subprocess.run([sys.executable, "-c", driver, "run", *QUICK, *thread_args, *executor, "--out", str(out)],
                           capture_output=True, text=True, env=env, timeout=1200)
     assert proc.returncode == 0, proc.stderr
+    if log is not None:
+        log.append(proc.stderr)
     manifest = RunFolder(out).read_manifest()
     assert manifest["machine"]["torch_threads"] == driver_threads  # the driver's own count
     return RunFolder(out).read_records()
@@ -106,14 +117,25 @@ def test_ray_gives_the_local_records(tmp_path, local_records):
 
 
 def test_run_threads_is_the_count_every_executor_computes_with(tmp_path):
-    """--threads 1 (run.threads) from a driver whose own count is 2 gives, in process and on a pool of
-    two workers, the records of a driver that has one thread of its own (as OMP_NUM_THREADS=1 gave
-    before the setting existed): the two-worker layout's records, the same on every executor."""
+    """--threads 1 and the default (run.threads = 1) from a driver whose own count is 2 give, in process
+    and on a pool, the records of a driver that has one thread of its own (as OMP_NUM_THREADS=1 gave
+    before the setting existed). The default executor on a CPU with several cores is that pool, one
+    worker per core (docs/PERFORMANCE.md, "Executors and threads")."""
+    from fewshotgait.harness.executors import usable_cores
+
     truth = metric_view(quick_run(tmp_path / "own-one", driver_threads=1))
-    assert metric_view(quick_run(tmp_path / "local", "--threads", "1")) == truth
-    pool = tmp_path / "pool"
-    assert metric_view(quick_run(pool, "--threads", "1", "--executor", "processes", "--workers", "2")) == truth
-    assert RunFolder(pool).read_manifest()["config"]["run"]["threads"] == 1
+    assert metric_view(quick_run(tmp_path / "local", "--threads", "1", threads=None)) == truth
+    log = []
+    default = tmp_path / "default"
+    assert metric_view(quick_run(default, threads=None, default_executor=None, log=log)) == truth
+    assert RunFolder(default).read_manifest()["config"]["run"]["threads"] == 1
+    cores = usable_cores()
+    if cores >= 2:
+        assert f"executor: a local process pool (processes), {cores} workers, 1 torch thread each" in log[0], log[0]
+    else:  # one core: the default is this process, so the pool is checked by name
+        assert "executor: this process (local), 1 torch thread " in log[0], log[0]
+        pool = tmp_path / "pool"
+        assert metric_view(quick_run(pool, "--executor", "processes", "--workers", "2", threads=None)) == truth
 
 
 def test_the_threads_scope_sets_the_count_for_its_duration_only():

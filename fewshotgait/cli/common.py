@@ -114,20 +114,39 @@ def tuned_dir_option(help: str):
     return click.option("--tuned-dir", default=None, type=click.Path(file_okay=False), help=help)
 
 
+class ThreadCount(click.ParamType):
+    """--threads: a count >= 1, or "auto" (the process's own count)."""
+
+    name = "N|auto"
+
+    def convert(self, value, param, ctx):
+        if value == "auto" or isinstance(value, int):
+            return value
+        try:
+            count = int(value)
+        except ValueError:
+            count = 0
+        if count < 1:
+            self.fail(f"{value!r} is not a count >= 1 or 'auto'", param, ctx)
+        return count
+
+
 def threads_option(command):
-    return click.option("--threads", type=click.IntRange(min=1), default=None,
+    return click.option("--threads", type=ThreadCount(), default=None,
                         help="Shorthand for --set run.threads=N: torch's threads in this process and in every worker"
-                             " (default: the process's own count). --threads 1 --executor processes gives one"
-                             " one-thread worker per core (docs/PERFORMANCE.md).")(command)
+                             " (default 1: with --executor auto, one one-thread worker per core; 'auto': the process's"
+                             " own count). The count changes the records' low bits (docs/PERFORMANCE.md).")(command)
 
 
 def executor_options(executor_help: str, address_help: str):
     """--executor, --workers, --address and --threads: where a run's cells run, and on how many threads."""
     return options(
-        click.option("--executor", type=click.Choice(["local", "processes", "ray"]), default="local",
-                     show_default=True, help=executor_help),
+        click.option("--executor", type=click.Choice(["auto", "local", "processes", "ray"]), default="auto",
+                     show_default=True, help=executor_help + " auto: a pool of one worker per core on a CPU with"
+                     " several cores, this process on a GPU or one core, Ray with --address; $FEWSHOTGAIT_EXECUTOR"
+                     " names another default. Records are the same on every executor."),
         click.option("--workers", type=click.IntRange(min=1), default=None,
-                     help="Workers for --executor processes/ray (default: the CPU count)."),
+                     help="Workers for a pool or Ray (default: the cores this process may use)."),
         click.option("--address", default=None, help=address_help),
         threads_option)
 

@@ -182,7 +182,7 @@ def reproduce_command(suite, overrides, budget, data_dir, seed, out_dir, force, 
                        reproduce_header(config, registry, overrides))
         return
     result = reproduce(config, registry, out, overrides=overrides, force=force,
-                       executor=make_executor(executor, workers, address))
+                       executor=make_executor(executor, workers, address, config.run.device))
     for parameter, tuned in result.tuned:
         where = f" fold {tuned.outer}" if tuned.outer else ""
         stdout.print(f"tuned {tuned.method}{where}: {parameter} {tuned.best.lr:.4g} (objective {tuned.best.objective:.4f},"

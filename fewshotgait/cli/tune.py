@@ -65,7 +65,7 @@ def tune_lr(method, suite, budget, overrides, data_dir, seed, out_dir, force, tu
     from fewshotgait.harness.executors import make_executor
 
     for result in tune(config, registry, method, out, tuned=tuned_dir, force=force,
-                       pinned=pinned_methods(overrides), executor=make_executor(executor, workers, address)):
+                       pinned=pinned_methods(overrides), executor=make_executor(executor, workers, address, config.run.device)):
         stdout.print(probe_table(result))
         where = f" fold {result.outer}" if result.outer else ""
         stdout.print(f"{result.method}{where}: best lr {result.best.lr:.4g}; wrote {result.files['json']},"

@@ -79,15 +79,16 @@ class RunSettings(Settings):
     # resolved with the configuration, so the manifest names the device that ran.
     device: str = setting("auto", source='argument (docs/PROTOCOL.md "Further decisions"): the GPU a researcher has, else the CPU', affects="pretraining", choices=DEVICES)
     # torch's intra-op threads for every computation of the run, in the driver and in every worker of
-    # every executor (harness.executors.compute_environment): "auto" keeps the process's count (torch's
+    # every executor (harness.executors.compute_environment); "auto" keeps the process's count (torch's
     # default, or OMP_NUM_THREADS). The count changes the order of floating-point sums and so the low
-    # bits of records: the same records on every executor need the same count, which this gives.
+    # bits of records: the same records on every executor need the same count, which this gives. 1 by
+    # default: with --executor auto's one worker per core, the fastest layout measured on the paper suite.
     # affects "none": like the machine, it is recorded (manifest machine.torch_threads and this key),
     # not part of the run's identity, so a folder resumed with another count is not refused.
-    threads: int | str = setting("auto", affects="none",
-                                 source='argument (docs/PERFORMANCE.md "Executors and threads"): the process\'s own count; 1 with'
-                                        ' --executor processes --workers <cores> is the two-worker layout',
-                                 doc='"auto" or a count >= 1')
+    threads: int | str = setting(1, affects="none",
+                                 source='argument (docs/PERFORMANCE.md "Executors and threads"): with --executor auto, one one-thread'
+                                        ' worker per core, the faster layout at the paper\'s scale; the same records on every executor',
+                                 doc='"auto" (the process\'s own count) or a count >= 1')
 
     def check(self, where: str) -> None:
         for key in ("diverged_rmse_deg", "diverged_loss_ratio"):

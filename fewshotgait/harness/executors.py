@@ -54,7 +54,9 @@ from fewshotgait.harness.cells import Harness, MethodFailure
 from fewshotgait.harness.nodes import ALLOW_VARIABLE, allowed_differences, check_cluster
 from fewshotgait.training import Pretrained
 
-EXECUTORS = ("local", "processes", "ray")
+EXECUTORS = ("auto", "local", "processes", "ray")
+# Overrides what "auto" chooses (a lab's cluster, a test suite): one of the other EXECUTORS.
+EXECUTOR_ENV = "FEWSHOTGAIT_EXECUTOR"
 
 # Per worker process: the harness rebuilt from the shipped config and dataset (one per run),
 # and, in a pool worker, the job its initializer received.
@@ -497,17 +499,56 @@ class RayExecutor(_Driver):
                 submit(more)
 
 
-def make_executor(kind: str, workers: int | None = None, address: str | None = None):
-    """None for the in-process default; a pool executor otherwise."""
+def usable_cores() -> int:
+    """The cores this process may run on (its CPU affinity where the platform says, else the CPU count)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
+def auto_executor(device: str | None = None, address: str | None = None) -> str:
+    """What --executor auto runs on: $FEWSHOTGAIT_EXECUTOR when set; Ray when an address is given;
+    this process on a GPU (workers would share it) or on one core; else a pool of one worker per core,
+    which with run.threads = 1 is the fastest layout measured on the paper suite (docs/PERFORMANCE.md,
+    "Executors and threads")."""
+    chosen = os.environ.get(EXECUTOR_ENV, "").strip()
+    if chosen:
+        if chosen not in EXECUTORS or chosen == "auto":
+            raise ConfigError(f"${EXECUTOR_ENV}: unknown executor {chosen!r} (expected one of"
+                              f" {', '.join(e for e in EXECUTORS if e != 'auto')})")
+        return chosen
+    if address:
+        return "ray"
+    on_gpu = device == "cuda" or (device in (None, "auto") and torch.cuda.is_available())
+    return "local" if on_gpu or usable_cores() < 2 else "processes"
+
+
+def make_executor(kind: str, workers: int | None = None, address: str | None = None, device: str | None = None):
+    """None for the in-process default; a pool executor otherwise. `device`: the run's run.device, which
+    "auto" looks at (None: CUDA if torch sees it)."""
     if kind not in EXECUTORS:
         raise ConfigError(f"unknown executor {kind!r} (expected one of {', '.join(EXECUTORS)})")
+    if kind == "auto":
+        kind = auto_executor(device, address)
     if kind == "local":
         if address:
             raise ConfigError("--address needs --executor ray")
         return None
-    workers = workers or os.cpu_count() or 1
+    workers = workers or usable_cores()
     if kind == "processes":
         if address:
             raise ConfigError("--address needs --executor ray")
         return ProcessExecutor(workers)
     return RayExecutor(workers, address)
+
+
+def describe_executor(executor, threads="auto") -> str:
+    """The progress log's line on where a run computes, on how many threads (run.threads `threads`)."""
+    count = thread_count(threads)
+    words = f"{count} torch thread{'s' if count != 1 else ''}"
+    own = " (the process's own count)" if threads == "auto" else ""
+    if executor is None:
+        return f"this process (local), {words}{own}"
+    kind = "a local process pool (processes)" if isinstance(executor, ProcessExecutor) else "Ray (ray)"
+    return f"{kind}, {executor.workers} worker{'s' if executor.workers != 1 else ''}, {words} each{own}"

@@ -9,6 +9,7 @@ from fewshotgait.config.tree import Config
 from fewshotgait.data.datasets import dataset_for
 from fewshotgait.engine import device
 from fewshotgait.harness.cells import Harness
+from fewshotgait.harness.executors import describe_executor
 from fewshotgait.results.run_folder import RunFolder
 from fewshotgait.harness.tuned_lrs import resolve_lrs, selection_summary
 from fewshotgait.util.progress import Progress
@@ -49,6 +50,7 @@ def run_config(config: Config, registry: dict, out: Path, force: bool = False,
         folder.compact()
         # Said once the run starts: bad input before it stays one line on stderr.
         progress.log(f"device: {device.describe(harness.device)} (run.device)")
+        progress.log(f"executor: {describe_executor(executor, config.run.threads)} (--executor, run.threads)")
         # run.threads for every computation of the run (each worker applies the same count): compute_scope
         # sets it too, and this keeps it from toggling between scopes and covers the scoring between them.
         with progress, device.threads(config.run.threads):
