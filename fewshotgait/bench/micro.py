@@ -67,8 +67,10 @@ def alternate(fns: dict[str, Callable[[], object]], repeats: int, warmup: int = 
     return {name: statistics.median(ts) for name, ts in times.items()}
 
 
-def gemm_gflops(n: int = 1024, repeats: int = 5, shape: tuple[int, int, int] | None = None) -> float:
-    """fp32 GEMM throughput (median) for (m x k) @ (k x n); square n x n by default."""
+def gemm_gflops(n: int = 1024, repeats: int = 5, shape: tuple[int, int, int] | None = None,
+                warmup_s: float = 1.0) -> float:
+    """fp32 GEMM throughput (median) for (m x k) @ (k x n); square n x n by default, after `warmup_s`
+    seconds of the same products untimed."""
     m, k, nn = shape or (n, n, n)
     a, b = torch.randn(m, k, device=DEVICE), torch.randn(k, nn, device=DEVICE)
     inner = max(1, int(2e9 // (2 * m * k * nn)))  # ~2 GFLOP per timed sample
@@ -77,6 +79,14 @@ def gemm_gflops(n: int = 1024, repeats: int = 5, shape: tuple[int, int, int] | N
         for _ in range(inner):
             a @ b
 
+    # A warm-up of seconds, not of one call: on a quiet 2-core EPYC the first reading of a bench
+    # (one call of warm-up, ~20 ms) came out 13% below the last (104 against 119 GFLOP/s, 2026-12-24),
+    # and the drift check then called a quiet run busy. The cores' clocks and the pages of a, b and
+    # the result settle within a second.
+    start = time.perf_counter()
+    while time.perf_counter() - start < warmup_s:
+        run()
+        _sync()
     t = alternate({"gemm": run}, repeats)["gemm"]
     return 2 * m * k * nn * inner / t / 1e9
 
