@@ -126,3 +126,25 @@ def test_mode_mean_weighs_every_mode_the_same(dataset):
         assert other.cells["incline_rmse"]["tl"][mode]["mean"] == pytest.approx(
             bundle.tables["s3_modes"].cells["incline_rmse"]["tl"][mode]["mean"], abs=1e-12)
     assert bundle.aggregate == "mode_mean" and any("mean over the modes" in n for n in table.notes)
+
+
+@pytest.mark.parametrize("how", ["pooled", "per_condition", "mode_mean"])
+def test_a_subject_of_one_unit_reads_its_pooled_value_in_its_column(how):
+    """A subject whose trials are all one condition unit (IPOL: level walking only) with trials of
+    different lengths: its column in the per-subject table is correct / total over its windows, the
+    same number that its aggregate (and so the table's Average) uses; not the mean over trials."""
+    from fewshotgait.report.aggregation import within_subject_bootstrap
+
+    rng = np.random.default_rng(7)
+    records, raw = windows_to_records(rng, "S17", "maml", [("LW", 81, 0.43, 2.0), ("LW", 21, 0.9, 2.0)])
+    for index, record in enumerate(records):  # IPOL's trial names: level walking is one condition unit
+        record["task"] = f"LW_{index + 1}"
+    truth = raw["phase"].mean()
+    plain = np.mean([r["metrics"]["phase_accuracy"] for r in records])
+    assert abs(truth - plain) > 0.05  # the two readings differ here, so the check can fail
+    cell = within_subject_bootstrap(records, "phase_accuracy", how)
+    assert cell["mean"] == pytest.approx(truth, abs=1e-12)
+    assert cell["mean"] == pytest.approx(aggregate(records, "phase_accuracy", how), abs=1e-12)
+    assert cell["lo"] <= cell["mean"] <= cell["hi"]
+    rmse = within_subject_bootstrap(records, "incline_rmse", how)["mean"]
+    assert rmse == pytest.approx(np.sqrt(np.mean(raw["err"] ** 2)), abs=1e-9)  # pooled squared errors

@@ -200,7 +200,11 @@ def within_subject_bootstrap(records, metric, how: str) -> dict:
     if how == "per_condition" and len({condition_unit(r) for r in records}) > 1:
         return _stratified_bootstrap(records, metric, how)
     values = [r["metrics"][metric] for r in records]
-    pooled = how == "pooled"
+    # One mode or one condition unit: "mode_mean" and "per_condition" pool within it, as aggregate()
+    # does. (Until 2026-12-24 only "pooled" did: a subject of one unit, such as IPOL's level-walking
+    # trials, read the plain mean over its trials in its column while the Average pooled them, so on
+    # IPOL the subject columns averaged 0.872 for MAML and their Average read 0.856.)
+    pooled = how != "per_task"
     weights = [r["metrics"]["n"] for r in records] if pooled else None
     return bootstrap_interval(values, weights=weights, rms=pooled and metric_of(metric).pooled == "rms")
 
