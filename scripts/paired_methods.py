@@ -3,8 +3,7 @@
     python scripts/paired_methods.py RUN [--against de] [--metric phase_accuracy]
 
 Reads RUN/table_s3_subjects.csv (written by `fewshotgait run` and `fewshotgait report RUN`): one
-mean per subject and method. For each method: the mean over subjects of (method - against) (each subject's own mean, so with several modes
-the first column need not equal the S1 table's average, which pools within condition units), its 95%
+mean per subject and method. For each method: the mean over subjects of (method - against), its 95%
 percentile bootstrap across subjects (10,000 resamples, seed 0), how many subjects it is above, and
 the two-sided Wilcoxon signed-rank p (scipy). `fewshotgait compare` pairs two runs; this pairs two
 methods of one run, for results pages.
