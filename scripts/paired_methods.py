@@ -4,7 +4,7 @@
 
 Reads RUN/table_s3_subjects.csv (written by `fewshotgait run` and `fewshotgait report RUN`): one
 mean per subject and method. For each method: the mean over subjects of (method - against), its 95%
-percentile bootstrap across subjects (10,000 resamples, seed 0), how many subjects it is above, and
+percentile bootstrap across subjects (the reports' own, fewshotgait.report.statistics.bootstrap_interval), how many subjects it is above, and
 the two-sided Wilcoxon signed-rank p (scipy). `fewshotgait compare` pairs two runs; this pairs two
 methods of one run, for results pages.
 """
@@ -18,6 +18,8 @@ from pathlib import Path
 
 import numpy as np
 from scipy.stats import wilcoxon
+
+from fewshotgait.report.statistics import bootstrap_interval
 
 
 def per_subject(run: Path, metric: str) -> dict[str, dict[str, float]]:
@@ -42,7 +44,6 @@ def main(argv=None) -> int:
               file=sys.stderr)
         return 2
     base = table[args.against]
-    rng = np.random.default_rng(0)
     print(f"| method | {args.metric} (mean over subjects) | minus {args.against} [95 % bootstrap] |"
           f" subjects above {args.against} | Wilcoxon p |")
     print("|---|---|---|---|---|")
@@ -53,8 +54,8 @@ def main(argv=None) -> int:
         if method == args.against:
             print(f"| {method} | {mean:.3f} | - | - | - |")
             continue
-        boot = rng.choice(diff, size=(10_000, diff.size)).mean(axis=1)
-        lo, hi = np.percentile(boot, [2.5, 97.5])
+        interval = bootstrap_interval(diff)
+        lo, hi = interval["lo"], interval["hi"]
         p = wilcoxon(diff).pvalue if np.any(diff != 0) else 1.0
         print(f"| {method} | {mean:.3f} | {diff.mean():+.3f} [{lo:+.3f}, {hi:+.3f}] |"
               f" {int((diff > 0).sum())} of {diff.size} | {p:.2g} |")
