@@ -186,6 +186,43 @@ def test_a_dying_worker_is_retried_then_reported(tmp_path):
                                                                                  ("S03", "de")}
 
 
+def test_a_pool_computes_each_artifacts_cells_before_the_next_pretraining(tmp_path):
+    # One worker makes the order deterministic: pre-train, that artifact's cells, the next
+    # pre-training. A pool that queued every pre-training first (as it did) logs no record until the
+    # last artifact, which on the paper suite meant none for an hour and a half.
+    out = tmp_path / "run"
+    proc = fewshotgait("run", "--suite", TINY, "--set", "run.methods=['maml','de','tl']",
+                       "--set", "run.folds=['S01','S02']", "--set", "run.repeats=1",
+                       "--executor", "processes", "--workers", "1", "--out", out)
+    assert proc.returncode == 0, proc.stderr
+    events = [("pretrained", line.split()[1]) if line.startswith("pre-trained ") else ("cell", line.split()[1:3])
+              for line in proc.stderr.splitlines()
+              if line.startswith("pre-trained ") or line.endswith("(done on a worker)")]
+    kinds = [kind for kind, _ in events]
+    # Two folds, two artifacts each (MAML's, and the supervised one DE and TL share): 4 pre-trainings, 6 cells.
+    assert kinds.count("pretrained") == 4 and kinds.count("cell") == 6, proc.stderr
+    # Each artifact is followed at once by the cells it unlocks: 1 for MAML's, 2 for the shared one.
+    runs, count = [], None
+    for kind in kinds:
+        if kind == "pretrained":
+            if count is not None:
+                runs.append(count)
+            count = 0
+        else:
+            count += 1
+    runs.append(count)
+    assert sorted(runs) == [1, 1, 2, 2], proc.stderr
+    # And the cells are those of the fold just pre-trained.
+    fold = None
+    for kind, value in events:
+        if kind == "pretrained":
+            fold = next(part for part in ("S01", "S02") if part in value)
+        else:
+            assert value[0] == fold, proc.stderr
+    assert {(r["fold"], r["method"]) for r in RunFolder(out).read_records()} == {
+        (f, m) for f in ("S01", "S02") for m in ("maml", "de", "tl")}
+
+
 # ------------------------------------------------------------------------------ Ray across machines
 # A cluster of two nodes on this machine (ray.cluster_utils.Cluster: two raylets, each with its own
 # workers and object store, as two machines would have), joined by the driver with --address.

@@ -251,17 +251,18 @@ class _Driver:
             except MethodFailure:
                 return f"broken:{name}"
 
-        # Each cell starts as soon as its artifact exists (cached, broken, or the moment its
-        # pre-training job returns), not after every artifact: at the end of pre-training a worker
-        # with no pre-training left computes cells instead of waiting for the others.
+        # Each cell is ready as soon as its artifact exists (cached, broken, or the moment its
+        # pre-training job returns), and a free worker takes a ready cell before any pre-training
+        # (`next_entry`): records appear while pre-training goes on, not at its end.
         waiting: dict[str, list] = {}
-        first = [("pretrain", item) for item in needed.items()]
+        first = []
         for cell in todo:
             key = key_of(cell[0], cell[1])
             if key in artifacts:
                 first.append(("cell", cell))
             else:
                 waiting.setdefault(key, []).append(cell)
+        first += [("pretrain", item) for item in needed.items()]
 
         def args_of(entry):
             kind, item = entry
@@ -298,6 +299,19 @@ class _Driver:
 
     def ship(self, key, artifact):
         return artifact
+
+
+def next_entry(entries: list, pending: list) -> int:
+    """Which pending job a free worker takes: the first ready cell, else the first job in order.
+    Jobs go to the workers only as workers free up (never all queued at once), so a cell whose
+    artifact has just been pre-trained is not queued behind the pre-training submitted before it.
+    Scheduled with the paper suite's measured job times (scripts/pool_schedule.py) it gives the
+    first records after one MAML pre-training instead of at the end of all of them, for the same
+    wall time: the short supervised and RI jobs that end each fold fill the other worker."""
+    for position, i in enumerate(pending):
+        if entries[i][0] == "cell":
+            return pending.pop(position)
+    return pending.pop(0)
 
 
 @contextlib.contextmanager
@@ -344,7 +358,7 @@ class ProcessExecutor(_Driver):
 
     def stream(self, entries: list, args_of, follow=None):
         """Yield ((kind, item), result) as jobs complete; follow(entry, result), called after each,
-        returns more (kind, item) entries, submitted at once.
+        returns more (kind, item) entries. A job is submitted when a worker is free (next_entry).
 
         When a worker dies the pool breaks and every job in flight fails with it. Those jobs
         then run one at a time, so that only the one that kills its worker is charged a retry.
@@ -362,14 +376,11 @@ class ProcessExecutor(_Driver):
         while pending or suspects or running:
             if not running:
                 alone = bool(suspects)
-                for i in ([suspects.pop(0)] if alone else pending):
-                    submit(i)
-                if not alone:
-                    pending = []
-            elif not alone and not suspects and pending:
-                for i in pending:
-                    submit(i)
-                pending = []
+                if alone:
+                    submit(suspects.pop(0))
+            if not alone and not suspects:
+                while pending and len(running) < self.workers:
+                    submit(next_entry(entries, pending))
             done, _ = futures.wait(list(running), return_when=futures.FIRST_COMPLETED)
             broken = False
             finished = []
@@ -445,6 +456,7 @@ class RayExecutor(_Driver):
         self.check_nodes(harness, allowed)
         self._job_ref = ray.put(job)
         self._shipped: dict = {}
+        self._options = options
         self._pretrain = ray.remote(**options)(pretrain_job)
         self._cell = ray.remote(**options)(cell_job)
         self._call = ray.remote(**options)(call_job)
@@ -474,10 +486,12 @@ class RayExecutor(_Driver):
         return self._shipped[key]
 
     def stream(self, entries: list, args_of, follow=None):
-        """As ProcessExecutor.stream (Ray retries a task whose worker died itself, max_retries)."""
-        refs = {}
+        """As ProcessExecutor.stream (Ray retries a task whose worker died itself, max_retries): a job is
+        submitted when the cluster has room for it (slots), the ready cells first (next_entry)."""
+        entries, pending, refs = list(entries), list(range(len(entries))), {}
 
-        def submit(entry):
+        def submit(i):
+            entry = entries[i]
             kind = entry[0]
             if callable(kind):  # a function(job, *args) of its own (call_job)
                 refs[self._call.remote(self._job_ref, kind, *args_of(entry))] = entry
@@ -485,9 +499,10 @@ class RayExecutor(_Driver):
             remote = self._pretrain if kind == "pretrain" else self._cell
             refs[remote.remote(self._job_ref, *args_of(entry))] = entry
 
-        for entry in entries:
-            submit(entry)
-        while refs:
+        while pending or refs:
+            room = self.slots() if pending else 0  # asked every round: a cluster may grow or shrink
+            while pending and len(refs) < room:
+                submit(next_entry(entries, pending))
             done, _ = self.ray.wait(list(refs), num_returns=1)
             entry = refs.pop(done[0])
             try:
@@ -496,7 +511,17 @@ class RayExecutor(_Driver):
                 result = exc
             yield entry, result
             for more in (follow(entry, result) if follow else []):
-                submit(more)
+                entries.append(more)
+                pending.append(len(entries) - 1)
+
+    def slots(self) -> int:
+        """How many tasks the cluster computes at once: its CPUs over each task's num_cpus, and on a GPU
+        at most `workers` (each task asks for 1/workers of it); at least 1."""
+        resources = self.ray.cluster_resources()
+        count = int(resources.get("CPU", 0) // self._options["num_cpus"])
+        if "num_gpus" in self._options:
+            count = min(count, self.workers)
+        return max(1, count)
 
 
 def usable_cores() -> int:
