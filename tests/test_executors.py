@@ -189,7 +189,7 @@ def test_a_dying_worker_is_retried_then_reported(tmp_path):
 def test_a_pool_computes_each_artifacts_cells_before_the_next_pretraining(tmp_path):
     # One worker makes the order deterministic: pre-train, that artifact's cells, the next
     # pre-training. A pool that queued every pre-training first (as it did) logs no record until the
-    # last artifact, which on the paper suite meant none for an hour and a half.
+    # last artifact: on the paper suite, none for its first 77 minutes (2026-12-24).
     out = tmp_path / "run"
     proc = fewshotgait("run", "--suite", TINY, "--set", "run.methods=['maml','de','tl']",
                        "--set", "run.folds=['S01','S02']", "--set", "run.repeats=1",
